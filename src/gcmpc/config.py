@@ -1,0 +1,177 @@
+"""Typed configs: dataclasses <-> TOML, and atomic file writes.
+
+Every run writes its resolved config next to its results with :func:`write_config`.
+A config file (TOML) fills a dataclass with :func:`load_config`; unknown keys and
+wrong types are refused with a sentence that names the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+import tomllib
+
+T = TypeVar("T")
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temp file in the same folder + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def to_dict(obj: Any) -> Any:
+    """A dataclass (nested) as plain dicts, lists and scalars."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): to_dict(v) for k, v in obj.items()}
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalar
+        return obj.item()
+    return obj
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def dumps_toml(d: dict, _prefix: str = "") -> str:
+    """A small TOML writer for nested dicts of scalars and lists (None is omitted)."""
+    lines: list[str] = []
+    tables: list[tuple[str, dict]] = []
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    out = "\n".join(lines)
+    for k, v in tables:
+        name = f"{_prefix}{k}"
+        body = dumps_toml(v, name + ".")
+        out += ("\n\n" if out else "") + f"[{name}]\n" + body
+    return out.strip("\n") + "\n"
+
+
+def write_config(path: str | os.PathLike, cfg: Any) -> Path:
+    """Write the resolved config ``cfg`` (a dataclass) as TOML, atomically."""
+    path = Path(path)
+    atomic_write_text(path, dumps_toml(to_dict(cfg)))
+    return path
+
+
+def from_dict(cls: type[T], data: dict, *, where: str = "") -> T:
+    """Build dataclass ``cls`` from ``data``, refusing unknown keys and bad types."""
+    if not isinstance(data, dict):
+        raise ValueError(f"config section '{where or cls.__name__}' must be a table")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(
+            f"unknown config key(s) {unknown} in '{where or cls.__name__}'; "
+            f"valid keys: {sorted(names)}"
+        )
+    kwargs = {}
+    for key, value in data.items():
+        hint = hints[key]
+        label = f"{where}.{key}" if where else key
+        if dataclasses.is_dataclass(hint):
+            kwargs[key] = from_dict(hint, value, where=label)
+            continue
+        kwargs[key] = _coerce(hint, value, label)
+    return cls(**kwargs)
+
+
+def _coerce(hint: Any, value: Any, label: str) -> Any:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if value is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(a, value, label)
+            except ValueError:
+                pass
+        raise ValueError(f"config key '{label}' = {value!r} does not fit {hint}")
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"config key '{label}' must be a list, got {value!r}")
+        inner = args[0] if args else Any
+        seq = [_coerce(inner, v, label) for v in value]
+        return tuple(seq) if origin is tuple else seq
+    if origin is typing.Literal:
+        if value not in args:
+            raise ValueError(
+                f"config key '{label}' must be one of {list(args)}, got {value!r}"
+            )
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"config key '{label}' must be a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"config key '{label}' must be an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(
+                f"config key '{label}' must be true or false, got {value!r}"
+            )
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"config key '{label}' must be a string, got {value!r}")
+        return value
+    return value
+
+
+def load_config(cls: type[T], path: str | os.PathLike) -> T:
+    """Read a TOML file into dataclass ``cls``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {path} does not exist")
+    with open(path, "rb") as f:
+        try:
+            data = tomllib.load(f)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"config file {path} is not valid TOML: {exc}") from exc
+    return from_dict(cls, data)
