@@ -1,0 +1,310 @@
+"""The Diablo locomotion task: the paper's running cost, the observation o, tip-over.
+
+Everything here works on *sensor data* of the surrogate model, vectorised over any
+leading batch shape, so the same functions serve the MPPI rollouts (``(K, H + 1,
+nsensordata)``), the value function's training data and the plant loop (whose state is
+converted to the surrogate's every cycle).
+
+Running cost (paper Eq. ``mpc_cost``), with
+``d(a, b, beta) = 1 - exp(-beta |a - b|^2)``::
+
+    c = w_v d(v, v_goal; 5) + w_w d(w, w_goal; 5) + w_tip [z_base-wheel < z_th] + c_u
+
+``v`` is the base's forward speed (world-frame base velocity projected on the
+horizontal heading direction), ``w`` the base's yaw rate (world z component of its
+angular velocity). The control cost ``c_u`` uses MPPI's ``Sigma^-1`` metric; what
+``u`` is, is a choice (``CostConfig.control_cost``):
+
+- ``"perturbation"``: ``eps^T Sigma^-1 eps`` with ``eps`` the sampled perturbation
+  (bounded, chi-square with nu degrees of freedom in expectation);
+- ``"cross"``: ``beta U^T Sigma^-1 eps``, the information-theoretic MPPI term that
+  the importance weights call for (``U`` the nominal before the update);
+- ``"none"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+#: Sensors the task reads, and their sizes.
+TASK_SENSORS: dict[str, int] = {
+    "base_pos": 3,
+    "base_quat": 4,
+    "base_linvel": 3,
+    "base_gyro": 3,
+    "left_axle_pos": 3,
+    "right_axle_pos": 3,
+    "left_axle_linvel": 3,
+    "right_axle_linvel": 3,
+    "left_wheel_vel": 1,
+    "right_wheel_vel": 1,
+    "left_theta": 1,
+    "right_theta": 1,
+    "left_r": 1,
+    "right_r": 1,
+    "left_theta_vel": 1,
+    "right_theta_vel": 1,
+    "left_r_vel": 1,
+    "right_r_vel": 1,
+}
+
+#: The 20 numbers of the observation o (paper Sec. 5.2), in order.
+OBS_NAMES: tuple[str, ...] = (
+    "z_base_wheel",
+    "dx_base_wheel",
+    "dy_base_wheel",
+    "dz_base_wheel",
+    "roll",
+    "pitch",
+    "yaw",
+    "gyro_x",
+    "gyro_y",
+    "gyro_z",
+    "left_r",
+    "left_theta",
+    "right_r",
+    "right_theta",
+    "left_r_vel",
+    "left_theta_vel",
+    "right_r_vel",
+    "right_theta_vel",
+    "left_wheel_vel",
+    "right_wheel_vel",
+)
+OBS_DIM = len(OBS_NAMES)
+
+
+@dataclass(frozen=True)
+class SensorLayout:
+    """Where each named sensor sits in ``sensordata``: name -> (start, size)."""
+
+    slots: dict[str, tuple[int, int]]
+    nsensordata: int
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel) -> SensorLayout:
+        slots = {}
+        for i in range(model.nsensor):
+            s = model.sensor(i)
+            slots[s.name] = (int(s.adr[0]), int(s.dim[0]))
+        missing = [n for n in TASK_SENSORS if n not in slots]
+        if missing:
+            raise ValueError(
+                f"model lacks the sensors {missing} that the Diablo task reads; "
+                "use gcmpc.robots.diablo.load_surrogate() or add them to the MJCF"
+            )
+        for name, size in TASK_SENSORS.items():
+            if slots[name][1] != size:
+                raise ValueError(
+                    f"sensor '{name}' has size {slots[name][1]}, expected {size}"
+                )
+        return cls(slots=slots, nsensordata=int(model.nsensordata))
+
+    def get(self, sensordata: np.ndarray, name: str) -> np.ndarray:
+        """``sensordata[..., slot]``; a size-1 sensor loses its last axis."""
+        start, size = self.slots[name]
+        if size == 1:
+            return sensordata[..., start]
+        return sensordata[..., start : start + size]
+
+
+def quat_to_rpy(quat: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw (ZYX Euler) of unit quaternions ``(..., 4)``, (w, x, y, z)."""
+    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def _yaw(quat: np.ndarray) -> np.ndarray:
+    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def base_height_above_wheels(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
+    """``z_base - mean(z_axle)`` (m), shape ``sd.shape[:-1]``."""
+    zl = layout.get(sd, "left_axle_pos")[..., 2]
+    zr = layout.get(sd, "right_axle_pos")[..., 2]
+    return layout.get(sd, "base_pos")[..., 2] - 0.5 * (zl + zr)
+
+
+def forward_speed(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
+    """Base velocity along its horizontal heading (m/s)."""
+    yaw = _yaw(layout.get(sd, "base_quat"))
+    v = layout.get(sd, "base_linvel")
+    return np.cos(yaw) * v[..., 0] + np.sin(yaw) * v[..., 1]
+
+
+def yaw_rate(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
+    """World-z component of the base's angular velocity (rad/s)."""
+    q = layout.get(sd, "base_quat")
+    g = layout.get(sd, "base_gyro")
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    # third row of the rotation matrix body -> world
+    r20 = 2.0 * (x * z - w * y)
+    r21 = 2.0 * (y * z + w * x)
+    r22 = 1.0 - 2.0 * (x * x + y * y)
+    return r20 * g[..., 0] + r21 * g[..., 1] + r22 * g[..., 2]
+
+
+def tilt(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
+    """Angle (rad) between the base's z axis and the world's z axis."""
+    q = layout.get(sd, "base_quat")
+    cz = 1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2)
+    return np.arccos(np.clip(cz, -1.0, 1.0))
+
+
+def observation(layout: SensorLayout, sd: np.ndarray, out: np.ndarray | None = None):
+    """The 20-number observation o (``OBS_NAMES``), shape ``sd.shape[:-1] + (20,)``.
+
+    Frames: the base-minus-wheel velocity is expressed in the base's heading frame
+    (yaw only), so that it does not depend on the direction of travel; roll, pitch,
+    yaw are ZYX Euler angles of the base in the world; the angular velocity is the
+    gyro's (body frame); leg coordinates are the surrogate's (r, theta) per side;
+    wheel speeds are the wheel joints' velocities.
+    """
+    shape = sd.shape[:-1] + (OBS_DIM,)
+    if out is None:
+        out = np.empty(shape)
+    elif out.shape != shape:
+        raise ValueError(f"out has shape {out.shape}, expected {shape}")
+    g = layout.get
+    q = g(sd, "base_quat")
+    rpy = quat_to_rpy(q)
+    yaw = rpy[..., 2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    dv = g(sd, "base_linvel") - 0.5 * (
+        g(sd, "left_axle_linvel") + g(sd, "right_axle_linvel")
+    )
+    out[..., 0] = base_height_above_wheels(layout, sd)
+    out[..., 1] = c * dv[..., 0] + s * dv[..., 1]
+    out[..., 2] = -s * dv[..., 0] + c * dv[..., 1]
+    out[..., 3] = dv[..., 2]
+    out[..., 4:7] = rpy
+    out[..., 7:10] = g(sd, "base_gyro")
+    for i, name in enumerate(
+        (
+            "left_r",
+            "left_theta",
+            "right_r",
+            "right_theta",
+            "left_r_vel",
+            "left_theta_vel",
+            "right_r_vel",
+            "right_theta_vel",
+            "left_wheel_vel",
+            "right_wheel_vel",
+        )
+    ):
+        out[..., 10 + i] = g(sd, name)
+    return out
+
+
+def dist(a: np.ndarray, b: np.ndarray, beta: float) -> np.ndarray:
+    """The paper's ``d(a, b, beta) = 1 - exp(-beta |a - b|^2)``, per entry."""
+    return 1.0 - np.exp(-beta * (a - b) ** 2)
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """Weights of the running cost (paper Eq. mpc_cost) and the tip-over test."""
+
+    w_v: float = 10.0
+    w_w: float = 5.0
+    beta_v: float = 5.0
+    beta_w: float = 5.0
+    w_tip: float = 3.0
+    #: base height above the wheel axles (m) below which the tip cost fires
+    z_th: float = 0.12
+    control_cost: Literal["perturbation", "cross", "none"] = "cross"
+    control_weight: float = 1.0
+    #: the plant counts as fallen below this base-wheel height (m) ...
+    z_fall: float = 0.08
+    #: ... or beyond this tilt of the base (rad)
+    max_tilt: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("w_v", "w_w", "beta_v", "beta_w", "w_tip", "control_weight"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"cost.{name} must be a finite number >= 0, got {v}")
+        if self.control_cost not in ("perturbation", "cross", "none"):
+            raise ValueError(
+                "cost.control_cost must be 'perturbation', 'cross' or 'none', "
+                f"got {self.control_cost!r}"
+            )
+        if not 0 < self.z_fall <= self.z_th:
+            raise ValueError("need 0 < cost.z_fall <= cost.z_th")
+        if not 0 < self.max_tilt < np.pi:
+            raise ValueError("cost.max_tilt must be in (0, pi) rad")
+
+
+class DiabloCost:
+    """The running cost on MPPI rollout batches, and the plant's tip-over test.
+
+    Args:
+        model: the surrogate MjModel (for the sensor layout).
+        sigma: (nu,) diagonal of MPPI's noise covariance (for ``Sigma^-1``).
+        temperature: MPPI's beta (used by the ``"cross"`` control cost).
+        config: weights.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        sigma: np.ndarray,
+        *,
+        temperature: float = 0.1,
+        config: CostConfig | None = None,
+    ) -> None:
+        self.layout = SensorLayout.from_model(model)
+        self.config = config or CostConfig()
+        sigma = np.asarray(sigma, dtype=float)
+        if sigma.shape != (model.nu,) or np.any(sigma <= 0):
+            raise ValueError(
+                f"sigma must be {model.nu} positive variances, got {sigma.tolist()}"
+            )
+        self.sigma_inv = 1.0 / sigma
+        self.temperature = float(temperature)
+
+    def stage_cost(self, sd: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """State part of the cost: sensor data ``(..., nsd)``, goals ``(..., >=2)``."""
+        cfg = self.config
+        v = forward_speed(self.layout, sd)
+        w = yaw_rate(self.layout, sd)
+        z = base_height_above_wheels(self.layout, sd)
+        c = cfg.w_v * dist(v, goals[..., 0], cfg.beta_v)
+        c += cfg.w_w * dist(w, goals[..., 1], cfg.beta_w)
+        c += cfg.w_tip * (z < cfg.z_th)
+        return c
+
+    def control_cost(self, controls, noise, nominal) -> np.ndarray:
+        """``(K, H)`` control cost for noise ``(K, H, nu)`` and nominal ``(H, nu)``."""
+        cfg = self.config
+        if cfg.control_cost == "none" or cfg.control_weight == 0:
+            return np.zeros(noise.shape[:2])
+        if cfg.control_cost == "perturbation":
+            cu = np.einsum("khu,u,khu->kh", noise, self.sigma_inv, noise)
+        else:
+            cu = self.temperature * np.einsum(
+                "hu,u,khu->kh", nominal, self.sigma_inv, noise
+            )
+        return cfg.control_weight * cu
+
+    def __call__(self, batch) -> np.ndarray:
+        """Running cost ``(K, H)`` of an MPPI ``RolloutBatch``."""
+        H = batch.controls.shape[1]
+        c = self.stage_cost(batch.sensordata[:, :H], batch.goals[None, :H])
+        return c + self.control_cost(batch.controls, batch.noise, batch.nominal)
+
+    def fallen(self, sd: np.ndarray) -> np.ndarray:
+        """Tip-over test on sensor data: base too low above the wheels or too tilted."""
+        cfg = self.config
+        return (base_height_above_wheels(self.layout, sd) < cfg.z_fall) | (
+            tilt(self.layout, sd) > cfg.max_tilt
+        )
