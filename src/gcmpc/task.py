@@ -244,6 +244,31 @@ class CostConfig:
             raise ValueError("cost.max_tilt must be in (0, pi) rad")
 
 
+def stage_cost(
+    layout: SensorLayout, sd: np.ndarray, goals: np.ndarray, cfg: CostConfig
+) -> np.ndarray:
+    """The state part of the running cost: ``sd (..., nsd)``, ``goals (..., >= 2)``."""
+    v = forward_speed(layout, sd)
+    w = yaw_rate(layout, sd)
+    z = base_height_above_wheels(layout, sd)
+    c = cfg.w_v * dist(v, goals[..., 0], cfg.beta_v)
+    c += cfg.w_w * dist(w, goals[..., 1], cfg.beta_w)
+    c += cfg.w_tip * (z < cfg.z_th)
+    return c
+
+
+def max_stage_cost(cfg: CostConfig) -> float:
+    """The largest value :func:`stage_cost` can take."""
+    return cfg.w_v + cfg.w_w + cfg.w_tip
+
+
+def fallen(layout: SensorLayout, sd: np.ndarray, cfg: CostConfig) -> np.ndarray:
+    """Tip-over: base too low above the wheels (``z_fall``) or too tilted."""
+    return (base_height_above_wheels(layout, sd) < cfg.z_fall) | (
+        tilt(layout, sd) > cfg.max_tilt
+    )
+
+
 class DiabloCost:
     """The running cost on MPPI rollout batches, and the plant's tip-over test.
 
@@ -274,14 +299,7 @@ class DiabloCost:
 
     def stage_cost(self, sd: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """State part of the cost: sensor data ``(..., nsd)``, goals ``(..., >=2)``."""
-        cfg = self.config
-        v = forward_speed(self.layout, sd)
-        w = yaw_rate(self.layout, sd)
-        z = base_height_above_wheels(self.layout, sd)
-        c = cfg.w_v * dist(v, goals[..., 0], cfg.beta_v)
-        c += cfg.w_w * dist(w, goals[..., 1], cfg.beta_w)
-        c += cfg.w_tip * (z < cfg.z_th)
-        return c
+        return stage_cost(self.layout, sd, goals, self.config)
 
     def control_cost(self, controls, noise, nominal) -> np.ndarray:
         """``(K, H)`` control cost for noise ``(K, H, nu)`` and nominal ``(H, nu)``."""
@@ -303,8 +321,5 @@ class DiabloCost:
         return c + self.control_cost(batch.controls, batch.noise, batch.nominal)
 
     def fallen(self, sd: np.ndarray) -> np.ndarray:
-        """Tip-over test on sensor data: base too low above the wheels or too tilted."""
-        cfg = self.config
-        return (base_height_above_wheels(self.layout, sd) < cfg.z_fall) | (
-            tilt(self.layout, sd) > cfg.max_tilt
-        )
+        """Tip-over test on sensor data (see :func:`fallen`)."""
+        return fallen(self.layout, sd, self.config)
