@@ -508,7 +508,9 @@ class RampCourse(Terrain):
             )
 
 
-def _taper(s: FloatArray, lo: float, hi: float, margin: float):
+def _taper(
+    s: FloatArray, lo: float, hi: float, margin: float
+) -> tuple[FloatArray, FloatArray]:
     """Window equal to 1 on [lo, hi], falling to 0 over ``margin`` each side (C1).
 
     Returns the window and its derivative with respect to s.
@@ -535,9 +537,10 @@ class SlopedField(Terrain):
     everywhere) times a window ``w`` that is 1 on ``core`` and falls smoothly (C1)
     to 0 over ``margin`` around it, so the field blends into the z = 0 plane.
     With the defaults the lemniscate ``x = 2 sin(4 pi t / T)``,
-    ``y = 2 cos(2 pi t / T) - 2`` (x in [-2, 2], y in [-4, 0]) rises 0.2 m from the
-    start to the crossing at (0, -2) and 0.2 m out to each side; slopes along the
-    path reach about 11 deg, the steepest anywhere about 13 deg.
+    ``y = 2 cos(2 pi t / T) - 2`` (x in [-2, 2], y in [-4, 0]) climbs 0.25 m from
+    the start to the crossing at (0, -2) and spans heights 0 to 0.37 m; slopes
+    along the path reach 11.2 deg, 15.5 deg anywhere in the core and about 21 deg
+    in the fall-off, which the path never enters.
 
     MuJoCo sees a heightfield sampled from the same function with spacing
     ``cell`` over the core plus margin, on top of a z = 0 ground plane; at 5 cm it
@@ -551,12 +554,12 @@ class SlopedField(Terrain):
         cell: heightfield grid spacing (m).
     """
 
-    amplitude_x: float = 0.2
-    amplitude_y: float = 0.2
+    amplitude_x: float = 0.25
+    amplitude_y: float = 0.25
     wavelength_x: float = 4.0
     wavelength_y: float = 4.0
     core: tuple[float, float, float, float] = (-2.5, 2.5, -4.5, 0.5)
-    margin: float = 1.5
+    margin: float = 2.0
     cell: float = 0.05
     kind: ClassVar[str] = "sloped_field"
 
@@ -583,7 +586,8 @@ class SlopedField(Terrain):
         m = self.margin
         return (x0 - m, x1 + m, y0 - m, y1 + m)
 
-    def _parts(self, x: FloatArray, y: FloatArray):
+    def _parts(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, ...]:
+        """Core height, its x and y derivatives, and the x and y windows with theirs."""
         x0, x1, y0, y1 = self.core
         kx = 2 * np.pi / self.wavelength_x
         ky = 2 * np.pi / self.wavelength_y
