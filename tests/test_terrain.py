@@ -249,6 +249,9 @@ def test_bumps_are_on_top_and_bounded() -> None:
         bumpy.bump(cx, cy),
         atol=1e-9,
     )
+    np.testing.assert_array_equal(
+        bumpy.plant_height(x, y), bumpy.height(x, y, nominal=False)
+    )
     # Outside the extent: the base terrain.
     assert float(bumpy.height(20.0, 0.0, nominal=False)) == float(
         bumpy.height(20.0, 0.0)

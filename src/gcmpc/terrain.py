@@ -23,8 +23,9 @@ Conventions shared by all terrains:
   geoms all belong to the world body, so they never collide with one another.
 - Friction ``(1.0, 0.005, 0.0001)`` (sliding, torsional, rolling).
 - Only :class:`Bumpy` differs between ``nominal=True`` and ``nominal=False``;
-  ``height(..., nominal=False)`` gives the plant's ground (bumps included), which is
-  what spawning the robot needs. ``slope_ahead`` always describes the nominal ground.
+  ``height(..., nominal=False)`` (alias ``plant_height(x, y)``) gives the plant's
+  ground (bumps included), which is what spawning the robot needs.
+  ``slope_ahead`` always describes the nominal ground.
 """
 
 from __future__ import annotations
@@ -288,6 +289,10 @@ class Terrain(abc.ABC):
         """
         xa, ya = _xy(x, y)
         return self._height(xa, ya)
+
+    def plant_height(self, x: ArrayLike, y: ArrayLike) -> FloatArray:
+        """The simulated plant's ground height, ``height(x, y, nominal=False)``."""
+        return self.height(x, y, nominal=False)
 
     def slope_ahead(self, x: ArrayLike, y: ArrayLike, yaw: ArrayLike) -> FloatArray:
         """Slope angle (rad) of the nominal ground along the heading, uphill > 0.
