@@ -1,0 +1,683 @@
+"""Model predictive path integral control (MPPI) over any MuJoCo model.
+
+Each control cycle samples ``K`` control sequences around a nominal sequence ``U``,
+rolls them all out from the current state with MuJoCo's batched, multi-threaded
+:class:`mujoco.rollout.Rollout`, scores them with a vectorised running cost plus an
+optional terminal cost, and moves ``U`` to the softmax-weighted average::
+
+    S_k = sum_{t=0}^{H-1} gamma^t c(x_t, u_t, g_t) + gamma^H * terminal(x_H, g_H)
+    w_k = softmax(-S / beta)_k
+    U  <- sum_k w_k (U + eps_k)
+
+Names used throughout (the paper's):
+
+- ``K``: number of sampled sequences (rollouts), ``H``: horizon in control knots,
+- ``nu``: number of actuators, ``nstate``: size of the full physics state
+  (``mj_stateSize(model, mjSTATE_FULLPHYSICS)``),
+- ``Sigma``: covariance of the control noise, ``beta``: temperature,
+  ``gamma``: discount.
+
+One control knot lasts ``control_period`` seconds and is held constant over
+``hold = control_period / model_dt`` physics steps of the internal model. The
+controller knows nothing about robots or neural networks: a task supplies the costs,
+which read a :class:`RolloutBatch`.
+
+Timing of the recorded data (checked in ``tests/test_mppi.py``): after physics step
+``j`` (0-based) ``Rollout.rollout`` records the state *after* the step and the
+sensordata computed inside the step's ``mj_forward``, i.e. the sensors of the state
+*before* it. The controller rolls out ``H * hold + 1`` steps so that the sensors of
+every knot state ``x_0 .. x_H`` are available; the knot states themselves are
+``x_0`` (the given state) and the recorded states after steps ``t * hold - 1``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+#: Noise covariance of the paper's Diablo MPPI (wheel speeds, then leg commands).
+DIABLO_SIGMA: tuple[float, ...] = (16.0, 16.0, 1e-5, 1e-5, 1e-5, 1e-5)
+#: Temperature beta of the paper.
+DEFAULT_TEMPERATURE: float = 0.1
+#: Discount gamma of the paper.
+DEFAULT_GAMMA: float = 0.99
+
+_FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
+_CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
+_HOLD_RTOL = 1e-9
+
+# Components of mjSTATE_FULLPHYSICS in the order mj_getState writes them.
+_STATE_PARTS: tuple[tuple[str, mujoco.mjtState], ...] = (
+    ("time", mujoco.mjtState.mjSTATE_TIME),
+    ("qpos", mujoco.mjtState.mjSTATE_QPOS),
+    ("qvel", mujoco.mjtState.mjSTATE_QVEL),
+    ("act", mujoco.mjtState.mjSTATE_ACT),
+    ("history", mujoco.mjtState.mjSTATE_HISTORY),
+    ("plugin", mujoco.mjtState.mjSTATE_PLUGIN),
+    ("plastic", mujoco.mjtState.mjSTATE_PLASTIC),
+)
+
+
+def state_layout(model: mujoco.MjModel) -> dict[str, slice]:
+    """Where each part of the full physics state lies in a state vector.
+
+    Args:
+        model: the model whose ``mjSTATE_FULLPHYSICS`` vector is described.
+
+    Returns:
+        ``{"time": slice, "qpos": slice, "qvel": slice, "act": slice, ...}``; index a
+        ``(..., nstate)`` array with them, e.g. ``batch.states[..., lay["qpos"]]``.
+    """
+    out: dict[str, slice] = {}
+    start = 0
+    covered = 0
+    for name, bit in _STATE_PARTS:
+        n = mujoco.mj_stateSize(model, bit)
+        out[name] = slice(start, start + n)
+        start += n
+        covered |= int(bit)
+    if covered != int(_FULLPHYSICS):
+        raise RuntimeError(
+            "this MuJoCo version's mjSTATE_FULLPHYSICS has parts that state_layout "
+            "does not know; update gcmpc.mppi._STATE_PARTS"
+        )
+    return out
+
+
+def sensor_slice(model: mujoco.MjModel, name: str) -> slice:
+    """The entries of a named sensor in a ``(..., nsensordata)`` array.
+
+    Args:
+        model: the model that defines the sensor.
+        name: the sensor's MJCF name.
+
+    Returns:
+        ``slice(adr, adr + dim)``.
+    """
+    sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)
+    if sid < 0:
+        raise ValueError(f"the model has no sensor named {name!r}")
+    adr = int(model.sensor_adr[sid])
+    return slice(adr, adr + int(model.sensor_dim[sid]))
+
+
+def noise_cost(noise: np.ndarray, precision: np.ndarray) -> np.ndarray:
+    """MPPI's control cost ``eps^T Sigma^-1 eps`` per sample and knot.
+
+    Args:
+        noise: (K, H, nu) perturbations, e.g. ``batch.noise``.
+        precision: (nu, nu) ``Sigma^-1``, e.g. :attr:`MPPI.noise_precision`.
+
+    Returns:
+        (K, H) quadratic forms.
+    """
+    return np.einsum("khi,ij,khj->kh", noise, precision, noise, optimize=True)
+
+
+@dataclass(slots=True)
+class RolloutBatch:
+    """The rollouts of one cycle, as the costs see them.
+
+    The controller owns these arrays and overwrites them every cycle: copy what you
+    want to keep.
+
+    Attributes:
+        states: (K, H + 1, nstate) knot states x_0..x_H (full physics state, see
+            :func:`state_layout`).
+        sensordata: (K, H + 1, nsensordata) sensors of x_0..x_H (a strided view).
+        controls: (K, H, nu) applied (clipped) controls u_0..u_{H-1}.
+        noise: (K, H, nu) sampled perturbations after clipping, ``u - U``.
+        nominal: (H, nu) the nominal sequence U before this cycle's update.
+        goals: (H + 1, goal_dim) goals g_0..g_H.
+    """
+
+    states: np.ndarray
+    sensordata: np.ndarray
+    controls: np.ndarray
+    noise: np.ndarray
+    nominal: np.ndarray
+    goals: np.ndarray
+
+
+#: ``running_cost(batch) -> (K, H)``.
+RunningCost = Callable[[RolloutBatch], np.ndarray]
+#: ``terminal_cost(batch) -> (K,)``; reads ``batch.states[:, -1]``,
+#: ``batch.sensordata[:, -1]``, ``batch.goals[-1]``.
+TerminalCost = Callable[[RolloutBatch], np.ndarray]
+
+
+@dataclass
+class MPPIConfig:
+    """MPPI settings. Defaults: the paper's short-horizon (SH) Diablo controller.
+
+    Attributes:
+        num_samples: K, sampled sequences per cycle, >= 1.
+        horizon: H, control knots per sequence, >= 1.
+        control_period: seconds per knot (the control cycle), > 0.
+        model_dt: timestep of the internal model in seconds; None keeps the
+            model's ``opt.timestep``. ``control_period / model_dt`` must be a whole
+            number (within 1e-9 relative).
+        noise_sigma: Sigma, the noise *covariance*: a scalar (isotropic), nu
+            variances (diagonal) or an nu x nu symmetric positive-definite matrix.
+        temperature: beta > 0 of the softmax weights.
+        gamma: discount in (0, 1].
+        seed: seed of the controller's own numpy Generator.
+        nthread: worker threads of the rollout pool; None means ``os.cpu_count()``,
+            0 runs the rollouts on the calling thread.
+        chunk_size: rollouts per thread-pool task; None means
+            ``ceil(K / nthread)`` (one task per thread).
+        u_min, u_max: control bounds (nu each); None takes
+            ``model.actuator_ctrlrange`` where ``actuator_ctrllimited``, else
+            unbounded.
+        u_nominal: the control that :meth:`MPPI.reset` fills U with and that the
+            warm start appends at the end of the shifted sequence; None means: reset
+            to zeros (clipped into the bounds) and repeat the last knot when
+            shifting.
+        include_nominal: make sample 0 the nominal U itself (zero noise), so that
+            :attr:`MPPIInfo.nominal_cost` is reported and the nominal is never lost.
+    """
+
+    num_samples: int = 30
+    horizon: int = 40
+    control_period: float = 0.01
+    model_dt: float | None = None
+    noise_sigma: float | tuple[float, ...] | tuple[tuple[float, ...], ...] = (
+        DIABLO_SIGMA
+    )
+    temperature: float = DEFAULT_TEMPERATURE
+    gamma: float = DEFAULT_GAMMA
+    seed: int = 0
+    nthread: int | None = None
+    chunk_size: int | None = None
+    u_min: tuple[float, ...] | None = None
+    u_max: tuple[float, ...] | None = None
+    u_nominal: tuple[float, ...] | None = None
+    include_nominal: bool = False
+
+    def validate(self) -> None:
+        """Check the fields that do not depend on the model; ValueError if bad."""
+        for name in ("num_samples", "horizon"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(
+                    f"MPPIConfig.{name} must be an integer >= 1, got {v!r}; "
+                    f"set it to a positive count"
+                )
+        if not _finite_positive(self.control_period):
+            raise ValueError(
+                f"MPPIConfig.control_period must be a positive number of seconds, "
+                f"got {self.control_period!r}"
+            )
+        if self.model_dt is not None and not _finite_positive(self.model_dt):
+            raise ValueError(
+                f"MPPIConfig.model_dt must be a positive number of seconds or None "
+                f"(use the model's timestep), got {self.model_dt!r}"
+            )
+        if not _finite_positive(self.temperature):
+            raise ValueError(
+                f"MPPIConfig.temperature (beta) must be > 0, got "
+                f"{self.temperature!r}; use a small positive value such as 0.1"
+            )
+        g = self.gamma
+        if not (isinstance(g, (int, float)) and math.isfinite(g) and 0.0 < g <= 1.0):
+            raise ValueError(
+                f"MPPIConfig.gamma must lie in (0, 1], got {g!r}; use e.g. 0.99"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise ValueError(
+                f"MPPIConfig.seed must be an integer, got {self.seed!r}; pass an "
+                f"explicit seed"
+            )
+        if self.nthread is not None and (
+            isinstance(self.nthread, bool)
+            or not isinstance(self.nthread, (int, np.integer))
+            or self.nthread < 0
+        ):
+            raise ValueError(
+                f"MPPIConfig.nthread must be an integer >= 0 or None "
+                f"(os.cpu_count()), got {self.nthread!r}"
+            )
+        if self.chunk_size is not None and (
+            isinstance(self.chunk_size, bool)
+            or not isinstance(self.chunk_size, (int, np.integer))
+            or self.chunk_size < 1
+        ):
+            raise ValueError(
+                f"MPPIConfig.chunk_size must be an integer >= 1 or None (one task "
+                f"per thread), got {self.chunk_size!r}"
+            )
+        sigma = np.asarray(self.noise_sigma, dtype=float)
+        if sigma.ndim > 2 or (sigma.ndim == 2 and sigma.shape[0] != sigma.shape[1]):
+            raise ValueError(
+                f"MPPIConfig.noise_sigma must be a scalar, a vector of nu variances "
+                f"or a square nu x nu covariance matrix, got shape {sigma.shape}"
+            )
+
+
+def _finite_positive(v: object) -> bool:
+    return (
+        isinstance(v, (int, float, np.floating, np.integer))
+        and not isinstance(v, bool)
+        and math.isfinite(float(v))
+        and float(v) > 0.0
+    )
+
+
+@dataclass
+class MPPIInfo:
+    """Diagnostics of one MPPI cycle.
+
+    Attributes:
+        cost: the optimised cost estimate, ``sum_k w_k S_k`` (the weighted average
+            of the sample costs under the new weights). This is the value target.
+        nominal_cost: S of the nominal U *before* the update (sample 0) when
+            ``MPPIConfig.include_nominal`` is set, else None. The cost of the
+            *updated* nominal would take a second rollout per cycle and is not
+            computed; with warm starting, the next cycle's ``nominal_cost`` is the
+            cost of the (shifted) updated nominal from the next state.
+        sample_costs: (K,) trajectory costs S.
+        weights: (K,) softmax weights, summing to one.
+        ess: effective sample size ``1 / sum(w^2)``, in [1, K].
+        plan: (H, nu) the updated nominal sequence (before the warm-start shift).
+        compute_time: seconds spent in :meth:`MPPI.step` (perf_counter).
+        rollout_time: of which seconds in ``Rollout.rollout``.
+    """
+
+    cost: float
+    nominal_cost: float | None
+    sample_costs: np.ndarray
+    weights: np.ndarray
+    ess: float
+    plan: np.ndarray
+    compute_time: float
+    rollout_time: float
+
+
+class MPPI:
+    """MPPI controller over a MuJoCo model.
+
+    Args:
+        model: the internal model (copied; the copy's timestep is set to
+            ``config.model_dt`` when given).
+        running_cost: ``running_cost(batch) -> (K, H)`` costs c_t.
+        config: settings; defaults to ``MPPIConfig()``.
+        terminal_cost: optional ``terminal_cost(batch) -> (K,)``, discounted by
+            ``gamma^H``.
+
+    Use::
+
+        with MPPI(model, cost, config=cfg) as mppi:
+            u, info = mppi.step(state, goals)
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        running_cost: RunningCost,
+        *,
+        config: MPPIConfig | None = None,
+        terminal_cost: TerminalCost | None = None,
+    ) -> None:
+        cfg = MPPIConfig() if config is None else config
+        cfg.validate()
+        self.config = cfg
+        self.model = copy.deepcopy(model)
+        if cfg.model_dt is not None:
+            self.model.opt.timestep = float(cfg.model_dt)
+        self.model_dt = float(self.model.opt.timestep)
+        self.running_cost = running_cost
+        self.terminal_cost = terminal_cost
+
+        K, H, nu = int(cfg.num_samples), int(cfg.horizon), int(self.model.nu)
+        if nu < 1:
+            raise ValueError("the model has no actuators (nu = 0); MPPI needs nu >= 1")
+        self.K, self.H, self.nu = K, H, nu
+        self.hold = _knot_hold(cfg.control_period, self.model_dt)
+        self.nstep = H * self.hold + 1
+        self.nstate = mujoco.mj_stateSize(self.model, _FULLPHYSICS)
+        self.nsensordata = int(self.model.nsensordata)
+
+        self._sigma_scale, self._sigma_diag, cov = _noise_factor(cfg.noise_sigma, nu)
+        self.noise_covariance = cov
+        self.noise_precision = np.linalg.inv(cov)
+        self.u_min, self.u_max = _bounds(self.model, cfg.u_min, cfg.u_max)
+        self._u_nominal = None
+        if cfg.u_nominal is not None:
+            self._u_nominal = _control_vector(cfg.u_nominal, nu, "u_nominal")
+            np.clip(self._u_nominal, self.u_min, self.u_max, out=self._u_nominal)
+
+        self.discount = cfg.gamma ** np.arange(H, dtype=float)
+        self.terminal_discount = float(cfg.gamma**H)
+
+        # Thread pool and one MjData per thread, persistent across cycles.
+        if cfg.nthread is None:
+            nthread = os.cpu_count() or 1
+        else:
+            nthread = int(cfg.nthread)
+        self.nthread = nthread
+        self._pool = mj_rollout.Rollout(nthread=nthread)
+        self._datas = [mujoco.MjData(self.model) for _ in range(max(1, nthread))]
+        self._models = [self.model] * K
+        self.chunk_size = (
+            int(cfg.chunk_size)
+            if cfg.chunk_size is not None
+            else max(1, math.ceil(K / max(1, nthread)))
+        )
+
+        # Preallocated buffers, reused every cycle.
+        f = np.float64
+        self._x0 = np.empty((K, self.nstate), f)
+        self._ctrl = np.empty((K, self.nstep, nu), f)
+        self._ctrl_knots = self._ctrl[:, : H * self.hold].reshape(K, H, self.hold, nu)
+        self._state_out = np.empty((K, self.nstep, self.nstate), f)
+        self._sens_out = np.empty((K, self.nstep, self.nsensordata), f)
+        self._states = np.empty((K, H + 1, self.nstate), f)
+        self._controls = np.empty((K, H, nu), f)
+        self._noise = np.empty((K, H, nu), f)
+        self._z = np.empty((K, H, nu), f) if self._sigma_diag is None else self._noise
+        self._U = np.empty((H, nu), f)
+        self._U_prev = np.empty((H, nu), f)
+        self._S = np.empty(K, f)
+        self._w = np.empty(K, f)
+        self._no_goals = np.zeros((H + 1, 0), f)
+        self.batch = RolloutBatch(
+            states=self._states,
+            sensordata=self._sens_out[:, :: self.hold],
+            controls=self._controls,
+            noise=self._noise,
+            nominal=self._U_prev,
+            goals=self._no_goals,
+        )
+        self.rng = np.random.default_rng(cfg.seed)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def U(self) -> np.ndarray:
+        """(H, nu) the nominal sequence the next :meth:`step` samples around (copy)."""
+        return self._U.copy()
+
+    def reset(self, U: np.ndarray | None = None, *, seed: int | None = None) -> None:
+        """Set the nominal sequence and optionally reseed the generator.
+
+        Args:
+            U: (H, nu) new nominal sequence (clipped into the bounds), or None to
+                fill it with ``u_nominal`` (zeros when that is None, clipped).
+            seed: when given, restart the controller's Generator from this seed.
+        """
+        if U is None:
+            fill = self._u_nominal if self._u_nominal is not None else 0.0
+            self._U[...] = fill
+        else:
+            self._U[...] = self._check_sequence(U, "U")
+        np.clip(self._U, self.u_min, self.u_max, out=self._U)
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+
+    def close(self) -> None:
+        """Shut the rollout thread pool down."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def __enter__(self) -> MPPI:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --------------------------------------------------------------- the cycle
+    def step(
+        self,
+        state: np.ndarray,
+        goals: np.ndarray | None = None,
+        *,
+        nominal: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, MPPIInfo]:
+        """Run one MPPI cycle from ``state``.
+
+        Args:
+            state: (nstate,) current full physics state
+                (``mj_getState(m, d, x, mjSTATE_FULLPHYSICS)``).
+            goals: (H + 1, goal_dim) goals g_0..g_H, or (goal_dim,) for a goal
+                constant over the horizon, or None (goal_dim 0).
+            nominal: optional (H, nu) sequence that replaces U before sampling
+                (a warm start from elsewhere, e.g. after a plan switch).
+
+        Returns:
+            u0: (nu,) the control to apply now.
+            info: :class:`MPPIInfo` of this cycle.
+        """
+        t_start = time.perf_counter()
+        K, H = self.K, self.H
+        x = np.asarray(state, dtype=np.float64)
+        if x.shape != (self.nstate,):
+            raise ValueError(
+                f"state must be the full physics state of length "
+                f"mj_stateSize(model, mjSTATE_FULLPHYSICS) = {self.nstate}, got shape "
+                f"{x.shape}; get it with mujoco.mj_getState(m, d, x, "
+                f"mujoco.mjtState.mjSTATE_FULLPHYSICS)"
+            )
+        if not np.isfinite(x).all():
+            raise ValueError(
+                "state has non-finite entries (NaN or inf); the simulation has "
+                "diverged, reset it before calling MPPI.step"
+            )
+        self.batch.goals = self._check_goals(goals)
+        if nominal is not None:
+            self._U[...] = self._check_sequence(nominal, "nominal")
+            np.clip(self._U, self.u_min, self.u_max, out=self._U)
+        if self._pool is None:
+            raise RuntimeError("MPPI.step called after close()")
+
+        # Sample eps ~ N(0, Sigma) and the clipped controls u = clip(U + eps).
+        U, noise, controls = self._U, self._noise, self._controls
+        self.rng.standard_normal(out=self._z)
+        if self._sigma_diag is not None:
+            noise *= self._sigma_diag
+        else:
+            np.matmul(self._z, self._sigma_scale.T, out=noise)
+        if self.config.include_nominal:
+            noise[0] = 0.0
+        np.add(U, noise, out=controls)
+        np.clip(controls, self.u_min, self.u_max, out=controls)
+        np.subtract(controls, U, out=noise)
+        self._U_prev[...] = U
+
+        # Hold each knot for `hold` physics steps; the extra last step only
+        # produces the sensors of x_H.
+        self._ctrl_knots[...] = controls[:, :, None, :]
+        self._ctrl[:, -1] = controls[:, -1]
+        self._x0[...] = x
+
+        t_roll = time.perf_counter()
+        self._pool.rollout(
+            self._models,
+            self._datas,
+            self._x0,
+            self._ctrl,
+            control_spec=_CTRL,
+            skip_checks=True,
+            nstep=self.nstep,
+            state=self._state_out,
+            sensordata=self._sens_out,
+            chunk_size=self.chunk_size,
+        )
+        rollout_time = time.perf_counter() - t_roll
+        self._states[:, 0] = x
+        self._states[:, 1:] = self._state_out[:, self.hold - 1 : -1 : self.hold]
+
+        # Trajectory costs and weights.
+        S = self._S
+        c = self.running_cost(self.batch)
+        if np.shape(c) != (K, H):
+            raise ValueError(
+                f"running_cost must return shape (K, H) = {(K, H)}, got {np.shape(c)}"
+            )
+        np.matmul(c, self.discount, out=S)
+        if self.terminal_cost is not None:
+            v = self.terminal_cost(self.batch)
+            if np.shape(v) != (K,):
+                raise ValueError(
+                    f"terminal_cost must return shape (K,) = {(K,)}, got {np.shape(v)}"
+                )
+            S += self.terminal_discount * np.asarray(v, dtype=np.float64)
+        w = self._w
+        finite = np.isfinite(S)
+        all_finite = bool(finite.all())
+        if all_finite:
+            np.subtract(S, S.min(), out=w)
+        elif finite.any():  # diverged rollouts (NaN/inf cost) get weight zero
+            S_ok = np.where(finite, S, np.inf)
+            np.subtract(S_ok, S_ok.min(), out=w)
+        if all_finite or finite.any():
+            w *= -1.0 / self.config.temperature
+            np.exp(w, out=w)
+            w /= w.sum()
+            cost = float(w[finite] @ S[finite]) if not all_finite else float(w @ S)
+            # U <- sum_k w_k (U + eps_k) = sum_k w_k u_k: a convex combination, so
+            # it stays inside the bounds up to rounding.
+            U[...] = np.tensordot(w, controls, axes=1)
+            np.clip(U, self.u_min, self.u_max, out=U)
+        else:  # every rollout diverged: keep U, report the failure as inf
+            w[...] = 1.0 / K
+            cost = math.inf
+        u0 = U[0].copy()
+        plan = U.copy()
+        self._shift()
+
+        info = MPPIInfo(
+            cost=cost,
+            nominal_cost=float(S[0]) if self.config.include_nominal else None,
+            sample_costs=S.copy(),
+            weights=w.copy(),
+            ess=float(1.0 / (w @ w)),
+            plan=plan,
+            compute_time=time.perf_counter() - t_start,
+            rollout_time=rollout_time,
+        )
+        return u0, info
+
+    # ----------------------------------------------------------------- helpers
+    def _shift(self) -> None:
+        """Warm start: drop the applied knot, append u_nominal or repeat the last."""
+        U = self._U
+        U[:-1] = U[1:]  # numpy buffers overlapping slices; the last knot stays
+        if self._u_nominal is not None:
+            U[-1] = self._u_nominal
+
+    def _check_sequence(self, U: np.ndarray, name: str) -> np.ndarray:
+        arr = np.asarray(U, dtype=np.float64)
+        if arr.shape != (self.H, self.nu):
+            raise ValueError(
+                f"{name} must have shape (H, nu) = {(self.H, self.nu)}, got "
+                f"{arr.shape}; the model has nu = {self.nu} actuators"
+            )
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{name} has non-finite entries (NaN or inf)")
+        return arr
+
+    def _check_goals(self, goals: np.ndarray | None) -> np.ndarray:
+        if goals is None:
+            return self._no_goals
+        g = np.asarray(goals, dtype=np.float64)
+        if g.ndim == 1:
+            return np.broadcast_to(g, (self.H + 1, g.shape[0]))
+        if g.ndim != 2 or g.shape[0] != self.H + 1:
+            raise ValueError(
+                f"goals must have shape (H + 1, goal_dim) = ({self.H + 1}, "
+                f"goal_dim) or (goal_dim,), got {g.shape}"
+            )
+        return g
+
+
+def _knot_hold(control_period: float, model_dt: float) -> int:
+    ratio = float(control_period) / float(model_dt)
+    hold = round(ratio)
+    if hold < 1 or abs(ratio - hold) > _HOLD_RTOL * ratio:
+        raise ValueError(
+            f"control_period {control_period} s is not a whole multiple of the model "
+            f"timestep {model_dt} s (ratio {ratio:.6g}); each knot must be held for "
+            f"a whole number of physics steps: choose a model_dt that divides the "
+            f"control period (e.g. {control_period / max(1, round(ratio))} s)"
+        )
+    return hold
+
+
+def _noise_factor(
+    noise_sigma: object, nu: int
+) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray]:
+    """(Cholesky factor or None, sqrt of diagonal or None, covariance matrix)."""
+    sigma = np.asarray(noise_sigma, dtype=float)
+    if sigma.ndim == 0:
+        sigma = np.full(nu, float(sigma))
+    if not np.isfinite(sigma).all():
+        raise ValueError("MPPIConfig.noise_sigma has non-finite entries")
+    if sigma.ndim == 1:
+        if sigma.shape != (nu,):
+            raise ValueError(
+                f"MPPIConfig.noise_sigma has {sigma.shape[0]} variances but the model "
+                f"has nu = {nu} actuators; give one variance per actuator (or an "
+                f"nu x nu covariance)"
+            )
+        if (sigma <= 0).any():
+            raise ValueError(
+                f"MPPIConfig.noise_sigma variances must be > 0, got {sigma.tolist()}"
+            )
+        return None, np.sqrt(sigma), np.diag(sigma)
+    if sigma.shape != (nu, nu):
+        raise ValueError(
+            f"MPPIConfig.noise_sigma covariance has shape {sigma.shape} but the model "
+            f"has nu = {nu} actuators; give an (nu, nu) = ({nu}, {nu}) matrix"
+        )
+    if not np.allclose(sigma, sigma.T, rtol=1e-12, atol=0.0):
+        raise ValueError("MPPIConfig.noise_sigma covariance must be symmetric")
+    try:
+        L = np.linalg.cholesky(sigma)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            "MPPIConfig.noise_sigma covariance must be positive definite"
+        ) from None
+    return L, None, sigma.copy()
+
+
+def _control_vector(v: object, nu: int, name: str) -> np.ndarray:
+    arr = np.array(v, dtype=float).reshape(-1)
+    if arr.shape != (nu,):
+        raise ValueError(
+            f"MPPIConfig.{name} has {arr.shape[0]} entries but the model has nu = "
+            f"{nu} actuators; give one value per actuator"
+        )
+    if np.isnan(arr).any():
+        raise ValueError(f"MPPIConfig.{name} has NaN entries")
+    return arr
+
+
+def _bounds(
+    model: mujoco.MjModel,
+    u_min: tuple[float, ...] | None,
+    u_max: tuple[float, ...] | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    nu = model.nu
+    limited = np.asarray(model.actuator_ctrllimited, dtype=bool)
+    lo = np.where(limited, model.actuator_ctrlrange[:, 0], -np.inf)
+    hi = np.where(limited, model.actuator_ctrlrange[:, 1], np.inf)
+    if u_min is not None:
+        lo = _control_vector(u_min, nu, "u_min")
+    if u_max is not None:
+        hi = _control_vector(u_max, nu, "u_max")
+    if (lo > hi).any():
+        raise ValueError(
+            f"control bounds are empty where u_min > u_max: u_min = {lo.tolist()}, "
+            f"u_max = {hi.tolist()}; fix MPPIConfig.u_min/u_max or the model's "
+            f"ctrlrange"
+        )
+    return np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float)

@@ -1,0 +1,516 @@
+"""MPPI on toy systems with known answers (inline MJCF), plus input validation."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+from mujoco import rollout as mj_rollout
+
+from gcmpc.mppi import (
+    DIABLO_SIGMA,
+    MPPI,
+    MPPIConfig,
+    RolloutBatch,
+    noise_cost,
+    sensor_slice,
+    state_layout,
+)
+
+FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# Batched trajectory costs against a per-sample Python loop of mj_step: the same
+# arithmetic in a different order, so only rounding differs.
+COST_RTOL = 1e-9
+
+# A frictionless unit mass on a slider, force-controlled, |u| <= 1.
+DOUBLE_INTEGRATOR = """
+<mujoco>
+  <option timestep="0.01" gravity="0 0 0"/>
+  <worldbody>
+    <body name="cart">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <geom type="sphere" size="0.1" mass="1"/>
+    </body>
+  </worldbody>
+  <actuator><motor joint="x" ctrllimited="true" ctrlrange="-1 1"/></actuator>
+  <sensor><jointpos name="pos" joint="x"/><jointvel name="vel" joint="x"/></sensor>
+</mujoco>
+"""
+
+# A pendulum hanging at angle 0 (upright at pi), torque-controlled.
+PENDULUM = """
+<mujoco>
+  <option timestep="0.01"/>
+  <worldbody>
+    <body name="pole">
+      <joint name="hinge" type="hinge" axis="0 1 0" damping="0.05"/>
+      <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.03" mass="0.5"/>
+      <site name="tip" pos="0 0 -0.5"/>
+    </body>
+  </worldbody>
+  <actuator><motor joint="hinge" ctrllimited="true" ctrlrange="-1 1"/></actuator>
+  <sensor>
+    <jointpos name="angle" joint="hinge"/>
+    <jointvel name="angvel" joint="hinge"/>
+    <framepos name="tip" objtype="site" objname="tip"/>
+  </sensor>
+</mujoco>
+"""
+
+# A sphere resting on a floor and pushed along x: contacts and friction.
+SLIDING_BALL = """
+<mujoco>
+  <option timestep="0.005"/>
+  <worldbody>
+    <geom type="plane" size="5 5 0.1"/>
+    <body name="ball" pos="0 0 0.1">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="z" type="slide" axis="0 0 1"/>
+      <geom type="sphere" size="0.1" mass="1"/>
+    </body>
+  </worldbody>
+  <actuator><motor joint="x" gear="5"/></actuator>
+  <sensor><jointpos name="pos" joint="x"/></sensor>
+</mujoco>
+"""
+
+
+def _state(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    x = np.empty(mujoco.mj_stateSize(model, FULL))
+    mujoco.mj_getState(model, data, x, FULL)
+    return x
+
+
+def _position_cost(model: mujoco.MjModel, target: float, r: float):
+    lay = state_layout(model)
+
+    def cost(batch: RolloutBatch) -> np.ndarray:
+        x = batch.states[:, :-1, lay["qpos"].start]
+        return (x - target) ** 2 + r * batch.controls[..., 0] ** 2
+
+    return cost
+
+
+def _pendulum_cost(model: mujoco.MjModel):
+    angle = sensor_slice(model, "angle").start
+    angvel = sensor_slice(model, "angvel").start
+
+    def cost(batch: RolloutBatch) -> np.ndarray:
+        th = batch.sensordata[:, :-1, angle]
+        dth = batch.sensordata[:, :-1, angvel]
+        return 1.0 + np.cos(th) + 0.01 * dth**2 + 0.01 * batch.controls[..., 0] ** 2
+
+    def terminal(batch: RolloutBatch) -> np.ndarray:
+        return 5.0 * (1.0 + np.cos(batch.sensordata[:, -1, angle]))
+
+    return cost, terminal
+
+
+def _closed_loop(model, mppi, data, cycles, goals=None):
+    """Apply MPPI's control to the model itself; returns controls, infos, qpos."""
+    us, infos, qpos = [], [], []
+    for _ in range(cycles):
+        u, info = mppi.step(_state(model, data), goals)
+        data.ctrl[:] = u
+        mujoco.mj_step(model, data, nstep=mppi.hold)
+        us.append(u)
+        infos.append(info)
+        qpos.append(data.qpos.copy())
+    return np.array(us), infos, np.array(qpos)
+
+
+# ----------------------------------------------------------------- known answers
+def test_cost_falls_on_double_integrator():
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    d = mujoco.MjData(m)
+    cfg = MPPIConfig(
+        num_samples=32,
+        horizon=30,
+        control_period=0.05,
+        noise_sigma=0.5,
+        temperature=0.05,
+        gamma=1.0,
+        seed=3,
+        nthread=1,
+    )
+    with MPPI(m, _position_cost(m, 1.0, 0.01), config=cfg) as mppi:
+        _, infos, qpos = _closed_loop(m, mppi, d, 60)
+    costs = np.array([i.cost for i in infos])
+    assert costs[-1] < 0.05 * costs[0]
+    assert np.mean(costs[-10:]) < np.mean(costs[:10])
+    assert abs(qpos[-1, 0] - 1.0) < 0.05
+    for info in infos:
+        assert info.weights.shape == (32,) and info.sample_costs.shape == (32,)
+        assert math.isclose(info.weights.sum(), 1.0, rel_tol=1e-12)
+        assert 1.0 <= info.ess <= 32.0 + 1e-9
+        assert info.compute_time >= info.rollout_time > 0.0
+        assert np.isclose(info.cost, info.weights @ info.sample_costs)
+
+
+def test_bounds_hold():
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    d = mujoco.MjData(m)
+    cfg = MPPIConfig(
+        num_samples=16,
+        horizon=10,
+        control_period=0.02,
+        noise_sigma=4.0,
+        temperature=0.005,
+        u_min=(-0.3,),
+        u_max=(0.5,),
+        seed=0,
+        nthread=1,
+    )
+    with MPPI(m, _position_cost(m, 5.0, 0.0), config=cfg) as mppi:
+        assert mppi.u_min.tolist() == [-0.3] and mppi.u_max.tolist() == [0.5]
+        for _ in range(20):
+            u, info = mppi.step(_state(m, d))
+            b = mppi.batch
+            assert (b.controls >= -0.3).all() and (b.controls <= 0.5).all()
+            np.testing.assert_array_equal(b.noise, b.controls - b.nominal)
+            assert (info.plan >= -0.3).all() and (info.plan <= 0.5).all()
+            assert -0.3 <= u[0] <= 0.5
+            d.ctrl[:] = u
+            mujoco.mj_step(m, d, nstep=mppi.hold)
+        # The target is far ahead: the plan saturates at the upper bound.
+        assert u[0] > 0.45
+    # Without explicit bounds they come from actuator_ctrlrange.
+    with MPPI(
+        m,
+        _position_cost(m, 0.0, 0.0),
+        config=MPPIConfig(
+            num_samples=2, horizon=2, control_period=0.01, noise_sigma=1.0, nthread=0
+        ),
+    ) as mppi:
+        assert mppi.u_min.tolist() == [-1.0] and mppi.u_max.tolist() == [1.0]
+
+
+@pytest.mark.parametrize("xml", [PENDULUM, SLIDING_BALL], ids=["pendulum", "contact"])
+def test_same_seed_same_controls_bit_for_bit(xml):
+    m = mujoco.MjModel.from_xml_string(xml)
+
+    def run(seed):
+        d = mujoco.MjData(m)
+        d.qpos[0] = 0.3
+        cfg = MPPIConfig(
+            num_samples=24,
+            horizon=15,
+            control_period=0.02,
+            noise_sigma=0.5,
+            seed=seed,
+            nthread=2,
+            chunk_size=1,
+        )
+        with MPPI(m, _position_cost(m, 1.0, 0.01), config=cfg) as mppi:
+            us, infos, _ = _closed_loop(m, mppi, d, 15)
+        return us, np.array([i.sample_costs for i in infos])
+
+    u1, s1 = run(7)
+    u2, s2 = run(7)
+    u3, _ = run(8)
+    np.testing.assert_array_equal(u1, u2)
+    np.testing.assert_array_equal(s1, s2)
+    assert not np.array_equal(u1, u3)
+
+
+def test_reset_reseeds_and_restores_nominal():
+    m = mujoco.MjModel.from_xml_string(PENDULUM)
+    cost, _ = _pendulum_cost(m)
+    cfg = MPPIConfig(
+        num_samples=8, horizon=5, control_period=0.01, noise_sigma=0.2, nthread=0
+    )
+    with MPPI(m, cost, config=cfg) as mppi:
+        x = _state(m, mujoco.MjData(m))
+        u1, _ = mppi.step(x)
+        mppi.reset(seed=0)
+        np.testing.assert_array_equal(mppi.U, np.zeros((5, 1)))
+        u2, _ = mppi.step(x)
+        np.testing.assert_array_equal(u1, u2)
+        mppi.reset(np.full((5, 1), 0.25))
+        np.testing.assert_array_equal(mppi.U, np.full((5, 1), 0.25))
+
+
+def test_short_horizon_needs_terminal_cost():
+    """A 0.25 s horizon is myopic for reaching x = 1 with |u| <= 1: without a
+    terminal cost the cart does not settle at the target in 4 s; with the LQR
+    cost-to-go of the same running cost as terminal cost it does."""
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    lay = state_layout(m)
+    dt, r, target = 0.05, 0.1, 1.0
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[dt**2 / 2], [dt]])
+    Q = np.diag([1.0, 0.0])
+    P = Q.copy()
+    for _ in range(2000):  # discrete Riccati iteration at the knot period
+        P = (
+            Q
+            + A.T @ P @ A
+            - A.T @ P @ B @ np.linalg.solve(r + B.T @ P @ B, B.T @ P @ A)
+        )
+
+    def lqr_value(batch: RolloutBatch) -> np.ndarray:
+        xH = batch.states[:, -1]
+        e = np.stack([xH[:, lay["qpos"].start] - target, xH[:, lay["qvel"].start]], -1)
+        return np.einsum("ki,ij,kj->k", e, P, e)
+
+    def run(terminal):
+        d = mujoco.MjData(m)
+        cfg = MPPIConfig(
+            num_samples=64,
+            horizon=5,
+            control_period=dt,
+            noise_sigma=0.5,
+            temperature=0.05,
+            gamma=1.0,
+            seed=0,
+            nthread=1,
+        )
+        with MPPI(
+            m, _position_cost(m, target, r), config=cfg, terminal_cost=terminal
+        ) as mppi:
+            _, _, qpos = _closed_loop(m, mppi, d, 80)
+        return qpos[:, 0]
+
+    without = run(None)
+    with_value = run(lqr_value)
+    assert np.abs(without[-20:] - target).max() > 0.15
+    assert np.abs(with_value[-20:] - target).max() < 0.05
+    assert with_value.max() < target + 0.1
+
+
+# ------------------------------------------------------------ fast against slow
+def test_batched_cost_equals_per_sample_loop():
+    m = mujoco.MjModel.from_xml_string(PENDULUM)
+    cost, terminal = _pendulum_cost(m)
+    cfg = MPPIConfig(
+        num_samples=6,
+        horizon=7,
+        control_period=0.03,
+        noise_sigma=0.3,
+        gamma=0.9,
+        seed=5,
+        nthread=2,
+    )
+    d0 = mujoco.MjData(m)
+    d0.qpos[0], d0.qvel[0] = 0.4, -1.0
+    x0 = _state(m, d0)
+    goals = np.linspace(0.0, 1.0, cfg.horizon + 1)[:, None]
+    with MPPI(m, cost, config=cfg, terminal_cost=terminal) as mppi:
+        mppi.reset(np.linspace(-0.5, 0.5, 7)[:, None])
+        _, info = mppi.step(x0, goals)
+        b = mppi.batch
+        controls = b.controls.copy()
+        states = b.states.copy()
+        sens = b.sensordata.copy()
+        hold = mppi.hold
+        np.testing.assert_array_equal(b.goals, goals)
+    assert hold == 3
+
+    d = mujoco.MjData(m)
+    for k in range(cfg.num_samples):
+        mujoco.mj_setState(m, d, x0, FULL)
+        ref_states, ref_sens = [], []
+        for t in range(cfg.horizon + 1):
+            mujoco.mj_forward(m, d)
+            ref_states.append(_state(m, d))
+            ref_sens.append(d.sensordata.copy())
+            if t < cfg.horizon:
+                d.ctrl[:] = controls[k, t]
+                for _ in range(hold):
+                    mujoco.mj_step(m, d)
+        one = RolloutBatch(
+            states=np.array(ref_states)[None],
+            sensordata=np.array(ref_sens)[None],
+            controls=controls[k : k + 1],
+            noise=np.zeros((1, cfg.horizon, 1)),
+            nominal=np.zeros((cfg.horizon, 1)),
+            goals=goals,
+        )
+        c = cost(one)[0]
+        S = sum(cfg.gamma**t * c[t] for t in range(cfg.horizon))
+        S += cfg.gamma**cfg.horizon * terminal(one)[0]
+        assert math.isclose(info.sample_costs[k], S, rel_tol=COST_RTOL)
+        np.testing.assert_allclose(states[k], np.array(ref_states), rtol=COST_RTOL)
+        np.testing.assert_allclose(sens[k], np.array(ref_sens), rtol=COST_RTOL)
+
+
+def test_rollout_sensordata_timing():
+    """Rollout.rollout's sensordata[:, j] holds the sensors of physics state j
+    (state 0 = the initial state), while state[:, j] is the state after step j."""
+    m = mujoco.MjModel.from_xml_string(PENDULUM)
+    d = mujoco.MjData(m)
+    d.qpos[0], d.qvel[0] = 0.7, 2.0
+    x0 = _state(m, d)
+    nstep = 6
+    u = np.linspace(-1, 1, nstep)[None, :, None]
+    with mj_rollout.Rollout(nthread=0) as pool:
+        state, sens = pool.rollout(m, [mujoco.MjData(m)], x0[None], u)
+    physics_states = np.concatenate([x0[None], state[0]])  # states 0..nstep
+    probe = mujoco.MjData(m)
+    for j in range(nstep):
+        mujoco.mj_setState(m, probe, physics_states[j], FULL)
+        mujoco.mj_forward(m, probe)
+        np.testing.assert_allclose(sens[0, j], probe.sensordata, rtol=0, atol=1e-12)
+        if j + 1 < nstep:  # not the sensors of the state after the step
+            assert not np.allclose(sens[0, j + 1], sens[0, j])
+
+    # The MPPI batch therefore pairs batch.sensordata[:, t] with batch.states[:, t].
+    cost, _ = _pendulum_cost(m)
+    cfg = MPPIConfig(
+        num_samples=4, horizon=5, control_period=0.02, noise_sigma=0.5, nthread=0
+    )
+    with MPPI(m, cost, config=cfg) as mppi:
+        mppi.step(x0)
+        b = mppi.batch
+        lay = state_layout(m)
+        angle = sensor_slice(m, "angle")
+        np.testing.assert_array_equal(b.states[:, 0], np.broadcast_to(x0, (4, x0.size)))
+        np.testing.assert_allclose(
+            b.sensordata[..., angle], b.states[..., lay["qpos"]], rtol=0, atol=1e-12
+        )
+
+
+# ------------------------------------------------------------------- the cycle
+def test_warm_start_shift_and_nominal_sample():
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    cost = _position_cost(m, 1.0, 0.01)
+    base = dict(num_samples=8, horizon=6, control_period=0.01, noise_sigma=0.5)
+    x = _state(m, mujoco.MjData(m))
+    with MPPI(m, cost, config=MPPIConfig(**base, nthread=0)) as mppi:
+        u, info = mppi.step(x)
+        np.testing.assert_array_equal(u, info.plan[0])
+        np.testing.assert_array_equal(mppi.U[:-1], info.plan[1:])
+        np.testing.assert_array_equal(mppi.U[-1], info.plan[-1])  # repeated
+        assert info.nominal_cost is None
+    cfg = MPPIConfig(**base, nthread=0, u_nominal=(0.1,), include_nominal=True)
+    with MPPI(m, cost, config=cfg) as mppi:
+        np.testing.assert_array_equal(mppi.U, np.full((6, 1), 0.1))
+        _, info = mppi.step(x)
+        np.testing.assert_array_equal(mppi.U[-1], [0.1])
+        assert (mppi.batch.noise[0] == 0).all()
+        assert info.nominal_cost == info.sample_costs[0]
+        # A per-cycle nominal replaces U before sampling.
+        mppi.step(x, nominal=np.full((6, 1), -0.2))
+        np.testing.assert_array_equal(mppi.batch.nominal, np.full((6, 1), -0.2))
+
+
+def test_goals_vary_over_horizon_and_full_covariance():
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    lay = state_layout(m)
+    seen = {}
+
+    def tracking(batch: RolloutBatch) -> np.ndarray:
+        seen["goals"] = batch.goals
+        x = batch.states[:, :-1, lay["qpos"].start]
+        return (x - batch.goals[None, :-1, 0]) ** 2 + noise_cost(
+            batch.noise, mppi.noise_precision
+        ) * 1e-3
+
+    cfg = MPPIConfig(
+        num_samples=16,
+        horizon=10,
+        control_period=0.05,
+        noise_sigma=((0.3,),),
+        seed=1,
+        nthread=1,
+    )
+    goals = np.linspace(0.0, 0.5, 11)[:, None]
+    with MPPI(m, tracking, config=cfg) as mppi:
+        np.testing.assert_allclose(mppi.noise_covariance, [[0.3]])
+        mppi.step(_state(m, mujoco.MjData(m)), goals)
+        np.testing.assert_array_equal(seen["goals"], goals)
+        mppi.step(_state(m, mujoco.MjData(m)), np.array([0.2]))  # constant goal
+        assert seen["goals"].shape == (11, 1) and (seen["goals"] == 0.2).all()
+        with pytest.raises(ValueError, match=r"goals must have shape \(H \+ 1"):
+            mppi.step(_state(m, mujoco.MjData(m)), np.zeros((10, 1)))
+
+
+def test_diablo_defaults():
+    cfg = MPPIConfig()
+    assert cfg.noise_sigma == DIABLO_SIGMA == (16, 16, 1e-5, 1e-5, 1e-5, 1e-5)
+    assert cfg.temperature == 0.1 and cfg.gamma == 0.99
+    assert (cfg.num_samples, cfg.horizon, cfg.control_period) == (30, 40, 0.01)
+
+
+# ------------------------------------------------------------------- bad input
+def _pendulum_mppi(**overrides) -> MPPI:
+    m = mujoco.MjModel.from_xml_string(PENDULUM)
+    cost, _ = _pendulum_cost(m)
+    base = dict(
+        num_samples=4, horizon=3, control_period=0.01, noise_sigma=0.1, nthread=0
+    )
+    base.update(overrides)
+    return MPPI(m, cost, config=MPPIConfig(**base))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"noise_sigma": (1.0, 1.0)}, r"noise_sigma has 2 variances .* nu = 1"),
+        ({"noise_sigma": np.eye(2)}, r"noise_sigma covariance has shape \(2, 2\)"),
+        ({"u_min": (0.0, 0.0)}, r"u_min has 2 entries .* nu = 1"),
+        ({"u_nominal": (0.0, 1.0)}, r"u_nominal has 2 entries"),
+        ({"control_period": 0.025}, r"not a whole multiple of the model timestep"),
+        ({"model_dt": 0.003}, r"not a whole multiple of the model timestep"),
+        ({"temperature": -0.1}, r"temperature \(beta\) must be > 0"),
+        ({"temperature": 0.0}, r"temperature \(beta\) must be > 0"),
+        ({"gamma": 0.0}, r"gamma must lie in \(0, 1\]"),
+        ({"gamma": 1.5}, r"gamma must lie in \(0, 1\]"),
+        ({"num_samples": 0}, r"num_samples must be an integer >= 1"),
+        ({"horizon": 0}, r"horizon must be an integer >= 1"),
+        ({"noise_sigma": (-1.0,)}, r"variances must be > 0"),
+        ({"noise_sigma": ((0.0,),)}, r"positive definite"),
+        ({"noise_sigma": np.ones((1, 2, 2))}, r"noise_sigma must be a scalar"),
+        ({"u_min": (1.0,), "u_max": (0.0,)}, r"u_min > u_max"),
+        ({"nthread": -1}, r"nthread must be an integer >= 0"),
+    ],
+)
+def test_bad_config_is_a_clear_value_error(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        _pendulum_mppi(**overrides)
+
+
+def test_bad_step_input_is_a_clear_value_error():
+    with _pendulum_mppi() as mppi:
+        x = np.zeros(mppi.nstate)
+        bad = x.copy()
+        bad[1] = np.nan
+        with pytest.raises(ValueError, match=r"state has non-finite entries"):
+            mppi.step(bad)
+        with pytest.raises(
+            ValueError, match=r"full physics state of length .* = 3, got shape \(2,\)"
+        ):
+            mppi.step(np.zeros(2))
+        with pytest.raises(ValueError, match=r"U must have shape \(H, nu\) = \(3, 1\)"):
+            mppi.reset(np.zeros((3, 2)))
+        with pytest.raises(ValueError, match=r"nominal must have shape"):
+            mppi.step(x, nominal=np.zeros((2, 1)))
+
+    m = mujoco.MjModel.from_xml_string(PENDULUM)
+    cfg = MPPIConfig(
+        num_samples=4, horizon=3, control_period=0.01, noise_sigma=0.1, nthread=0
+    )
+    with MPPI(m, lambda b: np.zeros(4), config=cfg) as mppi:
+        with pytest.raises(ValueError, match=r"running_cost must return shape"):
+            mppi.step(np.zeros(mppi.nstate))
+
+
+def test_diverged_rollouts_get_zero_weight():
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+
+    def cost(batch: RolloutBatch) -> np.ndarray:
+        c = np.zeros((4, 3))
+        c[1] = np.nan
+        c[2] = np.inf
+        return c
+
+    cfg = MPPIConfig(
+        num_samples=4, horizon=3, control_period=0.01, noise_sigma=0.1, nthread=0
+    )
+    with MPPI(m, cost, config=cfg) as mppi:
+        u, info = mppi.step(np.zeros(mppi.nstate))
+    assert info.weights[1] == 0 and info.weights[2] == 0
+    assert math.isclose(info.weights.sum(), 1.0) and math.isfinite(info.cost)
+    assert np.isfinite(u).all()
