@@ -66,11 +66,11 @@ def main(seconds: float = 6.0, seed: int = 0) -> float:
     data = mujoco.MjData(model)
     running_cost, terminal_cost = make_costs(model)
     config = MPPIConfig(
-        num_samples=64,
-        horizon=50,  # 50 knots x 0.02 s = 1 s lookahead
+        num_samples=32,
+        horizon=40,  # 40 knots x 0.02 s = 0.8 s lookahead
         control_period=0.02,  # each knot held for 2 physics steps of 0.01 s
         noise_sigma=(0.5,),  # covariance of the torque noise
-        temperature=0.1,
+        temperature=1.0,
         gamma=1.0,
         seed=seed,
     )
