@@ -1,0 +1,35 @@
+"""Diablo wheel-legged biped: closed-chain plant, prismatic surrogate, kinematics."""
+
+from gcmpc.robots.diablo.kinematics import (
+    NOMINAL_STANCE,
+    dfk,
+    fk,
+    ik,
+    plant_to_surrogate,
+    surrogate_ctrl_from_plant,
+    surrogate_to_plant_ctrl,
+)
+from gcmpc.robots.diablo.model import (
+    load_plant,
+    load_surrogate,
+    plant_spec,
+    sensor_slice,
+    sensor_slices,
+    surrogate_spec,
+)
+
+__all__ = [
+    "NOMINAL_STANCE",
+    "dfk",
+    "fk",
+    "ik",
+    "load_plant",
+    "load_surrogate",
+    "plant_spec",
+    "plant_to_surrogate",
+    "sensor_slice",
+    "sensor_slices",
+    "surrogate_ctrl_from_plant",
+    "surrogate_spec",
+    "surrogate_to_plant_ctrl",
+]
