@@ -1,0 +1,184 @@
+"""Plant and surrogate MJCF: sizes, named elements, keyframes, finite standing."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from gcmpc.robots.diablo import kinematics as K
+from gcmpc.robots.diablo.model import (
+    COMMON_SENSORS,
+    PLANT_ACTUATORS,
+    SURROGATE_ACTUATORS,
+    SURROGATE_SENSORS,
+    load_plant,
+    load_surrogate,
+    plant_spec,
+    sensor_slice,
+    sensor_slices,
+    surrogate_spec,
+)
+
+SIDES = ("left", "right")
+MODELS = {
+    "plant": lambda: load_plant(),
+    "surrogate_5ms": lambda: load_surrogate(),
+    "surrogate_2.5ms": lambda: load_surrogate(timestep=0.0025),
+}
+SIZES = {"plant": (17, 16, 6, 2), "surrogate": (13, 12, 6, 0)}
+
+
+def _kind(name: str) -> str:
+    return name.split("_")[0]
+
+
+@pytest.fixture(params=list(MODELS))
+def named_model(request):
+    return request.param, MODELS[request.param]()
+
+
+def test_sizes_and_timestep(named_model):
+    name, m = named_model
+    assert (m.nq, m.nv, m.nu, m.neq) == SIZES[_kind(name)]
+    assert m.opt.timestep == {"plant": 0.001, "surrogate_5ms": 0.005}.get(name, 0.0025)
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert sum(m.body_mass) == pytest.approx(19.662, abs=1e-9)
+
+
+def test_named_elements(named_model):
+    name, m = named_model
+    sensors = dict(COMMON_SENSORS)
+    if _kind(name) == "surrogate":
+        sensors.update(SURROGATE_SENSORS)
+        joints = [f"{s}_{j}" for s in SIDES for j in ("hip", "leg", "wheel")]
+        actuators = SURROGATE_ACTUATORS
+    else:
+        joints = [
+            f"{s}_{j}"
+            for s in SIDES
+            for j in ("motor0", "motor1", "coupler", "knee", "wheel")
+        ]
+        actuators = PLANT_ACTUATORS
+    sl = sensor_slices(m)
+    for s, dim in sensors.items():
+        assert sl[s].stop - sl[s].start == dim, s
+        assert sensor_slice(m, s) == sl[s]
+    for j in joints:
+        m.joint(j)
+    assert [m.actuator(i).name for i in range(m.nu)] == list(actuators)
+    for site in ("base", "left_hip", "right_hip", "left_axle", "right_axle"):
+        m.site(site)
+    with pytest.raises(ValueError, match="no sensor"):
+        sensor_slice(m, "nope")
+
+
+def test_stand_keyframe_is_the_nominal_stance(named_model):
+    name, m = named_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    mujoco.mj_forward(m, d)
+    sl = sensor_slices(m)
+    np.testing.assert_allclose(d.sensordata[sl["base_quat"]], [1, 0, 0, 0])
+    assert np.all(d.qvel == 0)
+    for side in SIDES:
+        axle = d.sensordata[sl[f"{side}_axle_pos"]]
+        hip = d.site(f"{side}_hip").xpos
+        # wheel resting on z = 0 (settled contact penetration below 1 mm)
+        assert axle[2] - K.WHEEL_RADIUS == pytest.approx(0.0, abs=1e-3)
+        np.testing.assert_allclose(
+            axle[[0, 2]] - hip[[0, 2]], [0, -K.NOMINAL_R], atol=1e-9
+        )
+    if _kind(name) == "plant":
+        # loop closed in the keyframe
+        for side in SIDES:
+            a = d.site(f"{side}_coupler_tip").xpos
+            b = d.site(f"{side}_shank_coupler").xpos
+            assert np.linalg.norm(a - b) < 1e-9
+
+
+@pytest.mark.parametrize("kind", ["plant", "surrogate"])
+def test_keyframe_ctrl_holds_the_stance(kind):
+    """With the base on a vertical slide (it cannot tip) the keyframe ctrl keeps the
+    legs at the nominal stance on the ground."""
+    spec = plant_spec() if kind == "plant" else surrogate_spec()
+    m0 = spec.compile()
+    ctrl = m0.key("stand").ctrl.copy()
+    base = spec.body("base")
+    spec.delete(base.first_joint())
+    for key in list(spec.keys):
+        spec.delete(key)
+    base.add_joint(name="z", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1])
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    q0, q1 = K.ik(*K.NOMINAL_STANCE)
+    for side in SIDES:
+        if kind == "plant":
+            for j, v in (
+                ("motor0", q0),
+                ("motor1", q1),
+                ("coupler", q1 - q0),
+                ("knee", q0 - q1),
+            ):
+                d.qpos[m.joint(f"{side}_{j}").qposadr[0]] = v
+        else:
+            d.qpos[m.joint(f"{side}_leg").qposadr[0]] = K.NOMINAL_R
+    d.ctrl[:] = ctrl
+    mujoco.mj_step(m, d, nstep=int(2.0 / m.opt.timestep))
+    for side in SIDES:
+        if kind == "plant":
+            r, th = K.fk(
+                d.qpos[m.joint(f"{side}_motor0").qposadr[0]],
+                d.qpos[m.joint(f"{side}_motor1").qposadr[0]],
+            )
+        else:
+            r = d.qpos[m.joint(f"{side}_leg").qposadr[0]]
+            th = d.qpos[m.joint(f"{side}_hip").qposadr[0]]
+        assert r == pytest.approx(K.NOMINAL_R, abs=2e-4)
+        assert th == pytest.approx(K.NOMINAL_THETA, abs=2e-4)
+    assert np.abs(d.qvel).max() < 1e-3
+
+
+def test_standing_one_second_stays_finite(named_model):
+    """The keyframe ctrl alone: an inverted pendulum, so it may tip, but nothing
+    explodes and (plant) the loop stays closed."""
+    name, m = named_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    worst = 0.0
+    n = int(round(1.0 / m.opt.timestep))
+    for _ in range(n):
+        mujoco.mj_step(m, d)
+        if _kind(name) == "plant":
+            for side in SIDES:
+                a = d.site(f"{side}_coupler_tip").xpos
+                b = d.site(f"{side}_shank_coupler").xpos
+                worst = max(worst, float(np.linalg.norm(a - b)))
+    assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+    assert np.all(np.isfinite(d.sensordata))
+    assert np.abs(d.qvel).max() < 50.0
+    assert worst < 1e-4
+    # after 0.1 s it is still upright (the tip-over is slow)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    mujoco.mj_step(m, d, nstep=int(round(0.1 / m.opt.timestep)))
+    assert d.qpos[2] == pytest.approx(0.293, abs=0.005)
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.001, float("nan"), float("inf")])
+def test_timestep_validation(bad):
+    with pytest.raises(ValueError, match="timestep"):
+        load_plant(timestep=bad)
+    with pytest.raises(ValueError, match="timestep"):
+        load_surrogate(timestep=bad)
+
+
+def test_only_wheels_collide_in_the_surrogate():
+    m = load_surrogate()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    mujoco.mj_forward(m, d)
+    wheels = {m.geom("left_wheel").id, m.geom("right_wheel").id}
+    ground = m.geom("ground").id
+    assert d.ncon == 2
+    for c in d.contact[: d.ncon]:
+        assert {int(c.geom[0]), int(c.geom[1])} - wheels == {ground}
