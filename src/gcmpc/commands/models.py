@@ -3,9 +3,11 @@
 For each model: nq, nv, nu, neq, timestep, total mass, the single-thread ``mj_step``
 time (median over blocks of steps from the settled ``stand`` state) and the batched
 rollout throughput (``mujoco.rollout.Rollout`` with ``os.cpu_count()`` threads, K
-copies of the settled state, the keyframe ctrl held). The rollout comparison runs
+copies of the settled state, the keyframe ctrl held). The throughput comparison runs
 both models at the same timestep and step count; the per-step time is also measured
-at each model's own default timestep.
+at each model's own default timestep, and so is the wall time of one batched MPC
+horizon (the plant needs its 1 ms step to keep the loop closed, the surrogate runs
+at the MPC's 5 ms).
 """
 
 from __future__ import annotations
@@ -45,6 +47,12 @@ def register(subparsers) -> None:
         help="common timestep of the rollout comparison (default 0.001 s)",
     )
     p.add_argument("--batch", type=int, default=32, help="rollout batch size K")
+    p.add_argument(
+        "--horizon",
+        type=float,
+        default=0.4,
+        help="MPC horizon (s) rolled out at each model's default timestep",
+    )
     p.add_argument("--nstep", type=int, default=100, help="steps per rollout")
     p.set_defaults(func=run)
 
@@ -102,11 +110,18 @@ def rollout_steps_per_s(
 
 
 def measure(
-    *, seconds: float = 2.0, dt: float = 0.001, batch: int = 32, nstep: int = 100
+    *,
+    seconds: float = 2.0,
+    dt: float = 0.001,
+    batch: int = 32,
+    nstep: int = 100,
+    horizon: float = 0.4,
 ) -> dict:
     """Sizes and timings of both models (see the module docstring)."""
-    if seconds <= 0 or batch < 1 or nstep < 1:
-        raise ValueError("--seconds must be > 0, --batch and --nstep >= 1")
+    if seconds <= 0 or batch < 1 or nstep < 1 or horizon <= 0 or dt <= 0:
+        raise ValueError(
+            "--seconds, --dt and --horizon must be > 0, --batch and --nstep >= 1"
+        )
     nthread = os.cpu_count() or 1
     own = {"plant": load_plant(), "surrogate": load_surrogate()}
     same = {"plant": load_plant(timestep=dt), "surrogate": load_surrogate(timestep=dt)}
@@ -131,7 +146,17 @@ def measure(
                 same[name], seconds=seconds, batch=batch, nstep=nstep, nthread=nthread
             ),
         }
+        # one MPC horizon (``horizon`` seconds) at the model's own default timestep
+        n_h = max(1, int(round(horizon / m.opt.timestep)))
+        sps = rollout_steps_per_s(
+            m, seconds=seconds, batch=batch, nstep=n_h, nthread=nthread
+        )
+        out["models"][name]["horizon_rollout_ms"] = 1e3 * batch * n_h / sps
     p, s = out["models"]["plant"], out["models"]["surrogate"]
+    out["horizon_s"] = horizon
+    out["surrogate_over_plant_horizon"] = (
+        p["horizon_rollout_ms"] / s["horizon_rollout_ms"]
+    )
     out["surrogate_over_plant_rollout"] = (
         s["rollout_steps_per_s"] / p["rollout_steps_per_s"]
     )
@@ -146,7 +171,13 @@ def measure(
 
 
 def run(args: argparse.Namespace) -> int:
-    res = measure(seconds=args.seconds, dt=args.dt, batch=args.batch, nstep=args.nstep)
+    res = measure(
+        seconds=args.seconds,
+        dt=args.dt,
+        batch=args.batch,
+        nstep=args.nstep,
+        horizon=args.horizon,
+    )
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -161,13 +192,18 @@ def run(args: argparse.Namespace) -> int:
     k = "rollout_steps_per_s"
     p, s = res["models"]["plant"][k], res["models"]["surrogate"][k]
     print(f"{k:22s}{p:>14.0f}{s:>14.0f}")
+    k = "horizon_rollout_ms"
+    p, s = res["models"]["plant"][k], res["models"]["surrogate"][k]
+    print(f"{'horizon_rollout_ms':22s}{p:>14.2f}{s:>14.2f}")
     print(
         f"rollout: K={res['batch']} x {res['nstep']} steps at dt={res['rollout_dt']} s,"
         f" {res['nthread']} threads"
     )
     print(
         "surrogate/plant: rollout throughput "
-        f"{res['surrogate_over_plant_rollout']:.2f}x, single step "
+        f"{res['surrogate_over_plant_rollout']:.2f}x, one {res['horizon_s']} s "
+        f"horizon at the default timesteps {res['surrogate_over_plant_horizon']:.1f}x,"
+        " single step "
         f"{res['surrogate_over_plant_step']:.2f}x, simulated time per wall second "
         f"at the default timesteps {res['surrogate_over_plant_sim_time']:.1f}x"
     )
