@@ -173,7 +173,8 @@ class MPPIConfig:
         nthread: worker threads of the rollout pool; None means ``os.cpu_count()``,
             0 runs the rollouts on the calling thread.
         chunk_size: rollouts per thread-pool task; None means
-            ``ceil(K / nthread)`` (one task per thread).
+            ``ceil(K / (4 * nthread))``: a few tasks per thread, so that a thread
+            the OS delays does not hold the whole cycle up.
         u_min, u_max: control bounds (nu each); None takes
             ``model.actuator_ctrlrange`` where ``actuator_ctrllimited``, else
             unbounded.
@@ -251,8 +252,8 @@ class MPPIConfig:
             or self.chunk_size < 1
         ):
             raise ValueError(
-                f"MPPIConfig.chunk_size must be an integer >= 1 or None (one task "
-                f"per thread), got {self.chunk_size!r}"
+                f"MPPIConfig.chunk_size must be an integer >= 1 or None (a few "
+                f"tasks per thread), got {self.chunk_size!r}"
             )
         sigma = np.asarray(self.noise_sigma, dtype=float)
         if sigma.ndim > 2 or (sigma.ndim == 2 and sigma.shape[0] != sigma.shape[1]):
@@ -349,6 +350,9 @@ class MPPI:
         self.noise_covariance = cov
         self.noise_precision = np.linalg.inv(cov)
         self.u_min, self.u_max = _bounds(self.model, cfg.u_min, cfg.u_max)
+        self._bounded = bool(
+            np.isfinite(self.u_min).any() or np.isfinite(self.u_max).any()
+        )
         self._u_nominal = None
         if cfg.u_nominal is not None:
             self._u_nominal = _control_vector(cfg.u_nominal, nu, "u_nominal")
@@ -369,7 +373,7 @@ class MPPI:
         self.chunk_size = (
             int(cfg.chunk_size)
             if cfg.chunk_size is not None
-            else max(1, math.ceil(K / max(1, nthread)))
+            else max(1, math.ceil(K / (4 * max(1, nthread))))
         )
 
         # Preallocated buffers, reused every cycle.
@@ -488,8 +492,10 @@ class MPPI:
         if self.config.include_nominal:
             noise[0] = 0.0
         np.add(U, noise, out=controls)
-        np.clip(controls, self.u_min, self.u_max, out=controls)
-        np.subtract(controls, U, out=noise)
+        if self._bounded:
+            np.minimum(controls, self.u_max, out=controls)
+            np.maximum(controls, self.u_min, out=controls)
+            np.subtract(controls, U, out=noise)
         self._U_prev[...] = U
 
         # Hold each knot for `hold` physics steps; the extra last step only
@@ -545,7 +551,7 @@ class MPPI:
             cost = float(w[finite] @ S[finite]) if not all_finite else float(w @ S)
             # U <- sum_k w_k (U + eps_k) = sum_k w_k u_k: a convex combination, so
             # it stays inside the bounds up to rounding.
-            U[...] = np.tensordot(w, controls, axes=1)
+            np.matmul(w, controls.reshape(K, -1), out=U.reshape(-1))
             np.clip(U, self.u_min, self.u_max, out=U)
         else:  # every rollout diverged: keep U, report the failure as inf
             w[...] = 1.0 / K
@@ -565,6 +571,36 @@ class MPPI:
             rollout_time=rollout_time,
         )
         return u0, info
+
+    def physics_only(self, state: np.ndarray) -> float:
+        """Bare physics of one cycle, for benchmarks: roll out the last cycle's
+        control buffer (``K x (H * hold + 1)`` steps) from ``state`` on the same
+        thread pool, with no sampling and no cost. The nominal is not changed, but
+        the batch's recorded states and sensors are overwritten.
+
+        Args:
+            state: (nstate,) full physics state (not validated).
+
+        Returns:
+            Seconds spent in ``Rollout.rollout`` (perf_counter).
+        """
+        if self._pool is None:
+            raise RuntimeError("MPPI.physics_only called after close()")
+        self._x0[...] = state
+        t0 = time.perf_counter()
+        self._pool.rollout(
+            self._models,
+            self._datas,
+            self._x0,
+            self._ctrl,
+            control_spec=_CTRL,
+            skip_checks=True,
+            nstep=self.nstep,
+            state=self._state_out,
+            sensordata=self._sens_out,
+            chunk_size=self.chunk_size,
+        )
+        return time.perf_counter() - t0
 
     # ----------------------------------------------------------------- helpers
     def _shift(self) -> None:
