@@ -16,6 +16,7 @@ from gcmpc import __version__
 # Modules under gcmpc.commands, each with ``register(subparsers)``.
 COMMANDS: list[str] = [
     "models",
+    "bench",
 ]
 
 

@@ -1,0 +1,311 @@
+"""``gcmpc bench mppi``: MPPI cycle time on the Diablo surrogate against bare physics.
+
+For each setting (the paper's short and long horizons, at the 5 ms and 2.5 ms
+internal model timesteps), an MPPI with the Diablo running cost
+(:class:`gcmpc.task.DiabloCost`) controls a copy of the surrogate from the perturbed
+``stand`` keyframe, tracking a velocity goal that changes over time, so that the
+rollouts start from realistic, evolving states (the copy is reset to a new
+perturbed stand when it tips over). Every cycle is timed twice on the same thread
+pool, back to back:
+
+- ``step``: the full :meth:`gcmpc.mppi.MPPI.step` (sampling, rollout, cost,
+  update), wall time around the call;
+- ``physics``: :meth:`gcmpc.mppi.MPPI.physics_only`, the same ``K x (H * hold + 1)``
+  ``mj_step`` calls through ``Rollout.rollout`` with nothing else: the physical
+  limit of this engine on this machine.
+
+Reported per setting: p50/p99/max of ``step`` (ms), ``physics_ms`` (p50 of
+``physics``), ``overhead_ratio = p50_ms / physics_ms``, and where the rest goes:
+``rollout_in_step_ms`` (p50 of the rollout inside ``step``) and
+``python_ms`` (p50 of ``step`` minus its rollout: sampling, cost, update).
+The machine's load average is recorded, since other processes share the cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+#: p99 and overhead-ratio targets, by setting.
+TARGETS: dict[str, dict[str, float]] = {
+    "SH-5ms": {"p99_ms": 7.7, "overhead_ratio": 1.15},
+}
+
+
+@dataclass(frozen=True)
+class BenchSetting:
+    """One MPPI size: K rollouts of H knots (10 ms each) at internal step model_dt."""
+
+    name: str
+    num_samples: int
+    horizon: int
+    model_dt: float
+
+
+SETTINGS: dict[str, BenchSetting] = {
+    s.name: s
+    for s in (
+        BenchSetting("SH-5ms", 30, 40, 0.005),
+        BenchSetting("LH-5ms", 35, 60, 0.005),
+        BenchSetting("SH-2.5ms", 30, 40, 0.0025),
+        BenchSetting("LH-2.5ms", 35, 60, 0.0025),
+    )
+}
+CONTROL_PERIOD = 0.01
+
+
+def register(subparsers) -> None:
+    bench = subparsers.add_parser(
+        "bench",
+        help="benchmarks (timings are never tests)",
+        description="Benchmarks. `gcmpc bench mppi --help` for the MPPI one.",
+    )
+    sub = bench.add_subparsers(dest="bench_command", metavar="BENCH")
+    bench.set_defaults(func=lambda args: bench.print_help() or 2)
+    p = sub.add_parser(
+        "mppi",
+        help="MPPI cycle time on the Diablo surrogate against bare physics",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--cycles", type=int, default=1000, help="timed cycles per setting (1000)"
+    )
+    p.add_argument(
+        "--warmup", type=int, default=20, help="untimed cycles first (default 20)"
+    )
+    p.add_argument(
+        "--settings",
+        default=",".join(SETTINGS),
+        help=f"comma-separated subset of {', '.join(SETTINGS)} (default: all)",
+    )
+    p.add_argument(
+        "--nthread",
+        type=int,
+        default=None,
+        help="rollout threads (default os.cpu_count())",
+    )
+    p.add_argument(
+        "--chunk-size",
+        type=int,
+        default=None,
+        help="rollouts per thread-pool task (default: MPPIConfig's)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of MPPI and the states")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_mppi)
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _goal_sequence(t0: float, H: int) -> np.ndarray:
+    """(H + 1, 2) goals [v, w] along a schedule that changes every few seconds."""
+    t = t0 + CONTROL_PERIOD * np.arange(H + 1)
+    v = 0.4 * np.sign(np.sin(2 * np.pi * t / 6.0))
+    w = 0.3 * np.sin(2 * np.pi * t / 4.0)
+    return np.stack([v, w], axis=-1)
+
+
+def bench_mppi(
+    setting: BenchSetting,
+    *,
+    cycles: int = 1000,
+    warmup: int = 20,
+    nthread: int | None = None,
+    chunk_size: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
+    """Time ``cycles`` MPPI cycles of one setting against bare physics.
+
+    Returns:
+        A dict of the setting, the timings in ms (see the module docstring), the
+        number of tip-over resets of the controlled copy, and the mean ESS.
+    """
+    from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig
+    from gcmpc.robots.diablo import load_surrogate
+    from gcmpc.task import DiabloCost
+
+    if cycles < 1 or warmup < 0:
+        raise ValueError("need --cycles >= 1 and --warmup >= 0")
+    model = load_surrogate(timestep=setting.model_dt)
+    sim = load_surrogate(timestep=setting.model_dt)
+    simdata = mujoco.MjData(sim)
+    key = sim.key("stand").id
+    cfg = MPPIConfig(
+        num_samples=setting.num_samples,
+        horizon=setting.horizon,
+        control_period=CONTROL_PERIOD,
+        noise_sigma=DIABLO_SIGMA,
+        seed=seed,
+        nthread=nthread,
+        chunk_size=chunk_size,
+    )
+    cost = DiabloCost(model, np.asarray(DIABLO_SIGMA), temperature=cfg.temperature)
+    rng = np.random.default_rng(seed + 1)
+    stand_ctrl = sim.key_ctrl[key].copy()
+
+    def reset_sim() -> None:
+        mujoco.mj_resetDataKeyframe(sim, simdata, key)
+        simdata.qvel[:] += rng.normal(0.0, 0.1, sim.nv)
+        mujoco.mj_forward(sim, simdata)
+
+    state = np.empty(mujoco.mj_stateSize(sim, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    total = warmup + cycles
+    step_s = np.empty(total)
+    phys_s = np.empty(total)
+    roll_s = np.empty(total)
+    ess = np.empty(total)
+    resets = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=setting.name, unit="cycle", leave=False)
+    with MPPI(model, cost, config=cfg) as mppi:
+        hold = mppi.hold
+        mppi.reset(np.tile(stand_ctrl, (setting.horizon, 1)))
+        reset_sim()
+        t_sim = 0.0
+        for i in range(total):
+            mujoco.mj_getState(sim, simdata, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            goals = _goal_sequence(t_sim, setting.horizon)
+            t0 = time.perf_counter()
+            u, info = mppi.step(state, goals)
+            step_s[i] = time.perf_counter() - t0
+            roll_s[i] = info.rollout_time
+            ess[i] = info.ess
+            phys_s[i] = mppi.physics_only(state)
+            simdata.ctrl[:] = u
+            mujoco.mj_step(sim, simdata, nstep=hold)
+            t_sim += CONTROL_PERIOD
+            if not np.isfinite(simdata.qpos).all() or cost.fallen(simdata.sensordata):
+                resets += 1
+                reset_sim()
+                mppi.reset(np.tile(stand_ctrl, (setting.horizon, 1)))
+            if bar is not None:
+                bar.update()
+        nthread_used, chunk_used, nstep = mppi.nthread, mppi.chunk_size, mppi.nstep
+    if bar is not None:
+        bar.close()
+
+    ms = 1e3
+    step, phys, roll = step_s[warmup:] * ms, phys_s[warmup:] * ms, roll_s[warmup:] * ms
+    p50 = float(np.percentile(step, 50))
+    physics = float(np.percentile(phys, 50))
+    return {
+        "setting": setting.name,
+        "num_samples": setting.num_samples,
+        "horizon": setting.horizon,
+        "horizon_s": setting.horizon * CONTROL_PERIOD,
+        "model_dt": setting.model_dt,
+        "hold": hold,
+        "mj_steps_per_cycle": setting.num_samples * nstep,
+        "nthread": nthread_used,
+        "chunk_size": chunk_used,
+        "cycles": cycles,
+        "p50_ms": p50,
+        "p99_ms": float(np.percentile(step, 99)),
+        "max_ms": float(step.max()),
+        "mean_ms": float(step.mean()),
+        "physics_ms": physics,
+        "physics_p99_ms": float(np.percentile(phys, 99)),
+        "overhead_ratio": p50 / physics,
+        "rollout_in_step_ms": float(np.percentile(roll, 50)),
+        "python_ms": float(np.percentile(step - roll, 50)),
+        "python_p99_ms": float(np.percentile(step - roll, 99)),
+        "resets": resets,
+        "mean_ess": float(ess[warmup:].mean()),
+    }
+
+
+def run_mppi(args: argparse.Namespace) -> int:
+    names = [s.strip() for s in args.settings.split(",") if s.strip()]
+    unknown = [n for n in names if n not in SETTINGS]
+    if unknown or not names:
+        raise ValueError(
+            f"unknown bench setting(s) {unknown}; choose from {', '.join(SETTINGS)}"
+        )
+    load_start = os.getloadavg()
+    results = []
+    for name in names:
+        results.append(
+            bench_mppi(
+                SETTINGS[name],
+                cycles=args.cycles,
+                warmup=args.warmup,
+                nthread=args.nthread,
+                chunk_size=args.chunk_size,
+                seed=args.seed,
+                progress=not args.no_progress,
+            )
+        )
+    checks = {}
+    for r in results:
+        target = TARGETS.get(r["setting"])
+        if target:
+            checks[r["setting"]] = {
+                **{f"{k}_target": v for k, v in target.items()},
+                "met": all(r[k] <= v for k, v in target.items()),
+            }
+    report = {
+        "bench": "mppi",
+        "machine": {
+            "cpu": _cpu_name(),
+            "cores": os.cpu_count(),
+            "loadavg_start": list(load_start),
+            "loadavg_end": list(os.getloadavg()),
+            "python": platform.python_version(),
+            "mujoco": mujoco.__version__,
+            "numpy": np.__version__,
+        },
+        "nthread": results[0]["nthread"],
+        "cores": os.cpu_count(),
+        "results": results,
+        "targets": checks,
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    m = report["machine"]
+    print(
+        f"MPPI on the Diablo surrogate, {args.cycles} cycles per setting; "
+        f"{m['cpu']}, {m['cores']} cores, nthread {report['nthread']}, "
+        f"load average {m['loadavg_start'][0]:.2f} -> {m['loadavg_end'][0]:.2f}"
+    )
+    cols = (
+        ("setting", "{:<9}"),
+        ("p50_ms", "{:>7.2f}"),
+        ("p99_ms", "{:>7.2f}"),
+        ("max_ms", "{:>7.2f}"),
+        ("physics_ms", "{:>10.2f}"),
+        ("overhead_ratio", "{:>14.3f}"),
+        ("python_ms", "{:>9.3f}"),
+        ("resets", "{:>6d}"),
+    )
+    print(" ".join(f"{c:>{len(f.format(results[0][c]))}}" for c, f in cols))
+    for r in results:
+        print(" ".join(f.format(r[c]) for c, f in cols))
+    for name, c in checks.items():
+        print(
+            f"{name} targets p99 <= {c['p99_ms_target']} ms and overhead ratio <= "
+            f"{c['overhead_ratio_target']}: {'met' if c['met'] else 'NOT met'}"
+        )
+    return 0
