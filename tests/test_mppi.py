@@ -514,3 +514,40 @@ def test_diverged_rollouts_get_zero_weight():
     assert info.weights[1] == 0 and info.weights[2] == 0
     assert math.isclose(info.weights.sum(), 1.0) and math.isfinite(info.cost)
     assert np.isfinite(u).all()
+
+
+def test_rollouts_that_mujoco_reset_get_zero_weight():
+    """MuJoCo resets a diverging rollout to qpos0 (time 0) and goes on; such a
+    sample must not win because its reset state happens to be cheap."""
+    xml = """
+    <mujoco>
+      <option timestep="0.01" gravity="0 0 0"/>
+      <worldbody><body>
+        <joint name="x" type="slide" axis="1 0 0"/><geom size="0.1" mass="1"/>
+      </body></worldbody>
+      <actuator><motor joint="x" gear="1e12"/></actuator>
+    </mujoco>
+    """
+    m = mujoco.MjModel.from_xml_string(xml)
+    lay = state_layout(m)
+
+    def cost(batch: RolloutBatch) -> np.ndarray:  # cheapest at x = 0 = qpos0
+        return batch.states[:, :-1, lay["qpos"].start] ** 2
+
+    cfg = MPPIConfig(
+        num_samples=4,
+        horizon=4,
+        control_period=0.01,
+        noise_sigma=1.0,
+        gamma=1.0,
+        include_nominal=True,  # sample 0: U = 0, no force, no divergence
+        nthread=0,
+    )
+    d = mujoco.MjData(m)
+    d.time, d.qpos[0] = 2.0, 0.5
+    with MPPI(m, cost, config=cfg) as mppi:
+        u, info = mppi.step(_state(m, d))
+    assert math.isclose(info.sample_costs[0], 4 * 0.5**2)
+    assert np.isinf(info.sample_costs[1:]).all()
+    np.testing.assert_array_equal(info.weights, [1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(u, [0.0])

@@ -345,6 +345,8 @@ class MPPI:
         self.nstep = H * self.hold + 1
         self.nstate = mujoco.mj_stateSize(self.model, _FULLPHYSICS)
         self.nsensordata = int(self.model.nsensordata)
+        # Duration of a rollout, less half a step (the divergence test in step).
+        self._t_span = (self.nstep - 0.5) * self.model_dt
 
         self._sigma_scale, self._sigma_diag, cov = _noise_factor(cfg.noise_sigma, nu)
         self.noise_covariance = cov
@@ -536,12 +538,18 @@ class MPPI:
                     f"terminal_cost must return shape (K,) = {(K,)}, got {np.shape(v)}"
                 )
             S += self.terminal_discount * np.asarray(v, dtype=np.float64)
+        # MuJoCo resets a diverging simulation (mjWARN_BADQACC) to the model's
+        # defaults, time 0 included, and carries on: such a rollout looks sane but
+        # is not. Its clock falls behind; give it an infinite cost.
+        lagging = self._state_out[:, -1, 0] < x[0] + self._t_span
+        if lagging.any():
+            S[lagging] = np.inf
         w = self._w
         finite = np.isfinite(S)
         all_finite = bool(finite.all())
         if all_finite:
             np.subtract(S, S.min(), out=w)
-        elif finite.any():  # diverged rollouts (NaN/inf cost) get weight zero
+        elif finite.any():  # diverged rollouts (inf or NaN cost) get weight zero
             S_ok = np.where(finite, S, np.inf)
             np.subtract(S_ok, S_ok.min(), out=w)
         if all_finite or finite.any():
