@@ -18,6 +18,7 @@ per-cycle compute time against the control period.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
@@ -254,6 +255,7 @@ def run_episode(
         t = k * dt
         pose = plant.pose()
         sd = plant.sensors()
+        tic = time.perf_counter()
         state = plant.surrogate_state(controller.model)
         goals = planner.goals(t, pose, H=H, dt=dt)
         if goal_log is None:
@@ -271,7 +273,8 @@ def run_episode(
             break
 
         u, info = controller.act(state, goals)
-        comp[k] = info.compute_ms
+        # the whole control framework: state conversion, upper layer, MPPI
+        comp[k] = (time.perf_counter() - tic) * 1e3
 
         # pushes
         if push is not None:
@@ -284,7 +287,7 @@ def run_episode(
             # the command computed from this cycle's state arrives after the compute
             # time; a command later than the period misses the deadline, and the
             # previous command holds until it arrives
-            delay = int(math.ceil(info.compute_ms * 1e-3 / sim.plant_dt))
+            delay = int(math.ceil(comp[k] * 1e-3 / sim.plant_dt))
             if delay >= sub:
                 misses += 1
             d0 = min(delay, sub)

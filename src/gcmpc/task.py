@@ -17,8 +17,9 @@ angular velocity). The control cost ``c_u`` uses MPPI's ``Sigma^-1`` metric; wha
 
 - ``"perturbation"``: ``eps^T Sigma^-1 eps`` with ``eps`` the sampled perturbation
   (bounded, chi-square with nu degrees of freedom in expectation);
-- ``"cross"``: ``beta U^T Sigma^-1 eps``, the information-theoretic MPPI term that
-  the importance weights call for (``U`` the nominal before the update);
+- ``"cross"``: ``beta (U - u_ref)^T Sigma^-1 eps``, the information-theoretic MPPI
+  term that the importance weights call for (``U`` the nominal before the update,
+  ``u_ref`` the passive command: wheels still, legs at the stance);
 - ``"none"``.
 """
 
@@ -277,6 +278,7 @@ class DiabloCost:
         sigma: (nu,) diagonal of MPPI's noise covariance (for ``Sigma^-1``).
         temperature: MPPI's beta (used by the ``"cross"`` control cost).
         config: weights.
+        u_ref: (nu,) the passive command of the ``"cross"`` term (default zeros).
     """
 
     def __init__(
@@ -286,8 +288,10 @@ class DiabloCost:
         *,
         temperature: float = 0.1,
         config: CostConfig | None = None,
+        u_ref: np.ndarray | None = None,
     ) -> None:
         self.layout = SensorLayout.from_model(model)
+        self.u_ref = np.zeros(model.nu) if u_ref is None else np.asarray(u_ref, float)
         self.config = config or CostConfig()
         sigma = np.asarray(sigma, dtype=float)
         if sigma.shape != (model.nu,) or np.any(sigma <= 0):
@@ -310,7 +314,7 @@ class DiabloCost:
             cu = np.einsum("khu,u,khu->kh", noise, self.sigma_inv, noise)
         else:
             cu = self.temperature * np.einsum(
-                "hu,u,khu->kh", nominal, self.sigma_inv, noise
+                "hu,u,khu->kh", nominal - self.u_ref, self.sigma_inv, noise
             )
         return cfg.control_weight * cu
 

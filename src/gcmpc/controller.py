@@ -1,0 +1,145 @@
+"""The lower layer for the Diablo: MPPI on the surrogate with the paper's cost and an
+optional goal-conditioned terminal value ``V(o_H, g_H)``.
+
+This ties the generic :class:`gcmpc.mppi.MPPI` to the robot: the surrogate model on
+the nominal terrain, :class:`gcmpc.task.DiabloCost` as the running cost, the value's
+NumPy forward pass as the terminal cost, the stance as the nominal command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig, MPPIInfo
+from gcmpc.robots.diablo.kinematics import nominal_surrogate_ctrl
+from gcmpc.robots.diablo.model import load_surrogate
+from gcmpc.task import OBS_DIM, CostConfig, DiabloCost, observation
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """MPPI settings of the Diablo controller (paper Table MPPI Parameters).
+
+    ``horizon`` is in control steps (knots of ``control_period``): 40 = 0.4 s.
+    """
+
+    horizon: int = 40
+    num_samples: int = 30
+    model_dt: float = 0.005
+    control_period: float = 0.01
+    temperature: float = 0.1
+    gamma: float = 0.99
+    sigma: tuple[float, ...] = DIABLO_SIGMA
+    seed: int = 0
+    nthread: int | None = None
+    #: add the unperturbed nominal as sample 0 (its cost is reported every cycle)
+    include_nominal: bool = True
+    #: scale of the terminal value (1 = the paper's ``gamma^H V``)
+    value_weight: float = 1.0
+    cost: CostConfig = field(default_factory=CostConfig)
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(
+                f"controller.horizon must be >= 1 step, got {self.horizon}"
+            )
+        if self.num_samples < 2:
+            raise ValueError(
+                f"controller.num_samples must be >= 2, got {self.num_samples}"
+            )
+        if len(self.sigma) != 6:
+            raise ValueError("controller.sigma needs 6 variances (the Diablo's nu)")
+        if self.value_weight < 0:
+            raise ValueError("controller.value_weight must be >= 0")
+
+    @property
+    def horizon_s(self) -> float:
+        return self.horizon * self.control_period
+
+
+class DiabloMPC:
+    """MPPI for the Diablo with an optional terminal value.
+
+    Args:
+        config: settings.
+        terrain: the MPC's nominal terrain (the surrogate is built with
+            ``nominal=True``); None is flat ground.
+        value: optional terminal value ``value(obs (K, 20), goal (goal_dim,)) ->
+            (K,)``, e.g. :class:`gcmpc.value.NumpyValue`.
+        goal_dim: 2 (``[v, w]``) or 3 (``[v, w, alpha_deg]``).
+    """
+
+    def __init__(
+        self,
+        config: ControllerConfig | None = None,
+        *,
+        terrain=None,
+        value=None,
+        goal_dim: int = 2,
+    ) -> None:
+        cfg = config or ControllerConfig()
+        self.config = cfg
+        self.cost_config = cfg.cost
+        self.model = load_surrogate(terrain, timestep=cfg.model_dt)
+        self.cost = DiabloCost(
+            self.model,
+            np.asarray(cfg.sigma),
+            temperature=cfg.temperature,
+            config=cfg.cost,
+        )
+        self.value = value
+        self.goal_dim = int(goal_dim)
+        self._stance = nominal_surrogate_ctrl()
+        mcfg = MPPIConfig(
+            num_samples=cfg.num_samples,
+            horizon=cfg.horizon,
+            control_period=cfg.control_period,
+            model_dt=cfg.model_dt,
+            noise_sigma=tuple(cfg.sigma),
+            temperature=cfg.temperature,
+            gamma=cfg.gamma,
+            seed=cfg.seed,
+            nthread=cfg.nthread,
+            u_nominal=tuple(float(x) for x in self._stance),
+            include_nominal=cfg.include_nominal,
+        )
+        self._obs = np.empty((cfg.num_samples, OBS_DIM))
+        self.mppi = MPPI(
+            self.model,
+            self.cost,
+            config=mcfg,
+            terminal_cost=self._terminal if value is not None else None,
+        )
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    def _terminal(self, batch) -> np.ndarray:
+        o = observation(self.cost.layout, batch.sensordata[:, -1], out=self._obs)
+        v = self.value(o, batch.goals[-1])
+        if self.config.value_weight != 1.0:
+            v = self.config.value_weight * v
+        return v
+
+    def reset(self, *, seed: int | None = None) -> None:
+        """Nominal back to the stance; optionally reseed."""
+        self.mppi.reset(seed=seed)
+
+    def act(self, state: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, MPPIInfo]:
+        """One control cycle: ``state`` (surrogate full physics state), ``goals``
+        (H + 1, goal_dim). Returns the surrogate command (6,) and diagnostics
+        (``info.compute_ms`` added)."""
+        goals = np.asarray(goals, dtype=float)
+        if goals.ndim != 2 or goals.shape[1] != self.goal_dim:
+            raise ValueError(
+                f"goals must have shape (H + 1, {self.goal_dim}), got {goals.shape}"
+            )
+        u, info = self.mppi.step(state, goals)
+        info.compute_ms = info.compute_time * 1e3
+        return u, info
+
+    def close(self) -> None:
+        self.mppi.close()
