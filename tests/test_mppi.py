@@ -551,3 +551,23 @@ def test_rollouts_that_mujoco_reset_get_zero_weight():
     assert np.isinf(info.sample_costs[1:]).all()
     np.testing.assert_array_equal(info.weights, [1.0, 0.0, 0.0, 0.0])
     np.testing.assert_array_equal(u, [0.0])
+
+
+def test_model_dt_sets_the_internal_timestep_and_hold():
+    m = mujoco.MjModel.from_xml_string(PENDULUM)
+    cost, _ = _pendulum_cost(m)
+    for dt, hold in ((0.0025, 4), (0.005, 2), (0.01, 1), (None, 1)):
+        cfg = MPPIConfig(
+            num_samples=2,
+            horizon=3,
+            control_period=0.01,
+            model_dt=dt,
+            noise_sigma=0.1,
+            nthread=0,
+        )
+        with MPPI(m, cost, config=cfg) as mppi:
+            assert mppi.hold == hold and mppi.nstep == 3 * hold + 1
+            assert mppi.model.opt.timestep == (dt or 0.01)
+            _, info = mppi.step(_state(m, mujoco.MjData(m)))
+            assert np.isfinite(info.sample_costs).all()
+    assert m.opt.timestep == 0.01  # the caller's model is not touched
