@@ -36,6 +36,8 @@ class ControllerConfig:
     nthread: int | None = None
     #: add the unperturbed nominal as sample 0 (its cost is reported every cycle)
     include_nominal: bool = True
+    #: None: the paper's white noise per knot; n: n interpolated noise knots
+    noise_knots: int | None = None
     #: scale of the terminal value (1 = the paper's ``gamma^H V``)
     value_weight: float = 1.0
     cost: CostConfig = field(default_factory=CostConfig)
@@ -104,6 +106,7 @@ class DiabloMPC:
             nthread=cfg.nthread,
             u_nominal=tuple(float(x) for x in self._stance),
             include_nominal=cfg.include_nominal,
+            noise_knots=cfg.noise_knots,
         )
         self._obs = np.empty((cfg.num_samples, OBS_DIM))
         self.mppi = MPPI(

@@ -184,6 +184,11 @@ class MPPIConfig:
             shifting.
         include_nominal: make sample 0 the nominal U itself (zero noise), so that
             :attr:`MPPIInfo.nominal_cost` is reported and the nominal is never lost.
+        noise_knots: None (the paper's form): independent noise at every knot.
+            An integer n in [2, H]: noise drawn at n knots spread evenly over the
+            horizon and linearly interpolated between them, i.e. temporally
+            correlated perturbations (Sigma is the variance at the knots; between
+            them it is lower, down to Sigma / 2 halfway).
     """
 
     num_samples: int = 30
@@ -202,6 +207,7 @@ class MPPIConfig:
     u_max: tuple[float, ...] | None = None
     u_nominal: tuple[float, ...] | None = None
     include_nominal: bool = False
+    noise_knots: int | None = None
 
     def validate(self) -> None:
         """Check the fields that do not depend on the model; ValueError if bad."""
@@ -254,6 +260,16 @@ class MPPIConfig:
             raise ValueError(
                 f"MPPIConfig.chunk_size must be an integer >= 1 or None (a few "
                 f"tasks per thread), got {self.chunk_size!r}"
+            )
+        nk = self.noise_knots
+        if nk is not None and (
+            isinstance(nk, bool)
+            or not isinstance(nk, (int, np.integer))
+            or not 2 <= nk <= self.horizon
+        ):
+            raise ValueError(
+                f"MPPIConfig.noise_knots must be None or an integer in [2, horizon = "
+                f"{self.horizon}], got {nk!r}"
             )
         sigma = np.asarray(self.noise_sigma, dtype=float)
         if sigma.ndim > 2 or (sigma.ndim == 2 and sigma.shape[0] != sigma.shape[1]):
@@ -389,6 +405,12 @@ class MPPI:
         self._controls = np.empty((K, H, nu), f)
         self._noise = np.empty((K, H, nu), f)
         self._z = np.empty((K, H, nu), f) if self._sigma_diag is None else self._noise
+        self._interp = None
+        if cfg.noise_knots is not None:
+            n = int(cfg.noise_knots)
+            self._interp = _interpolation_matrix(H, n)
+            self._zk = np.empty((K, n, nu), f)
+            self._zk2 = np.empty((K, n, nu), f)
         self._U = np.empty((H, nu), f)
         self._U_prev = np.empty((H, nu), f)
         self._S = np.empty(K, f)
@@ -486,11 +508,21 @@ class MPPI:
 
         # Sample eps ~ N(0, Sigma) and the clipped controls u = clip(U + eps).
         U, noise, controls = self._U, self._noise, self._controls
-        self.rng.standard_normal(out=self._z)
-        if self._sigma_diag is not None:
-            noise *= self._sigma_diag
+        if self._interp is not None:
+            zk = self._zk
+            self.rng.standard_normal(out=zk)
+            if self._sigma_diag is not None:
+                zk *= self._sigma_diag
+            else:
+                np.matmul(zk, self._sigma_scale.T, out=self._zk2)
+                zk = self._zk2
+            np.matmul(self._interp, zk, out=noise)
         else:
-            np.matmul(self._z, self._sigma_scale.T, out=noise)
+            self.rng.standard_normal(out=self._z)
+            if self._sigma_diag is not None:
+                noise *= self._sigma_diag
+            else:
+                np.matmul(self._z, self._sigma_scale.T, out=noise)
         if self.config.include_nominal:
             noise[0] = 0.0
         np.add(U, noise, out=controls)
@@ -641,6 +673,18 @@ class MPPI:
                 f"goal_dim) or (goal_dim,), got {g.shape}"
             )
         return g
+
+
+def _interpolation_matrix(H: int, n: int) -> np.ndarray:
+    """(H, n) linear interpolation from n knots at evenly spread steps 0..H-1."""
+    knots = np.linspace(0.0, H - 1.0, n)
+    W = np.zeros((H, n))
+    for t in range(H):
+        j = min(int(np.searchsorted(knots, t, side="right")) - 1, n - 2)
+        a = (t - knots[j]) / (knots[j + 1] - knots[j])
+        W[t, j] = 1.0 - a
+        W[t, j + 1] = a
+    return W
 
 
 def _knot_hold(control_period: float, model_dt: float) -> int:
