@@ -465,6 +465,8 @@ def _pendulum_mppi(**overrides) -> MPPI:
         ({"noise_sigma": np.ones((1, 2, 2))}, r"noise_sigma must be a scalar"),
         ({"u_min": (1.0,), "u_max": (0.0,)}, r"u_min > u_max"),
         ({"nthread": -1}, r"nthread must be an integer >= 0"),
+        ({"noise_knots": 1}, r"noise_knots must be None or an integer in \[2"),
+        ({"noise_knots": 4}, r"noise_knots must be None or an integer in \[2"),
     ],
 )
 def test_bad_config_is_a_clear_value_error(overrides, match):
@@ -571,3 +573,31 @@ def test_model_dt_sets_the_internal_timestep_and_hold():
             _, info = mppi.step(_state(m, mujoco.MjData(m)))
             assert np.isfinite(info.sample_costs).all()
     assert m.opt.timestep == 0.01  # the caller's model is not touched
+
+
+def test_interpolated_noise_knots():
+    from gcmpc.mppi import _interpolation_matrix
+
+    W = _interpolation_matrix(10, 4)
+    np.testing.assert_allclose(W.sum(axis=1), 1.0)
+    # the knots themselves are reproduced exactly, at steps 0, 3, 6, 9
+    np.testing.assert_allclose(W[[0, 3, 6, 9]], np.eye(4))
+    mppi = _pendulum_mppi(
+        horizon=10, num_samples=6, noise_knots=4, seed=3, noise_sigma=1e-4
+    )
+    d = mujoco.MjData(mppi.model)
+    x = _state(mppi.model, d)
+    mppi.step(x)
+    eps = mppi.batch.noise[:, :, 0]
+    # piecewise linear between knots (small noise: no clipping), so second
+    # differences vanish inside segments
+    second = eps[:, 2:] - 2 * eps[:, 1:-1] + eps[:, :-2]
+    inner = [t - 1 for t in range(1, 9) if t not in (3, 6)]
+    np.testing.assert_allclose(second[:, inner], 0.0, atol=1e-12)
+    again = _pendulum_mppi(
+        horizon=10, num_samples=6, noise_knots=4, seed=3, noise_sigma=1e-4
+    )
+    again.step(x)
+    np.testing.assert_array_equal(again.batch.noise, mppi.batch.noise)
+    mppi.close()
+    again.close()
