@@ -1,0 +1,814 @@
+"""Training the goal-conditioned terminal value (paper Algorithm 1).
+
+Per episode e (0-based) of a run with seed s:
+
+- the goal is drawn uniformly from the paper's ranges (Table "Goal Variables"):
+  v in (0, 1) m/s, w in (-1.2, 1.2) rad/s and, on the sloped task, alpha in
+  (-25, 25) deg; goal layout ``[v, w]`` (flat) or ``[v, w, alpha_deg]`` (slope);
+- the plant stands on ``Flat()`` or ``Slope(alpha)``; with domain randomisation
+  (``dr``) on ``Bumpy(base, max_height=bump_height, seed=...)``; the MPC's internal
+  model always sees the smooth base terrain;
+- the MPC (:class:`gcmpc.controller.DiabloMPC`) acts every control period with the
+  goal constant over the horizon and the current V as its terminal value; the
+  episode runs in :func:`gcmpc.sim.run_episode` and ends on tip-over or after
+  ``episode_s`` (10 s); cumulative reward = minus the sim's cumulative cost (after a
+  fall every remaining cycle of the episode is charged ``task.max_stage_cost``);
+- every control cycle the observation o, the goal, the surrogate state and the
+  acting MPC's cost estimate (``info.cost``, the cheap target) go into the replay
+  buffer; every ``update_every`` (Z = 16) control steps, counted over the whole run,
+  once the buffer holds at least ``value.batch_size`` entries, the value is updated
+  (``value.minibatches`` = 64 Adam steps on minibatches of 32) and the MPC's V is
+  refreshed from the net (:meth:`NumpyValue.update_from`).
+
+Randomness is explicit: everything an episode draws comes from generators seeded by
+``(seed, episode)`` (goal, slope, bumps, MPPI noise); the minibatch sampler is the
+trainer's generator, saved with the training state; the re-solve noise of update u
+is seeded by ``(seed, u)``. A run resumed from its saved state therefore continues
+exactly as the uninterrupted run would.
+
+Before the first update the net is untrained; by default (``value_before_first_update
+= False``) the MPC runs with the terminal value switched off (weight 0, plain MPC)
+until then, so that an arbitrary initial net does not steer the first episode. The
+cheap targets stored in that phase are the plain MPC's costs (V = 0), consistent with
+"the current V".
+
+Targets (SPEC section 5, ``targets``):
+
+- ``"acting"``: the cost of the MPC solution found while acting, stored with the
+  entry (``info.cost``: the softmax-weighted trajectory cost ``sum_t gamma^t c_t +
+  gamma^H V``, V as it was when the entry was made);
+- ``"resolve"``: the faithful form, recomputed with the *current* V. Re-solving every
+  sampled state (64 x 32 = 2048 MPPI solves per update) is out of reach on a CPU, so
+  each update re-solves ``resolve_states`` (32) entries drawn uniformly from the
+  buffer: one MPPI solve each (``resolve_iterations`` iterations at the same state),
+  warm-started from the nominal sequence the acting MPC sampled around at that state
+  (``resolve_warm_start``; else from the stance), on the entry's own nominal terrain
+  (``Slope(alpha)`` from its goal on the sloped task). The fresh targets overwrite
+  the stored targets of those entries (so every entry's target is refreshed over
+  time), and each of the update's minibatches takes ``round(resolve_fraction *
+  batch_size)`` rows from the freshly solved ones and the rest uniformly from the
+  whole buffer (stored targets).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from gcmpc.config import atomic_write_text, to_dict, write_config
+from gcmpc.controller import ControllerConfig, DiabloMPC
+from gcmpc.mppi import MPPI
+from gcmpc.planner import ConstantGoal
+from gcmpc.sim import Plant, SimConfig, run_episode
+from gcmpc.task import OBS_DIM, OBS_NAMES, observation
+from gcmpc.terrain import Bumpy, Flat, Slope, Terrain
+from gcmpc.value import (
+    NumpyValue,
+    ReplayBuffer,
+    ValueNet,
+    ValueTrainConfig,
+    ValueTrainer,
+    checkpoint_metadata,
+    load_training_state,
+    save_checkpoint,
+    save_training_state,
+)
+
+#: Goal entries per task and their training ranges (paper Table "Goal Variables").
+GOAL_LAYOUTS: dict[str, tuple[str, ...]] = {
+    "flat": ("v", "w"),
+    "slope": ("v", "w", "alpha_deg"),
+}
+GOAL_RANGES: dict[str, tuple[float, float]] = {
+    "v": (0.0, 1.0),
+    "w": (-1.2, 1.2),
+    "alpha_deg": (-25.0, 25.0),
+}
+
+#: Files of a run directory.
+CONFIG_FILE = "config.toml"
+STATE_FILE = "training_state.pt"
+VALUE_FILE = "value.npz"
+LOG_FILE = "train_log.jsonl"
+EVAL_LOG_FILE = "eval_log.jsonl"
+CURVE_FILE = "learning_curve.png"
+
+#: Config keys that may differ when a run is resumed (everything else must match).
+RESUMABLE_KEYS = frozenset(
+    {"episodes", "eval_every", "eval_points", "eval_episode_s", "eval_workers"}
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run (written to ``config.toml`` in the run directory).
+
+    Attributes:
+        task: "flat" (goal [v, w]) or "slope" (goal [v, w, alpha_deg]).
+        episodes: number of episodes (paper: 150).
+        episode_s: longest episode (s), paper: 10.
+        dr: domain randomisation: bumpy plant ground (the MPC keeps the smooth one).
+        bump_height: tile heights ~ U(0, bump_height) m with ``dr``.
+        targets: "acting" (cost found while acting) or "resolve" (re-solved with the
+            current V); see the module docstring.
+        resolve_states: entries re-solved per update ("resolve").
+        resolve_fraction: share of each minibatch taken from the re-solved entries.
+        resolve_iterations: MPPI iterations per re-solve.
+        resolve_warm_start: re-solve around the nominal the acting MPC used there.
+        buffer_size: replay buffer capacity (paper: 3000).
+        update_every: Z, control steps between updates (paper: 16).
+        value_before_first_update: use the untrained net as V before the first
+            update (False: terminal value off until then).
+        hidden: hidden layer widths of V (paper: 100, 100).
+        plant_dt: plant timestep (s).
+        seed: seed of everything random in the run.
+        eval_every: evaluate the current V on a grid subset every N episodes and log
+            it to ``eval_log.jsonl`` (0: never; expensive).
+        eval_points: grid points of that evaluation (evenly spread subset).
+        eval_episode_s: episode length of that evaluation (s).
+        eval_workers: processes of that evaluation (0: os.cpu_count()).
+        controller: the MPC (horizon, samples, noise, cost, ...).
+        value: value training (lr, batch size, minibatches per update, ...).
+    """
+
+    task: Literal["flat", "slope"] = "flat"
+    episodes: int = 150
+    episode_s: float = 10.0
+    dr: bool = False
+    bump_height: float = 0.05
+    targets: Literal["acting", "resolve"] = "acting"
+    resolve_states: int = 32
+    resolve_fraction: float = 0.5
+    resolve_iterations: int = 1
+    resolve_warm_start: bool = True
+    buffer_size: int = 3000
+    update_every: int = 16
+    value_before_first_update: bool = False
+    hidden: tuple[int, ...] = (100, 100)
+    plant_dt: float = 0.001
+    seed: int = 0
+    eval_every: int = 0
+    eval_points: int = 5
+    eval_episode_s: float = 10.0
+    eval_workers: int = 0
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    value: ValueTrainConfig = field(default_factory=ValueTrainConfig)
+
+    def __post_init__(self) -> None:
+        if self.task not in GOAL_LAYOUTS:
+            raise ValueError(f"task must be 'flat' or 'slope', got {self.task!r}")
+        if self.targets not in ("acting", "resolve"):
+            raise ValueError(
+                f"targets must be 'acting' or 'resolve', got {self.targets!r}"
+            )
+        for name in ("episodes", "buffer_size", "update_every", "resolve_states"):
+            if getattr(self, name) < 1:
+                raise ValueError(
+                    f"train.{name} must be >= 1, got {getattr(self, name)}"
+                )
+        if self.resolve_iterations < 1:
+            raise ValueError("train.resolve_iterations must be >= 1")
+        if not 0.0 <= self.resolve_fraction <= 1.0:
+            raise ValueError("train.resolve_fraction must lie in [0, 1]")
+        if not self.episode_s > 0 or not self.eval_episode_s > 0:
+            raise ValueError("train.episode_s and train.eval_episode_s must be > 0")
+        if self.bump_height < 0:
+            raise ValueError("train.bump_height must be >= 0")
+        if self.eval_every < 0 or self.eval_points < 1 or self.eval_workers < 0:
+            raise ValueError(
+                "train.eval_every and eval_workers must be >= 0, eval_points >= 1"
+            )
+        if self.value.batch_size > self.buffer_size:
+            raise ValueError(
+                f"value.batch_size {self.value.batch_size} exceeds the replay buffer "
+                f"({self.buffer_size}); the trainer could never update"
+            )
+
+    @property
+    def goal_layout(self) -> tuple[str, ...]:
+        return GOAL_LAYOUTS[self.task]
+
+    @property
+    def goal_ranges(self) -> list[tuple[float, float]]:
+        return [GOAL_RANGES[n] for n in self.goal_layout]
+
+    @property
+    def cycles_per_episode(self) -> int:
+        return int(round(self.episode_s / self.controller.control_period))
+
+
+# ------------------------------------------------------------------ seeding
+
+
+def episode_rng(seed: int, episode: int, stream: int) -> np.random.Generator:
+    """The generator of one stream of one episode, seeded by (seed, episode, stream).
+
+    Streams: 0 goal and slope, 1 MPPI noise seed, 2 bump seed.
+    """
+    return np.random.default_rng([int(seed), int(episode), int(stream)])
+
+
+def _int_seed(rng: np.random.Generator) -> int:
+    return int(rng.integers(0, 2**31 - 1))
+
+
+@dataclass(frozen=True)
+class EpisodeSetup:
+    """What an episode draws from its seeds."""
+
+    goal: np.ndarray  # (goal_dim,)
+    mppi_seed: int
+    bump_seed: int
+
+    @property
+    def alpha_deg(self) -> float:
+        return float(self.goal[2]) if self.goal.shape[0] == 3 else 0.0
+
+
+def episode_setup(cfg: TrainConfig, episode: int) -> EpisodeSetup:
+    """Goal (uniform in the goal ranges), MPPI seed and bump seed of ``episode``."""
+    lo, hi = np.array(cfg.goal_ranges).T
+    goal = episode_rng(cfg.seed, episode, 0).uniform(lo, hi)
+    return EpisodeSetup(
+        goal=goal,
+        mppi_seed=_int_seed(episode_rng(cfg.seed, episode, 1)),
+        bump_seed=_int_seed(episode_rng(cfg.seed, episode, 2)),
+    )
+
+
+def nominal_terrain(task: str, alpha_deg: float) -> Terrain:
+    """The smooth terrain of a goal: Flat() or Slope(alpha_deg)."""
+    return Slope(alpha_deg) if task == "slope" else Flat()
+
+
+def plant_terrain(cfg: TrainConfig, setup: EpisodeSetup) -> Terrain:
+    base = nominal_terrain(cfg.task, setup.alpha_deg)
+    if cfg.dr:
+        return Bumpy(base, max_height=cfg.bump_height, seed=setup.bump_seed)
+    return base
+
+
+# ------------------------------------------------------------- terminal value
+
+
+class TerminalValue:
+    """The MPC's terminal value: ``weight * V(o, g)`` from a NumPy copy of the net.
+
+    ``weight = 0`` switches the value off (plain MPC) without rebuilding the MPC.
+    """
+
+    def __init__(self, net: ValueNet, *, weight: float = 1.0, max_batch: int = 64):
+        self.numpy = NumpyValue(net, max_batch=max_batch)
+        self.weight = float(weight)
+
+    def update_from(self, net: ValueNet) -> None:
+        self.numpy.update_from(net)
+
+    def __call__(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        if self.weight == 0.0:
+            return np.zeros(obs.shape[0])
+        v = self.numpy(obs, goal)
+        return v if self.weight == 1.0 else self.weight * v
+
+
+# ------------------------------------------------------------------ targets
+
+
+def solve_target(
+    mppi: MPPI,
+    state: np.ndarray,
+    goals: np.ndarray,
+    *,
+    nominal: np.ndarray | None = None,
+    iterations: int = 1,
+    seed: int | None = None,
+) -> float:
+    """The MPC target y(x, g) (paper Eq. train_value) by MPPI from ``state``.
+
+    Runs ``iterations`` MPPI iterations at the same state, each around the previous
+    iteration's updated plan (the first around ``nominal``, or the reset nominal
+    when None), and returns the last one's optimised cost estimate ``sum_k w_k S_k``
+    with ``S = sum_t gamma^t c_t + gamma^H terminal``. With one sample that is the
+    nominal itself (``include_nominal``), the target is exactly the nominal's S.
+
+    Args:
+        mppi: the solver (its nominal and generator are overwritten).
+        state: (nstate,) full physics state.
+        goals: (H + 1, goal_dim) goals.
+        nominal: (H, nu) sequence to sample around first.
+        iterations: MPPI iterations.
+        seed: reseed the solver's generator first.
+    """
+    mppi.reset(seed=seed)
+    nom = nominal
+    cost = math.nan
+    for _ in range(int(iterations)):
+        _, info = mppi.step(state, goals, nominal=nom)
+        nom = info.plan
+        cost = info.cost
+    return float(cost)
+
+
+class _MixedSampler:
+    """The replay buffer as the trainer sees it during a "resolve" update: each
+    minibatch takes ``n_fresh`` rows from ``fresh`` (with replacement) and the rest
+    uniformly from the whole buffer; everything else is the buffer's."""
+
+    def __init__(self, buffer: ReplayBuffer, fresh: np.ndarray, n_fresh: int):
+        self._buffer = buffer
+        self._fresh = fresh
+        self._n_fresh = int(n_fresh)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._buffer, name)
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        k = min(self._n_fresh, n)
+        idx = np.empty(n, dtype=np.int64)
+        idx[:k] = self._fresh[rng.integers(0, self._fresh.size, size=k)]
+        idx[k:] = rng.integers(0, self._buffer.size, size=n - k)
+        return idx
+
+
+# ---------------------------------------------------------------- the trainer
+
+
+@dataclass
+class UpdateStats:
+    loss: float
+    wall_s: float
+    resolve_s: float = 0.0
+    fresh_targets: np.ndarray | None = None
+    stored_targets: np.ndarray | None = None
+
+
+class Trainer:
+    """Algorithm 1 on the Diablo: episodes, replay buffer, value updates, state.
+
+    Args:
+        cfg: the run's settings.
+        on_cycle: optional ``on_cycle(k, plant)`` after every control cycle (e.g. a
+            progress bar).
+    """
+
+    def __init__(
+        self, cfg: TrainConfig, *, on_cycle: Callable[[int, Plant], None] | None = None
+    ) -> None:
+        self.cfg = cfg
+        self.on_cycle = on_cycle
+        gd = len(cfg.goal_layout)
+        self.goal_dim = gd
+        ccfg = cfg.controller
+        self.net = ValueNet(OBS_DIM, gd, cfg.hidden, seed=cfg.seed)
+        lo, hi = np.array(cfg.goal_ranges).T
+        self.net.set_goal_range(lo, hi)
+        self.trainer = ValueTrainer(self.net, cfg.value, seed=cfg.seed)
+        probe = DiabloMPC(replace(ccfg, nthread=0), goal_dim=gd)
+        self.state_dim = int(probe.mppi.nstate)
+        self.nu = int(probe.mppi.nu)
+        probe.close()
+        self.buffer = ReplayBuffer(
+            cfg.buffer_size, OBS_DIM, gd, self.state_dim, seed=cfg.seed
+        )
+        # the nominal sequence the acting MPC sampled around, per buffer row
+        self.nominals = np.zeros((cfg.buffer_size, ccfg.horizon, self.nu))
+        self.value = TerminalValue(
+            self.net,
+            weight=1.0 if cfg.value_before_first_update else 0.0,
+            max_batch=ccfg.num_samples,
+        )
+        self.episode = 0  # episodes finished
+        self.global_step = 0  # control steps over the run
+        self.log: list[dict[str, Any]] = []
+        self.eval_log: list[dict[str, Any]] = []
+        self.update_stats: list[UpdateStats] = []
+        self._resolvers: dict[float, DiabloMPC] = {}
+
+    # ---------------------------------------------------------------- state
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a resumed run needs (see :func:`save_training_state`)."""
+        return {
+            "config": json.dumps(to_dict(self.cfg), sort_keys=True),
+            "episode": self.episode,
+            "global_step": self.global_step,
+            "trainer": self.trainer.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "nominals": self.nominals.copy(),
+            "value_weight": self.value.weight,
+            "log": json.dumps(self.log),
+            "eval_log": json.dumps(self.eval_log),
+        }
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        saved = json.loads(d["config"])
+        conflicts = config_conflicts(saved, to_dict(self.cfg))
+        if conflicts:
+            raise ValueError(
+                "the saved training state was made with a different config: "
+                + ", ".join(conflicts)
+            )
+        self.episode = int(d["episode"])
+        self.global_step = int(d["global_step"])
+        self.trainer.load_state_dict(d["trainer"])
+        self.buffer.load_state_dict(d["buffer"])
+        self.nominals[...] = np.asarray(d["nominals"])
+        self.value.weight = float(d["value_weight"])
+        self.value.update_from(self.net)
+        self.log = json.loads(d["log"])
+        self.eval_log = json.loads(d["eval_log"])
+
+    def metadata(self) -> dict[str, Any]:
+        """Checkpoint metadata (robot, task, layouts, ranges, timing, config)."""
+        c = self.cfg.controller
+        return checkpoint_metadata(
+            robot="diablo",
+            task=self.cfg.task,
+            obs_layout=OBS_NAMES,
+            goal_layout=self.cfg.goal_layout,
+            goal_ranges=self.cfg.goal_ranges,
+            horizon=c.horizon,
+            model_dt=c.model_dt,
+            control_period=c.control_period,
+            gamma=c.gamma,
+            train_config=self.cfg,
+            episodes_trained=self.episode,
+            updates=self.trainer.updates,
+            targets=self.cfg.targets,
+            dr=self.cfg.dr,
+        )
+
+    # -------------------------------------------------------------- updates
+    def _resolver(self, alpha_deg: float) -> DiabloMPC:
+        key = float(alpha_deg) if self.cfg.task == "slope" else 0.0
+        mpc = self._resolvers.get(key)
+        if mpc is None:
+            if len(self._resolvers) >= 64:
+                for old in self._resolvers.values():
+                    old.close()
+                self._resolvers.clear()
+            mpc = DiabloMPC(
+                self.cfg.controller,
+                terrain=nominal_terrain(self.cfg.task, key),
+                value=self.value,
+                goal_dim=self.goal_dim,
+            )
+            self._resolvers[key] = mpc
+        return mpc
+
+    def resolve(self, rows: np.ndarray, *, seed: int) -> np.ndarray:
+        """Fresh targets for buffer ``rows`` (n,) with the current V: (n,)."""
+        cfg = self.cfg
+        H = cfg.controller.horizon
+        out = np.empty(rows.size)
+        seeds = np.random.default_rng([cfg.seed, seed, 7]).integers(
+            0, 2**31 - 1, size=rows.size
+        )
+        for j, i in enumerate(rows):
+            goal = self.buffer.goal[i]
+            alpha = float(goal[2]) if self.goal_dim == 3 else 0.0
+            mpc = self._resolver(alpha)
+            out[j] = solve_target(
+                mpc.mppi,
+                self.buffer.state[i],
+                np.tile(goal, (H + 1, 1)),
+                nominal=self.nominals[i] if cfg.resolve_warm_start else None,
+                iterations=cfg.resolve_iterations,
+                seed=int(seeds[j]),
+            )
+        return out
+
+    def update(self) -> UpdateStats:
+        """One value update (64 minibatches), then refresh the MPC's V."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        buf: Any = self.buffer
+        stats = UpdateStats(loss=math.nan, wall_s=0.0)
+        if cfg.targets == "resolve":
+            u = self.trainer.updates
+            rows = np.random.default_rng([cfg.seed, u, 5]).integers(
+                0, self.buffer.size, size=min(cfg.resolve_states, self.buffer.size)
+            )
+            rows = np.unique(rows)
+            stats.stored_targets = self.buffer.target[rows].copy()
+            fresh = self.resolve(rows, seed=u)
+            ok = np.isfinite(fresh)
+            rows, fresh = rows[ok], fresh[ok]
+            stats.fresh_targets = fresh.copy()
+            stats.stored_targets = stats.stored_targets[ok]
+            self.buffer.target[rows] = fresh
+            stats.resolve_s = time.perf_counter() - t0
+            if rows.size:
+                n_fresh = int(round(cfg.resolve_fraction * cfg.value.batch_size))
+                buf = _MixedSampler(self.buffer, rows, n_fresh)
+        stats.loss = self.trainer.update(buf)
+        self.value.update_from(self.net)
+        self.value.weight = 1.0
+        stats.wall_s = time.perf_counter() - t0
+        self.update_stats.append(stats)
+        return stats
+
+    # -------------------------------------------------------------- episodes
+    def run_episode(self) -> dict[str, Any]:
+        """Run episode ``self.episode``, learning as it goes; returns its log row."""
+        cfg = self.cfg
+        e = self.episode
+        setup = episode_setup(cfg, e)
+        plant = Plant(plant_terrain(cfg, setup), plant_dt=cfg.plant_dt)
+        mpc = DiabloMPC(
+            replace(cfg.controller, seed=setup.mppi_seed),
+            terrain=nominal_terrain(cfg.task, setup.alpha_deg),
+            value=self.value,
+            goal_dim=self.goal_dim,
+        )
+        n_upd0 = len(self.update_stats)
+        agent = _LearningAgent(self, mpc, plant, setup.goal)
+        sim = SimConfig(
+            duration_s=cfg.episode_s,
+            control_period=cfg.controller.control_period,
+            plant_dt=cfg.plant_dt,
+        )
+        t0 = time.perf_counter()
+        try:
+            ep = run_episode(
+                plant,
+                agent,
+                ConstantGoal(setup.goal),
+                sim=sim,
+                cost_config=cfg.controller.cost,
+                on_cycle=self.on_cycle,
+            )
+        finally:
+            mpc.close()
+        wall = time.perf_counter() - t0
+        m = ep.metrics
+        ups = self.update_stats[n_upd0:]
+        row = {
+            "episode": e,
+            "goal": [float(x) for x in setup.goal],
+            "reward": -float(m.cumulative_cost),
+            "fell": bool(m.fell),
+            "length_s": float(
+                m.fall_time_s if m.fell else m.cycles * sim.control_period
+            ),
+            "loss": float(np.mean([u.loss for u in ups])) if ups else None,
+            "updates": len(ups),
+            "updates_total": self.trainer.updates,
+            "buffer": self.buffer.size,
+            "skipped_entries": agent.skipped,
+            "wall_s": wall,
+            "update_wall_s": float(sum(u.wall_s for u in ups)),
+        }
+        self.log.append(row)
+        self.episode += 1
+        return row
+
+    def close(self) -> None:
+        for mpc in self._resolvers.values():
+            mpc.close()
+        self._resolvers.clear()
+
+
+class _LearningAgent:
+    """The controller :func:`gcmpc.sim.run_episode` drives during training: acts with
+    the MPC, buffers (o, g, x, cost, nominal) and triggers the value updates."""
+
+    def __init__(self, trainer: Trainer, mpc: DiabloMPC, plant: Plant, goal):
+        self.t = trainer
+        self.mpc = mpc
+        self.plant = plant
+        self.goal = np.asarray(goal, dtype=float)
+        self.goals = np.tile(self.goal, (mpc.horizon + 1, 1))
+        self.model = mpc.model
+        self.cost_config = mpc.cost_config
+        self.horizon = mpc.horizon
+        self.skipped = 0
+
+    def reset(self) -> None:
+        self.mpc.reset()
+
+    def act(self, state: np.ndarray, goals: np.ndarray):
+        t = self.t
+        x = np.array(state, dtype=float)
+        o = observation(self.plant.layout, self.plant.sensors())
+        nominal = self.mpc.mppi.U
+        u, info = self.mpc.act(x, self.goals)
+        if math.isfinite(info.cost):
+            row = t.buffer.add(o, self.goal, x, info.cost)
+            t.nominals[row] = nominal
+        else:
+            self.skipped += 1
+        t.global_step += 1
+        if (
+            t.global_step % t.cfg.update_every == 0
+            and t.buffer.size >= t.cfg.value.batch_size
+        ):
+            t.update()
+        return u, info
+
+
+# ------------------------------------------------------------------- run dir
+
+
+def config_conflicts(saved: dict, current: dict, *, prefix: str = "") -> list[str]:
+    """``key: saved -> current`` for every differing key outside RESUMABLE_KEYS."""
+    out = []
+    for k in sorted(set(saved) | set(current)):
+        if not prefix and k in RESUMABLE_KEYS:
+            continue
+        a, b = saved.get(k), current.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_conflicts(a, b, prefix=f"{prefix}{k}.")
+        elif a != b and not (isinstance(a, list) and list(a) == list(b or [])):
+            out.append(f"{prefix}{k}: {a!r} (saved) vs {b!r} (now)")
+    return out
+
+
+@contextlib.contextmanager
+def defer_sigint() -> Iterator[None]:
+    """Hold Ctrl-C back while the block runs (main thread only), then raise it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hit: list[bool] = []
+    old = signal.signal(signal.SIGINT, lambda *_: hit.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if hit:
+        raise KeyboardInterrupt
+
+
+def save_run(trainer: Trainer, out: Path) -> None:
+    """Training state, value checkpoint, logs and the learning curve, each atomic.
+
+    The training state is written first and is the source of truth on resume.
+    """
+    with defer_sigint():
+        save_training_state(out / STATE_FILE, trainer.state_dict())
+        save_checkpoint(out / VALUE_FILE, trainer.net, trainer.metadata())
+        atomic_write_text(
+            out / LOG_FILE, "".join(json.dumps(r) + "\n" for r in trainer.log)
+        )
+        if trainer.eval_log:
+            atomic_write_text(
+                out / EVAL_LOG_FILE,
+                "".join(json.dumps(r) + "\n" for r in trainer.eval_log),
+            )
+    plot_learning_curve(trainer.log, out / CURVE_FILE, eval_log=trainer.eval_log)
+
+
+def rolling_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` entries: (n,)."""
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return x
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    n = np.arange(1, x.size + 1)
+    lo = np.maximum(0, n - window)
+    return (c[n] - c[lo]) / (n - lo)
+
+
+def plot_learning_curve(
+    log: list[dict], path: Path, *, eval_log: list[dict] | None = None, window: int = 10
+) -> None:
+    """Reward per episode with a rolling mean (and grid evaluations), as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = np.array([r["episode"] for r in log])
+    rew = np.array([r["reward"] for r in log])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    if ep.size:
+        ax.plot(ep, rew, lw=0.8, alpha=0.5, label="episode")
+        ax.plot(ep, rolling_mean(rew, window), lw=2, label=f"rolling mean ({window})")
+    if eval_log:
+        ax.plot(
+            [r["episode"] for r in eval_log],
+            [r["mean_reward"] for r in eval_log],
+            "o-",
+            label="grid evaluation",
+        )
+    ax.set_xlabel("episode")
+    ax.set_ylabel("cumulative reward")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def train(
+    cfg: TrainConfig,
+    out: str | os.PathLike,
+    *,
+    resume: bool = False,
+    on_cycle: Callable[[int, Plant], None] | None = None,
+    on_episode: Callable[[dict], None] | None = None,
+    stop_after: int | None = None,
+) -> Trainer:
+    """Run (or continue) a training run in directory ``out``.
+
+    Args:
+        cfg: settings (on resume they must match the saved ones but for
+            :data:`RESUMABLE_KEYS`).
+        out: run directory (created).
+        resume: continue from ``out/training_state.pt``.
+        on_cycle: per control cycle callback.
+        on_episode: called with each finished episode's log row.
+        stop_after: stop after this many episodes of this call (tests, kills).
+
+    Returns:
+        The trainer (closed) after the last episode.
+    """
+    out = Path(out)
+    state_path = out / STATE_FILE
+    if not resume and state_path.exists():
+        raise ValueError(
+            f"{out} already holds a training run; pass --resume to continue it or "
+            "choose another --out"
+        )
+    trainer = Trainer(cfg, on_cycle=on_cycle)
+    if resume:
+        if not state_path.exists():
+            raise FileNotFoundError(
+                f"no training state {state_path} to resume; start without --resume"
+            )
+        trainer.load_state_dict(load_training_state(state_path))
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out / CONFIG_FILE, cfg)
+    if resume:
+        save_run(trainer, out)  # drop anything written after the saved state
+    done = 0
+    try:
+        while trainer.episode < cfg.episodes:
+            if stop_after is not None and done >= stop_after:
+                break
+            row = trainer.run_episode()
+            done += 1
+            if cfg.eval_every and trainer.episode % cfg.eval_every == 0:
+                save_checkpoint(out / VALUE_FILE, trainer.net, trainer.metadata())
+                trainer.eval_log.append(_periodic_eval(cfg, out / VALUE_FILE, trainer))
+            save_run(trainer, out)
+            if on_episode is not None:
+                on_episode(row)
+    finally:
+        trainer.close()
+    return trainer
+
+
+def _periodic_eval(cfg: TrainConfig, value_path: Path, trainer: Trainer) -> dict:
+    from gcmpc import evaluate as ev
+
+    points = ev.grid_subset(ev.grid(cfg.task), cfg.eval_points)
+    res = ev.evaluate(
+        ev.EvalSpec(
+            task=cfg.task,
+            controller=cfg.controller,
+            value_path=str(value_path),
+            episode_s=cfg.eval_episode_s,
+            seed=cfg.seed,
+            plant_dt=cfg.plant_dt,
+        ),
+        points,
+        workers=cfg.eval_workers or None,
+    )
+    return {
+        "episode": trainer.episode,
+        "mean_reward": res["mean_reward"],
+        "falls": res["falls"],
+        "n": res["n"],
+        "episode_s": cfg.eval_episode_s,
+        "points": res["points"],
+    }
+
+
+__all__ = [
+    "GOAL_LAYOUTS",
+    "GOAL_RANGES",
+    "TerminalValue",
+    "TrainConfig",
+    "Trainer",
+    "config_conflicts",
+    "episode_setup",
+    "plot_learning_curve",
+    "rolling_mean",
+    "solve_target",
+    "train",
+]
