@@ -23,13 +23,22 @@ class ControllerConfig:
     """MPPI settings of the Diablo controller (paper Table MPPI Parameters).
 
     ``horizon`` is in control steps (knots of ``control_period``): 40 = 0.4 s.
+
+    Two defaults differ from the paper, both chosen by closed-loop sweeps on the
+    plant (docs/tuning.md): ``temperature`` 10 instead of 0.1 (with our cost scale
+    beta = 0.1 makes the weights one-hot, ESS ~ 1, and the nominal random-walks
+    until the robot falls), and ``noise_knots`` 3 (perturbations interpolated
+    between 3 knots over the horizon instead of independent per knot: with white
+    noise at 100 Hz no sample explores the sustained wheel-speed changes that
+    balancing needs). The paper's forms stay available (``noise_knots=None``,
+    ``temperature=0.1``).
     """
 
     horizon: int = 40
     num_samples: int = 30
     model_dt: float = 0.005
     control_period: float = 0.01
-    temperature: float = 0.1
+    temperature: float = 10.0
     gamma: float = 0.99
     sigma: tuple[float, ...] = DIABLO_SIGMA
     seed: int = 0
@@ -37,7 +46,7 @@ class ControllerConfig:
     #: add the unperturbed nominal as sample 0 (its cost is reported every cycle)
     include_nominal: bool = True
     #: None: the paper's white noise per knot; n: n interpolated noise knots
-    noise_knots: int | None = None
+    noise_knots: int | None = 3
     #: scale of the terminal value (1 = the paper's ``gamma^H V``)
     value_weight: float = 1.0
     cost: CostConfig = field(default_factory=CostConfig)

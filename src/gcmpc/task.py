@@ -222,7 +222,10 @@ class CostConfig:
     w_tip: float = 3.0
     #: base height above the wheel axles (m) below which the tip cost fires
     z_th: float = 0.12
-    control_cost: Literal["perturbation", "cross", "none"] = "cross"
+    #: "none" by default: with include_nominal the noise-free nominal pays no
+    #: control cost, and both other forms made the robot fall at 0.32 s in our
+    #: sweeps (docs/tuning.md)
+    control_cost: Literal["perturbation", "cross", "none"] = "none"
     control_weight: float = 1.0
     #: the plant counts as fallen below this base-wheel height (m) ...
     z_fall: float = 0.08
