@@ -113,7 +113,6 @@ class DiabloMPC:
             gamma=cfg.gamma,
             seed=cfg.seed,
             nthread=cfg.nthread,
-            u_nominal=tuple(float(x) for x in self._stance),
             include_nominal=cfg.include_nominal,
             noise_knots=cfg.noise_knots,
         )
@@ -124,6 +123,7 @@ class DiabloMPC:
             config=mcfg,
             terminal_cost=self._terminal if value is not None else None,
         )
+        self.reset()
 
     @property
     def horizon(self) -> int:
@@ -137,8 +137,13 @@ class DiabloMPC:
         return v
 
     def reset(self, *, seed: int | None = None) -> None:
-        """Nominal back to the stance; optionally reseed."""
-        self.mppi.reset(seed=seed)
+        """Nominal back to the stance (wheels still); optionally reseed.
+
+        The warm start repeats the last knot (no ``u_nominal``): appending the
+        stance would append zero wheel speed every cycle and bias the plan towards
+        stopping (measured: a steady 0.3 m/s lag behind a 0.95 m/s goal).
+        """
+        self.mppi.reset(np.tile(self._stance, (self.config.horizon, 1)), seed=seed)
 
     def act(self, state: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, MPPIInfo]:
         """One control cycle: ``state`` (surrogate full physics state), ``goals``
