@@ -17,6 +17,9 @@ from gcmpc import __version__
 COMMANDS: list[str] = [
     "models",
     "bench",
+    "train",
+    "evaluate",
+    "experiment",
 ]
 
 

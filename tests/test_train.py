@@ -1,0 +1,230 @@
+"""Training (Algorithm 1): tiny runs, exact resume, targets on a toy model."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import mujoco
+import numpy as np
+import pytest
+
+from gcmpc.cli import main
+from gcmpc.controller import ControllerConfig
+from gcmpc.mppi import MPPI, MPPIConfig
+from gcmpc.task import OBS_NAMES
+from gcmpc.train import (
+    GOAL_RANGES,
+    STATE_FILE,
+    TerminalValue,
+    TrainConfig,
+    config_conflicts,
+    episode_setup,
+    solve_target,
+    train,
+)
+from gcmpc.value import ValueNet, ValueTrainConfig, load_checkpoint
+
+TINY_CTRL = ControllerConfig(horizon=10, num_samples=8, nthread=1)
+TINY_VALUE = ValueTrainConfig(batch_size=8, minibatches=4, fit_obs_norm_at=0)
+
+
+def tiny(**kw) -> TrainConfig:
+    base = dict(
+        episodes=3,
+        episode_s=0.4,
+        buffer_size=200,
+        resolve_states=6,
+        controller=TINY_CTRL,
+        value=TINY_VALUE,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _strip_wall(log):
+    return [{k: v for k, v in r.items() if "wall" not in k} for r in log]
+
+
+def test_tiny_run_lowers_the_loss_and_writes_a_loadable_checkpoint(tmp_path):
+    cfg = tiny(episodes=3)
+    tr = train(cfg, tmp_path)
+    assert [r["episode"] for r in tr.log] == [0, 1, 2]
+    losses = [r["loss"] for r in tr.log if r["loss"] is not None]
+    assert len(losses) >= 2
+    assert losses[-1] < losses[0]
+    for name in (
+        "config.toml",
+        "train_log.jsonl",
+        "learning_curve.png",
+        "value.npz",
+        STATE_FILE,
+    ):
+        assert (tmp_path / name).is_file(), name
+    rows = [
+        json.loads(x) for x in (tmp_path / "train_log.jsonl").read_text().splitlines()
+    ]
+    assert _strip_wall(rows) == _strip_wall(tr.log)
+    r = rows[0]
+    for k in ("goal", "reward", "fell", "length_s", "loss", "updates", "wall_s"):
+        assert k in r
+    assert r["reward"] <= 0
+    net, meta = load_checkpoint(
+        tmp_path / "value.npz", expect={"robot": "diablo", "task": "flat"}
+    )
+    assert meta["obs_layout"] == list(OBS_NAMES)
+    assert meta["goal_layout"] == ["v", "w"]
+    assert meta["goal_ranges"] == [list(GOAL_RANGES["v"]), list(GOAL_RANGES["w"])]
+    assert meta["horizon"] == 10 and meta["model_dt"] == 0.005
+    assert meta["control_period"] == 0.01 and meta["gamma"] == 0.99
+    assert meta["train_config"]["task"] == "flat"
+    assert meta["episodes_trained"] == 3
+    assert "package_version" in meta
+    # the checkpoint is the trained net
+    o = np.zeros((2, 20))
+    g = np.array([0.5, 0.0])
+    v_ck = net(o, g).detach().numpy()
+    v_tr = tr.net(o, g).detach().numpy()
+    np.testing.assert_allclose(v_ck, v_tr, rtol=1e-6)
+
+
+def test_resume_continues_exactly(tmp_path):
+    """Kill after 2 episodes, resume to 4 == an uninterrupted 4-episode run."""
+    cfg = tiny(task="slope", episodes=4, dr=True, targets="resolve")
+    full = train(cfg, tmp_path / "full")
+    part = train(cfg, tmp_path / "part", stop_after=2)
+    assert part.episode == 2
+    resumed = train(cfg, tmp_path / "part", resume=True)
+    assert resumed.episode == 4
+    assert _strip_wall(resumed.log) == _strip_wall(full.log)
+    for name in ("obs", "goal", "state", "target"):
+        np.testing.assert_array_equal(
+            getattr(resumed.buffer, name), getattr(full.buffer, name)
+        )
+    assert (resumed.buffer.pos, resumed.buffer.size) == (
+        full.buffer.pos,
+        full.buffer.size,
+    )
+    np.testing.assert_array_equal(resumed.nominals, full.nominals)
+    for k, v in full.net.state_dict().items():
+        assert np.array_equal(resumed.net.state_dict()[k].numpy(), v.numpy()), k
+    assert resumed.trainer.updates == full.trainer.updates
+    assert resumed.global_step == full.global_step
+    # refusals
+    other = replace(cfg, controller=replace(cfg.controller, horizon=12))
+    with pytest.raises(ValueError, match="controller.horizon"):
+        train(other, tmp_path / "part", resume=True)
+    with pytest.raises(ValueError, match="--resume"):
+        train(cfg, tmp_path / "part")
+
+
+def test_episodes_are_seeded_by_seed_and_index():
+    cfg = tiny(task="slope")
+    a, b = episode_setup(cfg, 3), episode_setup(cfg, 3)
+    np.testing.assert_array_equal(a.goal, b.goal)
+    assert a.mppi_seed == b.mppi_seed and a.bump_seed == b.bump_seed
+    assert not np.array_equal(a.goal, episode_setup(cfg, 4).goal)
+    goals = np.array([episode_setup(cfg, e).goal for e in range(200)])
+    lo, hi = np.array(cfg.goal_ranges).T
+    assert np.all(goals >= lo) and np.all(goals <= hi)
+    assert goals.shape == (200, 3)
+
+
+def test_config_conflicts_name_the_keys():
+    a = {"task": "flat", "episodes": 10, "controller": {"horizon": 40}}
+    b = {"task": "slope", "episodes": 20, "controller": {"horizon": 50}}
+    c = config_conflicts(a, b)
+    assert any(s.startswith("task:") for s in c)
+    assert any(s.startswith("controller.horizon:") for s in c)
+    assert not any(s.startswith("episodes") for s in c)
+
+
+def test_terminal_value_weight():
+    net = ValueNet(20, 2, seed=1)
+    v = TerminalValue(net, weight=0.0)
+    o = np.random.default_rng(0).normal(size=(4, 20))
+    np.testing.assert_array_equal(v(o, np.zeros(2)), np.zeros(4))
+    v.weight = 1.0
+    np.testing.assert_allclose(
+        v(o, np.zeros(2)), net(o, np.zeros(2)).detach().numpy(), rtol=1e-5, atol=1e-6
+    )
+
+
+# A frictionless unit point mass on a slider, force-controlled.
+POINT_MASS = """
+<mujoco>
+  <option timestep="0.01" gravity="0 0 0"/>
+  <worldbody>
+    <body name="mass">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <geom type="sphere" size="0.1" mass="1"/>
+    </body>
+  </worldbody>
+  <actuator><motor joint="x" ctrllimited="true" ctrlrange="-2 2"/></actuator>
+  <sensor><jointpos name="pos" joint="x"/><jointvel name="vel" joint="x"/></sensor>
+</mujoco>
+"""
+
+
+def test_target_is_the_discounted_cost_plus_discounted_terminal_value():
+    model = mujoco.MjModel.from_xml_string(POINT_MASS)
+    H, hold, gamma = 6, 2, 0.9
+    cfg = MPPIConfig(
+        num_samples=1,
+        horizon=H,
+        control_period=0.02,
+        model_dt=0.01,
+        noise_sigma=0.5,
+        gamma=gamma,
+        include_nominal=True,
+        nthread=0,
+    )
+
+    def running(batch):  # c_t = x_t^2 + 0.1 u_t^2
+        return batch.sensordata[:, :H, 0] ** 2 + 0.1 * batch.controls[..., 0] ** 2
+
+    def terminal(batch):  # V(x_H) = 3 x_H^2 + v_H
+        sd = batch.sensordata[:, -1]
+        return 3.0 * sd[:, 0] ** 2 + sd[:, 1]
+
+    mppi = MPPI(model, running, config=cfg, terminal_cost=terminal)
+    data = mujoco.MjData(model)
+    data.qpos[0], data.qvel[0] = 0.4, -0.3
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    x0 = np.empty(mujoco.mj_stateSize(model, full))
+    mujoco.mj_getState(model, data, x0, full)
+    U = np.linspace(-1.0, 1.5, H)[:, None]
+
+    y = solve_target(mppi, x0, None, nominal=U)
+
+    # by hand: step the model, c_t from the state at knot t, V at knot H
+    d = mujoco.MjData(model)
+    mujoco.mj_setState(model, d, x0, full)
+    expected = 0.0
+    for t in range(H):
+        mujoco.mj_forward(model, d)
+        expected += gamma**t * (d.sensordata[0] ** 2 + 0.1 * U[t, 0] ** 2)
+        d.ctrl[0] = U[t, 0]
+        mujoco.mj_step(model, d, nstep=hold)
+    mujoco.mj_forward(model, d)
+    expected += gamma**H * (3.0 * d.sensordata[0] ** 2 + d.sensordata[1])
+    assert y == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    # a zero terminal value gives the running part only
+    mppi0 = MPPI(model, running, config=cfg, terminal_cost=lambda b: np.zeros(1))
+    y0 = solve_target(mppi0, x0, None, nominal=U)
+    assert y0 == pytest.approx(
+        expected - gamma**H * (3.0 * d.sensordata[0] ** 2 + d.sensordata[1])
+    )
+    mppi.close()
+    mppi0.close()
+
+
+def test_cli_train_and_refused_resume(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["train", "--task", "flat", "--horizon", "10", "--samples", "8"]
+    args += ["--episodes", "1", "--episode-s", "0.2", "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 0
+    assert (out / "value.npz").is_file() and (out / "config.toml").is_file()
+    rc = main(["train", "--resume", "--out", str(out), "--horizon", "12"])
+    assert rc == 2
+    assert "refusing to resume" in capsys.readouterr().err
