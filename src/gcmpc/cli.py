@@ -17,6 +17,7 @@ from gcmpc import __version__
 COMMANDS: list[str] = [
     "models",
     "bench",
+    "track",
     "train",
     "evaluate",
     "experiment",

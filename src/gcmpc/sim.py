@@ -189,6 +189,8 @@ class EpisodeMetrics:
     compute_ms: dict[str, float]
     deadline_misses: int
     cycles: int
+    #: the episode was stopped (``stop``) before ``duration_s``
+    interrupted: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -218,6 +220,7 @@ def run_episode(
     cost_config: CostConfig | None = None,
     reference=None,
     on_cycle: Callable[[int, Plant], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> Episode:
     """Run one closed-loop episode.
 
@@ -230,6 +233,8 @@ def run_episode(
         cost_config: the stage cost for the metrics (default: the controller's).
         reference: optional, ``at(t) -> (x, y, psi, v, w)`` for the tracking error.
         on_cycle: called after each control cycle (progress bars, video frames).
+        stop: checked before each cycle; True ends the episode early (e.g. on
+            Ctrl-C) with the cycles done so far and ``metrics.interrupted`` set.
     """
     cost_cfg = cost_config or getattr(controller, "cost_config", None) or CostConfig()
     plant.reset(sim.start_pose)
@@ -251,7 +256,11 @@ def run_episode(
     push = sim.push
     push_t0 = None if (push is None or push.start_x is not None) else push.start_s
     k = 0
+    interrupted = False
     for k in range(n_cycles):
+        if stop is not None and stop():
+            interrupted = True
+            break
         t = k * dt
         pose = plant.pose()
         sd = plant.sensors()
@@ -305,7 +314,7 @@ def run_episode(
             plant.step(sub)
         if on_cycle is not None:
             on_cycle(k, plant)
-    n_done = k + 1 if not fell else k
+    n_done = k if (fell or interrupted) else k + 1
     pose_log = pose_log[: max(n_done, 1)]
     ref = np.zeros((len(pose_log), 3))
     err = np.zeros(len(pose_log))
@@ -320,7 +329,7 @@ def run_episode(
         duration_s=sim.duration_s,
         rms_error_m=float(np.sqrt(np.mean(err**2))),
         max_error_m=float(np.max(err)),
-        cumulative_cost=float(np.sum(stage)),
+        cumulative_cost=float(np.sum(stage[: n_done if interrupted else None])),
         compute_ms={
             "p50": float(np.percentile(cm, 50)),
             "p99": float(np.percentile(cm, 99)),
@@ -328,6 +337,7 @@ def run_episode(
         },
         deadline_misses=int(misses if sim.realtime else np.sum(cm > dt * 1e3)),
         cycles=n_done,
+        interrupted=interrupted,
     )
     return Episode(
         metrics=metrics,

@@ -1,0 +1,149 @@
+"""`gcmpc track`: files written, flags resolved, bad inputs refused in one line."""
+
+import ctypes.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import tomllib
+
+from gcmpc.cli import build_parser, main
+from gcmpc.commands.track import resolve
+
+TINY = ["--duration", "0.3", "--horizon", "10", "--samples", "8"]
+
+
+def _args(*argv):
+    return build_parser().parse_args(["track", *argv])
+
+
+def test_tiny_run_writes_config_metrics_plot(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["track", *TINY, "--no-video", "--json", "--out", str(out)])
+    assert rc == 0
+    printed = json.loads(capsys.readouterr().out)
+    for name in ("config.toml", "metrics.json", "track.png"):
+        assert (out / name).is_file(), name
+    assert not (out / "track.mp4").exists()
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in (
+        "fell",
+        "fall_time_s",
+        "rms_error_m",
+        "max_error_m",
+        "cumulative_cost",
+        "compute_ms",
+        "deadline_misses",
+        "interrupted",
+    ):
+        assert key in metrics and key in printed, key
+    assert set(metrics["compute_ms"]) == {"p50", "p99", "max"}
+    assert metrics["cycles"] == 30 and not metrics["interrupted"]
+    assert printed["files"]["plot"] == str(out / "track.png")
+    cfg = tomllib.loads((out / "config.toml").read_text())
+    assert cfg["task"] == "flat" and cfg["value"] == "none"
+    assert cfg["controller"]["horizon"] == 10
+    assert cfg["controller"]["num_samples"] == 8
+    assert cfg["sim"]["duration_s"] == 0.3
+    # the written config reproduces the run's settings
+    again, _, _ = resolve(_args("--config", str(out / "config.toml")))
+    first, _, _ = resolve(_args(*TINY, "--no-video", "--out", str(out)))
+    assert again == first
+
+
+def test_defaults_and_precedence(tmp_path):
+    cfg, value, _ = resolve(_args("--value", "none"))
+    assert value is None
+    assert (cfg.controller.horizon, cfg.controller.num_samples) == (60, 35)
+    assert cfg.sim.duration_s == 20.0 and cfg.out_dir.startswith("runs")
+    ramps, _, _ = resolve(_args("--task", "ramps"))
+    # the course (14 m) at 1 m/s, plus 2 s
+    assert ramps.sim.duration_s == pytest.approx(16.0)
+    toml = tmp_path / "c.toml"
+    toml.write_text(
+        'task = "slope"\n[controller]\nhorizon = 25\n[sim]\nduration_s = 3.0\n'
+    )
+    cfg, _, _ = resolve(_args("--config", str(toml), "--duration", "1.5"))
+    assert cfg.task == "slope" and cfg.controller.horizon == 25
+    assert cfg.controller.num_samples == 35
+    assert cfg.sim.duration_s == 1.5
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--duration", "-1"], "--duration must be > 0"),
+        (["--value", "/nonexistent/v.npz"], "does not exist"),
+        (["--horizon", "0"], "horizon must be >= 1"),
+    ],
+)
+def test_bad_values_give_one_line_errors(tmp_path, capsys, argv, needle):
+    rc = main(["track", *argv, "--no-video", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert needle in err and err.startswith("gcmpc track: error:")
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_unknown_task_in_config_is_refused(tmp_path, capsys):
+    toml = tmp_path / "c.toml"
+    toml.write_text('task = "moon"\n')
+    assert main(["track", "--config", str(toml)]) == 2
+    assert "task" in capsys.readouterr().err
+
+
+def test_checkpoint_for_another_task_is_refused(tmp_path, capsys):
+    from gcmpc.task import OBS_NAMES
+    from gcmpc.value import ValueNet, checkpoint_metadata, save_checkpoint
+
+    meta = checkpoint_metadata(
+        robot="diablo",
+        task="slope",
+        obs_layout=OBS_NAMES,
+        goal_layout=["v", "w", "alpha_deg"],
+        goal_ranges=[[0, 1], [-1.2, 1.2], [-25, 25]],
+        horizon=46,
+        model_dt=0.005,
+        control_period=0.01,
+        gamma=0.99,
+        train_config={},
+    )
+    path = save_checkpoint(tmp_path / "slope.npz", ValueNet(goal_dim=3, seed=0), meta)
+    rc = main(["track", "--task", "flat", "--value", str(path), *TINY, "--no-video"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "task 'slope'" in err and "'flat'" in err
+    # on its own task it is accepted and sets the horizon
+    cfg, value, _ = resolve(_args("--task", "slope", "--value", str(path)))
+    assert value is not None and cfg.controller.horizon == 46
+    assert cfg.value == str(path)
+
+
+def _osmesa_missing() -> bool:
+    return ctypes.util.find_library("OSMesa") is None
+
+
+@pytest.mark.skipif(
+    _osmesa_missing() and not os.environ.get("DISPLAY"),
+    reason="no display and libOSMesa not installed (apt-get install libosmesa6)",
+)
+def test_video_run_writes_an_mp4(tmp_path):
+    out = tmp_path / "run"
+    env = dict(os.environ)
+    if not env.get("DISPLAY"):
+        env.setdefault("MUJOCO_GL", "osmesa")
+    cmd = [sys.executable, "-m", "gcmpc.cli", "track", "--duration", "0.2"]
+    cmd += ["--horizon", "10", "--samples", "8", "--json", "--out", str(out)]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr
+    files = json.loads(res.stdout)["files"]
+    mp4 = Path(files["video"])
+    assert mp4 == out / "track.mp4" and mp4.stat().st_size > 1000
+    import imageio.v3 as iio
+
+    frames = iio.imread(mp4)
+    assert frames.shape[1:] == (240, 320, 3)
+    assert len(frames) >= 5  # 0.2 s at 30 frames per simulated second
+    assert frames.std() > 1.0  # not a blank image
