@@ -11,11 +11,10 @@ import dataclasses
 import json
 import os
 import tempfile
+import tomllib
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
-
-import tomllib
 
 T = TypeVar("T")
 
@@ -26,6 +25,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        # mkstemp makes the file 0600; give it the usual permissions (umask applies)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -68,14 +71,19 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
+#: TOML has no null: None is written as this string and read back as None for
+#: optional fields.
+NONE = "none"
+
+
 def dumps_toml(d: dict, _prefix: str = "") -> str:
-    """A small TOML writer for nested dicts of scalars and lists (None is omitted)."""
+    """A small TOML writer for nested dicts of scalars and lists (None -> "none")."""
     lines: list[str] = []
     tables: list[tuple[str, dict]] = []
     for k, v in d.items():
         if v is None:
-            continue
-        if isinstance(v, dict):
+            lines.append(f"{k} = {json.dumps(NONE)}")
+        elif isinstance(v, dict):
             tables.append((k, v))
         else:
             lines.append(f"{k} = {_toml_value(v)}")
@@ -121,8 +129,12 @@ def _coerce(hint: Any, value: Any, label: str) -> Any:
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        if value is None and type(None) in args:
+        if type(None) in args and (value is None or value == NONE):
             return None
+        if isinstance(value, dict):
+            for a in args:
+                if dataclasses.is_dataclass(a):
+                    return from_dict(a, value, where=label)
         for a in args:
             if a is type(None):
                 continue
