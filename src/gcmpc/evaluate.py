@@ -12,7 +12,9 @@ Episodes are spread over processes (``ProcessPoolExecutor``, spawn start method:
 the parent may hold torch and MuJoCo thread pools); every worker builds its own
 controller with one rollout thread. Each episode's MPPI seed comes from
 ``(seed, the grid point)``, so results do not depend on the worker count or on which
-subset of the grid is evaluated.
+subset of the grid is evaluated. (Spawned workers re-import the caller's main
+module: a script that calls :func:`evaluate` with ``workers > 1`` needs the usual
+``if __name__ == "__main__":`` guard; the ``gcmpc`` command has it.)
 """
 
 from __future__ import annotations

@@ -103,11 +103,16 @@ VALUE_FILE = "value.npz"
 LOG_FILE = "train_log.jsonl"
 EVAL_LOG_FILE = "eval_log.jsonl"
 CURVE_FILE = "learning_curve.png"
+LOCK_FILE = ".lock"
 
 #: Config keys that may differ when a run is resumed (everything else must match).
 RESUMABLE_KEYS = frozenset(
     {"episodes", "eval_every", "eval_points", "eval_episode_s", "eval_workers"}
 )
+
+
+class ConfigConflictError(ValueError):
+    """A run is resumed with settings that differ from the saved ones."""
 
 
 @dataclass(frozen=True)
@@ -414,7 +419,7 @@ class Trainer:
         saved = json.loads(d["config"])
         conflicts = config_conflicts(saved, to_dict(self.cfg))
         if conflicts:
-            raise ValueError(
+            raise ConfigConflictError(
                 "the saved training state was made with a different config: "
                 + ", ".join(conflicts)
             )
@@ -738,6 +743,45 @@ def train(
         The trainer (closed) after the last episode.
     """
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with run_lock(out):
+        return _train(
+            cfg,
+            out,
+            resume=resume,
+            on_cycle=on_cycle,
+            on_episode=on_episode,
+            stop_after=stop_after,
+        )
+
+
+@contextlib.contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """An exclusive lock on the run directory (one training process at a time)."""
+    import fcntl
+
+    with open(out / LOCK_FILE, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ValueError(
+                f"another process is training in {out}; wait for it or stop it first"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _train(
+    cfg: TrainConfig,
+    out: Path,
+    *,
+    resume: bool,
+    on_cycle: Callable[[int, Plant], None] | None,
+    on_episode: Callable[[dict], None] | None,
+    stop_after: int | None,
+) -> Trainer:
     state_path = out / STATE_FILE
     if not resume and state_path.exists():
         raise ValueError(
@@ -751,7 +795,6 @@ def train(
                 f"no training state {state_path} to resume; start without --resume"
             )
         trainer.load_state_dict(load_training_state(state_path))
-    out.mkdir(parents=True, exist_ok=True)
     write_config(out / CONFIG_FILE, cfg)
     if resume:
         save_run(trainer, out)  # drop anything written after the saved state
@@ -800,6 +843,7 @@ def _periodic_eval(cfg: TrainConfig, value_path: Path, trainer: Trainer) -> dict
 
 
 __all__ = [
+    "ConfigConflictError",
     "GOAL_LAYOUTS",
     "GOAL_RANGES",
     "TerminalValue",

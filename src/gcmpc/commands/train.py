@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from gcmpc.train import train
+    from gcmpc.train import ConfigConflictError, train
 
     cfg = resolve_config(args)
     out = args.out or Path("runs") / f"train-{cfg.task}-H{cfg.controller.horizon}"
@@ -170,20 +170,26 @@ def run(args: argparse.Namespace) -> int:
         )
     except KeyboardInterrupt:
         bar.close()
+        from gcmpc.train import STATE_FILE
+        from gcmpc.value import load_training_state
+
+        done = 0
+        if (out / STATE_FILE).is_file():
+            done = int(load_training_state(out / STATE_FILE)["episode"])
         print(
             f"gcmpc train: interrupted; {out} holds the state as of the last finished "
-            f"episode ({state['episode']} done); continue with: gcmpc train --resume "
-            f"--out {out}",
+            f"episode ({done} done); continue with: gcmpc train --resume --out {out}",
             file=sys.stderr,
         )
         return 130
-    except ValueError as exc:
+    except ConfigConflictError as exc:
         bar.close()
-        if args.resume:
-            raise ValueError(
-                f"refusing to resume {out}: {exc}; resume with the saved settings "
-                f"(see {out / 'config.toml'}) or choose another --out"
-            ) from exc
+        raise ValueError(
+            f"refusing to resume {out}: {exc}; resume with the saved settings "
+            f"(see {out / 'config.toml'}) or choose another --out"
+        ) from exc
+    except ValueError:
+        bar.close()
         raise
     bar.close()
     log = trainer.log
