@@ -742,6 +742,12 @@ def train(
     Returns:
         The trainer (closed) after the last episode.
     """
+    # The value net is tiny: torch's intra-op threads only add overhead and fight
+    # the rollout pool for the cores (measured here: 64 minibatches took 0.41 s on
+    # one thread, 6.0 s on two while the MPC ran).
+    import torch
+
+    torch.set_num_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with run_lock(out):
