@@ -539,18 +539,7 @@ class MPPI:
         self._x0[...] = x
 
         t_roll = time.perf_counter()
-        self._pool.rollout(
-            self._models,
-            self._datas,
-            self._x0,
-            self._ctrl,
-            control_spec=_CTRL,
-            skip_checks=True,
-            nstep=self.nstep,
-            state=self._state_out,
-            sensordata=self._sens_out,
-            chunk_size=self.chunk_size,
-        )
+        self._rollout()
         rollout_time = time.perf_counter() - t_roll
         self._states[:, 0] = x
         self._states[:, 1:] = self._state_out[:, self.hold - 1 : -1 : self.hold]
@@ -628,6 +617,12 @@ class MPPI:
             raise RuntimeError("MPPI.physics_only called after close()")
         self._x0[...] = state
         t0 = time.perf_counter()
+        self._rollout()
+        return time.perf_counter() - t0
+
+    # ----------------------------------------------------------------- helpers
+    def _rollout(self) -> None:
+        """Roll the control buffer out from ``_x0`` into the output buffers."""
         self._pool.rollout(
             self._models,
             self._datas,
@@ -640,9 +635,7 @@ class MPPI:
             sensordata=self._sens_out,
             chunk_size=self.chunk_size,
         )
-        return time.perf_counter() - t0
 
-    # ----------------------------------------------------------------- helpers
     def _shift(self) -> None:
         """Warm start: drop the applied knot, append u_nominal or repeat the last."""
         U = self._U

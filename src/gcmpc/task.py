@@ -31,27 +31,10 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from gcmpc.robots.diablo.model import COMMON_SENSORS, SURROGATE_SENSORS
+
 #: Sensors the task reads, and their sizes.
-TASK_SENSORS: dict[str, int] = {
-    "base_pos": 3,
-    "base_quat": 4,
-    "base_linvel": 3,
-    "base_gyro": 3,
-    "left_axle_pos": 3,
-    "right_axle_pos": 3,
-    "left_axle_linvel": 3,
-    "right_axle_linvel": 3,
-    "left_wheel_vel": 1,
-    "right_wheel_vel": 1,
-    "left_theta": 1,
-    "right_theta": 1,
-    "left_r": 1,
-    "right_r": 1,
-    "left_theta_vel": 1,
-    "right_theta_vel": 1,
-    "left_r_vel": 1,
-    "right_r_vel": 1,
-}
+TASK_SENSORS: dict[str, int] = {**COMMON_SENSORS, **SURROGATE_SENSORS}
 
 #: The 20 numbers of the observation o (paper Sec. 5.2), in order.
 OBS_NAMES: tuple[str, ...] = (
@@ -188,20 +171,7 @@ def observation(layout: SensorLayout, sd: np.ndarray, out: np.ndarray | None = N
     out[..., 3] = dv[..., 2]
     out[..., 4:7] = rpy
     out[..., 7:10] = g(sd, "base_gyro")
-    for i, name in enumerate(
-        (
-            "left_r",
-            "left_theta",
-            "right_r",
-            "right_theta",
-            "left_r_vel",
-            "left_theta_vel",
-            "right_r_vel",
-            "right_theta_vel",
-            "left_wheel_vel",
-            "right_wheel_vel",
-        )
-    ):
+    for i, name in enumerate(OBS_NAMES[10:]):
         out[..., 10 + i] = g(sd, name)
     return out
 
