@@ -351,9 +351,12 @@ def run_track(cfg: TrackConfig, value=None, meta=None, *, viewer: bool = False):
         from gcmpc.video import VideoRecorder
 
         w, h = cfg.video_size
-        recorder = VideoRecorder(
-            plant.model, out / "track.mp4", fps=cfg.video_fps, width=w, height=h
-        )
+        try:
+            recorder = VideoRecorder(
+                plant.model, out / "track.mp4", fps=cfg.video_fps, width=w, height=h
+            )
+        except RuntimeError as exc:  # no GL context here: run on, without a video
+            print(f"gcmpc track: warning: no video: {exc}", file=sys.stderr)
     view = None
     if viewer:
         view = _open_viewer(plant)
