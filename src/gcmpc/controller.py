@@ -15,7 +15,8 @@ import numpy as np
 from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig, MPPIInfo
 from gcmpc.robots.diablo.kinematics import nominal_surrogate_ctrl
 from gcmpc.robots.diablo.model import load_surrogate
-from gcmpc.task import OBS_DIM, CostConfig, DiabloCost, observation
+from gcmpc.task import OBS_DIM, CostConfig, DiabloCost, max_stage_cost, observation
+from gcmpc.value import NumpyValue
 
 
 @dataclass(frozen=True)
@@ -117,6 +118,12 @@ class DiabloMPC:
             noise_knots=cfg.noise_knots,
         )
         self._obs = np.empty((cfg.num_samples, OBS_DIM))
+        # NumpyValue writes into a buffer: the hot path allocates nothing
+        self._value_out = (
+            np.empty(cfg.num_samples) if isinstance(value, NumpyValue) else None
+        )
+        #: the largest discounted cost-to-go: c_max / (1 - gamma)
+        self.value_max = max_stage_cost(cfg.cost) / max(1.0 - cfg.gamma, 1e-3)
         self.mppi = MPPI(
             self.model,
             self.cost,
@@ -130,10 +137,26 @@ class DiabloMPC:
         return self.config.horizon
 
     def _terminal(self, batch) -> np.ndarray:
-        o = observation(self.cost.layout, batch.sensordata[:, -1], out=self._obs)
-        v = self.value(o, batch.goals[-1])
+        """``V(o_H, g_H)``, kept inside the range a cost-to-go can take.
+
+        The stage cost lies in ``[0, c_max]``, so any discounted cost-to-go lies in
+        ``[0, c_max / (1 - gamma)]``: the net's output is clipped into it (an MLP
+        extrapolates freely to states it never saw, and an optimistic value there
+        draws the plan into them), and a rollout that ends tipped over gets the
+        largest value. Training episodes end at a fall, so V never sees a fallen
+        state; without this rule it learned that falling is cheap and training
+        diverged (measured: falls within 2 s from episode 11 on).
+        """
+        sd = batch.sensordata[:, -1]
+        o = observation(self.cost.layout, sd, out=self._obs)
+        if self._value_out is not None:
+            v = self.value(o, batch.goals[-1], out=self._value_out)
+        else:
+            v = np.asarray(self.value(o, batch.goals[-1]), dtype=float)
+        np.clip(v, 0.0, self.value_max, out=v)
+        v[self.cost.fallen(sd)] = self.value_max
         if self.config.value_weight != 1.0:
-            v = self.config.value_weight * v
+            v *= self.config.value_weight
         return v
 
     def reset(self, *, seed: int | None = None) -> None:
