@@ -21,6 +21,7 @@ COMMANDS: list[str] = [
     "train",
     "evaluate",
     "experiment",
+    "reproduce",
 ]
 
 

@@ -33,6 +33,7 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
@@ -268,8 +269,11 @@ def load_value(task: str, spec: str):
 # ----------------------------------------------------------------------- build
 
 
-def build(cfg: TrackConfig, value=None, meta: dict | None = None):
-    """(terrain, reference, planner, controller) for a resolved config."""
+def build(cfg: TrackConfig, value=None, meta: dict | None = None, *, terrain=None):
+    """(terrain, reference, planner, controller) for a resolved config.
+
+    ``terrain`` replaces the task's own terrain (e.g. a shorter ramp course).
+    """
     from gcmpc.controller import DiabloMPC
     from gcmpc.planner import GoalPlanner, Lemniscate, StraightLine
     from gcmpc.terrain import Flat, RampCourse, SlopedField
@@ -280,14 +284,16 @@ def build(cfg: TrackConfig, value=None, meta: dict | None = None):
         v_range, w_range = (tuple(r) for r in meta["goal_ranges"][:2])
     rc = cfg.reference
     if cfg.task == "flat":
-        terrain = Flat()
+        task_terrain = Flat
         reference = Lemniscate(r=rc.r, T=rc.T)
     elif cfg.task == "slope":
-        terrain = SlopedField()
+        task_terrain = SlopedField
         reference = Lemniscate(r=rc.r, T=rc.T)
     else:
-        terrain = RampCourse(alpha_deg=15.0)
+        task_terrain = partial(RampCourse, alpha_deg=15.0)
         reference = StraightLine(v=rc.v, length_s=cfg.sim.duration_s)
+    if terrain is None:
+        terrain = task_terrain()
     slope_fn = terrain.slope_ahead if goal_dim == 3 else None
     planner = GoalPlanner(
         reference,

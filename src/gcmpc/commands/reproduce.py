@@ -1,0 +1,143 @@
+"""``gcmpc reproduce``: run the paper's experiments E1-E5 and write one report.
+
+E1/E2 evaluate the flat/slope values on the paper's goal grids against plain MPC
+at the baseline horizons (``--retrain``: train the values first, with the learning
+curves); E3 tracks the figure eight on flat and sloped ground; E4 compares
+Proposed (SHDR), Proposed (SH), MPC (SH) and MPC (LH) on the 15 deg ramps; E5
+pushes the robot while it descends. The report (``report.md``, figures as PNG
+beside it, every number in ``report.json``) puts each of our numbers beside the
+paper's.
+
+Values: the package's ``gcmpc/checkpoints/{flat,slope_dr,slope_nodr}.npz``, or the
+paths given. A missing value is reported in its section with the command that makes
+it; the plain-MPC parts still run.
+
+``--quick``: 1 trial per method, 2 grid points of 3 s, 4 s of lemniscate, the short
+ramp course (about 10-15 minutes on 2 cores). Without it: the paper's 10 trials,
+full grids, 10 s grid episodes, 40 s lemniscates, the 14 m course (hours on a
+laptop: use ``--ray ADDRESS`` to spread the episodes over a cluster).
+
+Executors: local processes (``--workers``, default all cores) or Ray
+(``--ray local`` starts a Ray instance here, ``--ray ADDRESS`` joins a cluster;
+``pip install 'gcmpc[ray]'``). Every episode is seeded on its own, so the numbers do
+not depend on the executor or the worker count (compute times do).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "reproduce",
+        help="run E1-E5 and write one report beside the paper's numbers",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--quick", action="store_true", help="1 trial, short episodes")
+    p.add_argument("--out", type=Path, default=None, help="output folder")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument(
+        "--retrain",
+        action="store_true",
+        help="train the E1/E2 values (gcmpc.train) instead of using the shipped ones",
+    )
+    p.add_argument(
+        "--only",
+        default=None,
+        metavar="E,..",
+        help="run only these sections, e.g. e3,e4 (default: e1-e5)",
+    )
+    p.add_argument("--trials", type=int, default=None, help="trials per method")
+    p.add_argument("--value-flat", type=Path, default=None, help="flat value (.npz)")
+    p.add_argument(
+        "--value-slope-dr", type=Path, default=None, help="slope value trained with DR"
+    )
+    p.add_argument(
+        "--value-slope-nodr",
+        type=Path,
+        default=None,
+        help="slope value trained without DR",
+    )
+    p.add_argument("--seed", type=int, default=0, help="experiment seed (0)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="local processes (default: all)"
+    )
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the episodes on Ray: 'local' or a cluster address",
+    )
+    p.set_defaults(func=run)
+
+
+def parse_sections(spec: str | None) -> tuple[str, ...]:
+    from gcmpc.experiments.reproduce import SECTIONS
+
+    if not spec:
+        return SECTIONS
+    names = tuple(s.strip().lower() for s in spec.split(",") if s.strip())
+    bad = [s for s in names if s not in SECTIONS]
+    if bad or not names:
+        raise ValueError(
+            f"--only takes sections from {', '.join(SECTIONS)}, got {spec!r}"
+        )
+    return tuple(s for s in SECTIONS if s in names)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from gcmpc.executor import make_executor
+    from gcmpc.experiments.reproduce import FULL, QUICK, reproduce
+
+    budget = QUICK if args.quick else FULL
+    if args.trials is not None:
+        if args.trials < 1:
+            raise ValueError(f"--trials must be >= 1, got {args.trials}")
+        budget = replace(budget, trials=args.trials, e5_trials=args.trials)
+    sections = parse_sections(args.only)
+    out = args.out or Path("runs") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
+    values = {
+        "flat": args.value_flat,
+        "slope_dr": args.value_slope_dr,
+        "slope_nodr": args.value_slope_nodr,
+    }
+    bar = tqdm(desc="reproduce", unit="ep", file=sys.stderr, disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    with make_executor(ray=args.ray, workers=args.workers) as ex:
+        try:
+            report = reproduce(
+                out,
+                budget=budget,
+                quick=args.quick,
+                sections=sections,
+                values=values,
+                retrain=args.retrain,
+                seed=args.seed,
+                executor=ex,
+                progress=progress,
+            )
+        finally:
+            bar.close()
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    for name, doc in report["sections"].items():
+        state = "not run" if not doc["episodes"] else f"{doc['episodes']} episodes"
+        if doc["missing"] and doc["episodes"]:
+            state += f", missing: {', '.join(doc['missing'])}"
+        print(f"{name}: {state}")
+    print(f"report: {report['files']['report']} ({report['wall_s'] / 60:.1f} min)")
+    return 0

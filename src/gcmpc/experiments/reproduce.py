@@ -1,0 +1,630 @@
+"""Run the paper's experiments E1-E5 and write one report beside the paper's numbers.
+
+- E1 / E2: the flat / slope value evaluated on the paper's goal grids
+  (:func:`gcmpc.evaluate.run_point`) against plain MPC at the paper's baseline
+  horizons. By default the shipped checkpoints are evaluated; ``retrain`` first
+  trains them with :func:`gcmpc.train.train` in ``<out>/train-<task>`` (a finished
+  or interrupted run there is resumed, not repeated) and adds the learning curve.
+- E3: :mod:`gcmpc.experiments.e3`, E4: :mod:`gcmpc.experiments.e4`, E5:
+  :mod:`gcmpc.experiments.e5`.
+
+Every episode (grid point or trial) of every section goes through one
+:class:`gcmpc.executor.Executor` map, so a Ray cluster can run all of them at
+once; each is seeded on its own, so the numbers do not depend on the executor.
+
+Values: ``flat`` (E1, E3 flat), ``slope_dr`` (E4 SHDR, E5), ``slope_nodr`` (E4 SH;
+E2 and E3 slope, whose training in the paper has no domain randomisation; when it
+is missing they fall back to ``slope_dr``, and the report says so). Each is a path
+given by the caller or the package's ``gcmpc/checkpoints/<name>.npz``; a section
+whose value is missing says so in the report, with the command that makes it, and
+runs only what needs no value (the plain-MPC baselines of E1, E2 and E4).
+
+Output in ``out``: ``report.md`` (Markdown, figures beside it as PNG),
+``report.json`` (every number), ``reproduce.toml`` (the resolved settings).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcmpc.executor import Executor, LocalExecutor
+
+SECTIONS: tuple[str, ...] = ("e1", "e2", "e3", "e4", "e5")
+VALUE_NAMES: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
+#: how each value is made (for the report of a missing one)
+MAKE_VALUE = {
+    "flat": "gcmpc train --task flat --out runs/train-flat",
+    "slope_dr": "gcmpc train --task slope --dr --out runs/train-slope-dr",
+    "slope_nodr": "gcmpc train --task slope --out runs/train-slope-nodr",
+}
+VALUE_FLAG = {
+    "flat": "--value-flat",
+    "slope_dr": "--value-slope-dr",
+    "slope_nodr": "--value-slope-nodr",
+}
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much of each experiment to run.
+
+    Attributes:
+        trials: trials per method in E3 and E4 (paper: 10).
+        e5_trials: trials per push condition in E5.
+        grid_points: E1/E2 grid points (evenly spread subset; None: the full grid).
+        grid_episode_s: E1/E2 episode length (paper: 10 s).
+        lemniscate_s: E3 episode length (None: one period, 40 s).
+        short_course: E4/E5 on the short ramp course (6.5 m instead of 14 m).
+        ramp_s: E4/E5 episode length (None: the course at 1 m/s plus 2 s).
+        e5_paper_only: only the paper's three push conditions.
+        train_episodes: training episodes with ``retrain`` (paper: 150).
+        train_episode_s: their length (paper: 10 s).
+    """
+
+    trials: int = 10
+    e5_trials: int = 3
+    grid_points: int | None = None
+    grid_episode_s: float = 10.0
+    lemniscate_s: float | None = None
+    short_course: bool = False
+    ramp_s: float | None = None
+    e5_paper_only: bool = False
+    train_episodes: int = 150
+    train_episode_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.trials < 1 or self.e5_trials < 1:
+            raise ValueError("trials and e5_trials must be >= 1")
+        if self.grid_points is not None and self.grid_points < 1:
+            raise ValueError("grid_points must be >= 1 (or None: the full grid)")
+        for name in ("grid_episode_s", "lemniscate_s", "ramp_s", "train_episode_s"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"budget.{name} must be > 0, got {v}")
+
+
+FULL = Budget()
+#: about 10-15 minutes on 2 cores: 1 trial, 2 grid points of 3 s, short runs
+QUICK = Budget(
+    trials=1,
+    e5_trials=1,
+    grid_points=2,
+    grid_episode_s=3.0,
+    lemniscate_s=4.0,
+    short_course=True,
+    e5_paper_only=True,
+    train_episodes=3,
+    train_episode_s=3.0,
+)
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """The resolved settings of a reproduce run (written as ``reproduce.toml``)."""
+
+    out_dir: str
+    quick: bool = False
+    sections: tuple[str, ...] = SECTIONS
+    retrain: bool = False
+    seed: int = 0
+    executor: str = "local"
+    #: value checkpoint paths as resolved ("" = missing)
+    values: dict[str, str] = field(default_factory=dict)
+    budget: Budget = field(default_factory=Budget)
+
+
+def shipped_value(name: str) -> Path | None:
+    """``gcmpc/checkpoints/<name>.npz`` if the package ships it."""
+    from importlib.resources import files
+
+    p = files("gcmpc") / "checkpoints" / f"{name}.npz"
+    return Path(str(p)) if p.is_file() else None
+
+
+def resolve_values(given: dict[str, str | os.PathLike | None]) -> dict[str, str | None]:
+    """The checkpoint of each value name: the given path (which must exist) or the
+    shipped one or None."""
+    out: dict[str, str | None] = {}
+    for name in VALUE_NAMES:
+        p = given.get(name)
+        if p:
+            if not Path(p).is_file():
+                raise FileNotFoundError(
+                    f"{VALUE_FLAG[name]} {p}: no such file; make it with "
+                    f"`{MAKE_VALUE[name]}` (the checkpoint is <out>/value.npz)"
+                )
+            out[name] = str(p)
+        else:
+            s = shipped_value(name)
+            out[name] = str(s) if s is not None else None
+    return out
+
+
+def missing_note(name: str) -> str:
+    return (
+        f"no `{name}` value checkpoint (none shipped as "
+        f"`gcmpc/checkpoints/{name}.npz`, none passed with `{VALUE_FLAG[name]}`). "
+        f"Make it with `{MAKE_VALUE[name]}` and pass "
+        f"`{VALUE_FLAG[name]} runs/.../value.npz`."
+    )
+
+
+# ------------------------------------------------------------------- the jobs
+
+
+def run_item(item: Any) -> dict:
+    """One job of the executor: a :class:`Trial` or an (EvalSpec, point) pair."""
+    from gcmpc.experiments.trials import Trial, run_trial
+
+    if isinstance(item, Trial):
+        return run_trial(item)
+    from gcmpc.evaluate import run_point
+
+    spec, point = item
+    return run_point(spec, point, nthread=1)
+
+
+def _eval_entry(spec, rows: list[dict]) -> dict:
+    """A result of :func:`gcmpc.evaluate.evaluate` from its rows."""
+    rewards = np.array([r["reward"] for r in rows])
+    return {
+        "label": spec.name,
+        "task": spec.task,
+        "horizon": spec.controller.horizon,
+        "num_samples": spec.controller.num_samples,
+        "value": spec.value_path,
+        "episode_s": spec.episode_s,
+        "seed": spec.seed,
+        "n": len(rows),
+        "mean_reward": float(rewards.mean()),
+        "falls": int(sum(r["fell"] for r in rows)),
+        "wall_s": float(sum(r["wall_s"] for r in rows)),
+        "points": rows,
+    }
+
+
+@dataclass
+class _Section:
+    name: str
+    items: list = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    missing: dict[str, str] = field(default_factory=dict)
+    context: dict[str, Any] = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------- E1 / E2
+
+
+def _grid_section(
+    name: str,
+    value: str | None,
+    budget: Budget,
+    *,
+    seed: int,
+    run_dir: Path | None,
+) -> _Section:
+    from gcmpc.controller import ControllerConfig
+    from gcmpc.evaluate import EvalSpec, grid, grid_subset, spec_from_checkpoint
+    from gcmpc.experiments.e1_e2 import EXPERIMENTS
+
+    exp = EXPERIMENTS[name]
+    pts = grid(exp.task)
+    if budget.grid_points is not None:
+        pts = grid_subset(pts, budget.grid_points)
+    sec = _Section(name, context={"exp": exp, "points": pts, "run_dir": run_dir})
+    common = {"episode_s": budget.grid_episode_s, "seed": seed}
+    specs = []
+    if value is not None:
+        specs.append(
+            spec_from_checkpoint(
+                value,
+                task=exp.task,
+                horizon=exp.proposed_horizon,
+                label=f"proposed H={exp.proposed_horizon}",
+                **common,
+            )
+        )
+    for h in exp.baseline_horizons:
+        ccfg = replace(ControllerConfig(), horizon=h)
+        specs.append(EvalSpec(task=exp.task, controller=ccfg, **common))
+    sec.context["specs"] = specs
+    sec.items = [(s, p) for s in specs for p in pts]
+    return sec
+
+
+def _finish_grid(sec: _Section, rows: list[dict], out: Path) -> dict:
+    from gcmpc.experiments import e1_e2
+
+    exp, pts = sec.context["exp"], sec.context["points"]
+    entries = []
+    for i, spec in enumerate(sec.context["specs"]):
+        entries.append(_eval_entry(spec, rows[i * len(pts) : (i + 1) * len(pts)]))
+    fig = out / f"{sec.name}.png"
+    run_dir = sec.context["run_dir"]
+    curve = None
+    if run_dir is not None:
+        # the learning curve, with every grid evaluation as a horizontal line
+        summary = e1_e2.summarise(exp, e1_e2.load_run(run_dir), entries)
+        e1_e2.draw(summary, fig)
+        curve = {
+            k: summary["proposed"][k]
+            for k in ("episodes", "final_rolling_mean", "falls", "rolling_window")
+        }
+    else:
+        _draw_grid(entries, fig, title=f"{exp.name.upper()}: {exp.task} goal grid")
+    return {
+        "task": exp.task,
+        "paper": exp.paper_result,
+        "grid_points": len(pts),
+        "episode_s": entries[0]["episode_s"] if entries else None,
+        "entries": entries,
+        "learning_curve": curve,
+        "figure": fig.name,
+    }
+
+
+def _draw_grid(entries: list[dict], path: Path, *, title: str) -> Path:
+    from gcmpc.plots import plt, save_figure
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    x = np.arange(len(entries))
+    colors = ["C0" if e["value"] else "C7" for e in entries]
+    ax.bar(x, [e["mean_reward"] for e in entries], color=colors)
+    for i, e in enumerate(entries):
+        ax.text(
+            i,
+            e["mean_reward"],
+            f"{e['falls']}/{e['n']} falls",
+            ha="center",
+            va="top",
+            fontsize=7,
+            color="w",
+        )
+    ax.set_xticks(x)
+    ax.set_xticklabels([e["label"] for e in entries], fontsize=8, rotation=15)
+    ax.set_ylabel("mean cumulative reward on the grid")
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def _grid_report(res: dict) -> list[str]:
+    lines = [
+        f"{res['grid_points']} grid points, {res['episode_s']:g} s episodes, one "
+        "episode per point; reward = minus the cumulative cost (a fall charges the "
+        "maximum stage cost for the rest of the episode).",
+        "",
+        "| controller | H | K | mean reward | falls |",
+        "|---|---|---|---|---|",
+    ]
+    for e in res["entries"]:
+        lines.append(
+            f"| {e['label']} | {e['horizon']} | {e['num_samples']} | "
+            f"{e['mean_reward']:.1f} | {e['falls']}/{e['n']} |"
+        )
+    c = res.get("learning_curve")
+    if c:
+        lines += [
+            "",
+            f"Training (`retrain`): {c['episodes']} episodes, last "
+            f"{c['rolling_window']}-episode mean reward {c['final_rolling_mean']:.1f},"
+            f" {c['falls']} falls.",
+        ]
+    return lines
+
+
+# --------------------------------------------------------------------- driver
+
+
+def _retrain(task: str, horizon: int, budget: Budget, out: Path, seed: int) -> Path:
+    from gcmpc.controller import ControllerConfig
+    from gcmpc.train import STATE_FILE, VALUE_FILE, TrainConfig, train
+
+    run_dir = out / f"train-{task}"
+    cfg = TrainConfig(
+        task=task,
+        episodes=budget.train_episodes,
+        episode_s=budget.train_episode_s,
+        seed=seed,
+        controller=replace(ControllerConfig(), horizon=horizon),
+    )
+    train(cfg, run_dir, resume=(run_dir / STATE_FILE).exists())
+    return run_dir / VALUE_FILE
+
+
+def reproduce(
+    out: str | os.PathLike,
+    *,
+    budget: Budget = FULL,
+    quick: bool = False,
+    sections: tuple[str, ...] = SECTIONS,
+    values: dict[str, str | os.PathLike | None] | None = None,
+    retrain: bool = False,
+    seed: int = 0,
+    executor: Executor | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Run the experiments and write ``report.md``, ``report.json``,
+    ``reproduce.toml`` and the figures into ``out``.
+
+    Args:
+        out: output folder (created).
+        budget: trials and episode lengths (:data:`FULL`, :data:`QUICK`, ...).
+        quick: recorded in the report (the budget is what counts).
+        sections: which of "e1".."e5" to run.
+        values: checkpoint paths by value name (missing: the shipped ones).
+        retrain: train the E1/E2 values first (:func:`gcmpc.train.train`).
+        seed: the experiment seed.
+        executor: where the episodes run (default: local processes, all cores).
+        progress: ``progress(done, total)`` after each episode.
+
+    Returns:
+        The report as a dict (what ``report.json`` holds).
+    """
+    from gcmpc.config import atomic_write_text, to_dict, write_config
+    from gcmpc.experiments import e3, e4, e5
+    from gcmpc.experiments.e1_e2 import EXPERIMENTS
+    from gcmpc.experiments.trials import strip_traces
+
+    bad = [s for s in sections if s not in SECTIONS]
+    if bad or not sections:
+        raise ValueError(
+            f"unknown section(s) {bad or sections}; choose from {', '.join(SECTIONS)}"
+        )
+    vals = resolve_values(values or {})
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    own_executor = executor is None
+    executor = executor or LocalExecutor()
+    cfg = ReproduceConfig(
+        out_dir=str(out),
+        quick=quick,
+        sections=tuple(sections),
+        retrain=retrain,
+        seed=seed,
+        executor=executor.name,
+        values={k: v or "" for k, v in vals.items()},
+        budget=budget,
+    )
+    write_config(out / "reproduce.toml", cfg)
+    t0 = time.perf_counter()
+
+    slope = vals["slope_nodr"] or vals["slope_dr"]
+    slope_note = None
+    if vals["slope_nodr"] is None and vals["slope_dr"] is not None:
+        slope_note = (
+            "`slope_nodr` is missing: the DR slope value (`slope_dr`) is used instead."
+        )
+    secs: dict[str, _Section] = {}
+    for name in ("e1", "e2"):
+        if name not in sections:
+            continue
+        exp = EXPERIMENTS[name]
+        vname = "flat" if name == "e1" else "slope_nodr"
+        value = vals["flat"] if name == "e1" else slope
+        run_dir = None
+        if retrain:
+            value = str(_retrain(exp.task, exp.proposed_horizon, budget, out, seed))
+            run_dir = out / f"train-{exp.task}"
+        sec = _grid_section(name, value, budget, seed=seed, run_dir=run_dir)
+        if retrain:
+            sec.notes.append(
+                f"Value retrained here: `{run_dir}` ({budget.train_episodes} episodes "
+                f"of {budget.train_episode_s:g} s)."
+            )
+        elif value is None:
+            sec.missing["proposed"] = missing_note("flat" if name == "e1" else vname)
+        elif name == "e2" and slope_note:
+            sec.notes.append(slope_note)
+        secs[name] = sec
+    if "e3" in sections:
+        trials, miss = e3.plan(
+            {"flat": vals["flat"], "slope": slope},
+            runs=budget.trials,
+            duration_s=budget.lemniscate_s,
+            seed=seed,
+        )
+        sec = _Section("e3", items=trials)
+        if "flat" in miss:
+            sec.missing["flat"] = missing_note("flat")
+        if "slope" in miss:
+            sec.missing["slope"] = missing_note("slope_nodr") + " (or `slope_dr`)"
+        elif slope_note:
+            sec.notes.append(slope_note)
+        secs["e3"] = sec
+    if "e4" in sections:
+        trials, miss = e4.plan(
+            vals,
+            trials=budget.trials,
+            short=budget.short_course,
+            duration_s=budget.ramp_s,
+            seed=seed,
+        )
+        sec = _Section("e4", items=trials)
+        for m in e4.METHODS:
+            if m.name in miss:
+                sec.missing[m.name] = missing_note(m.value)
+        secs["e4"] = sec
+    if "e5" in sections:
+        conds = e5.PAPER_CONDITIONS if budget.e5_paper_only else e5.CONDITIONS
+        trials, miss = e5.plan(
+            vals,
+            trials=budget.e5_trials,
+            short=budget.short_course,
+            duration_s=budget.ramp_s,
+            conditions=conds,
+            seed=seed,
+        )
+        sec = _Section("e5", items=trials)
+        if miss:
+            sec.missing["all"] = missing_note("slope_dr")
+        secs["e5"] = sec
+
+    # one map over every episode of every section
+    items = [it for s in secs.values() for it in s.items]
+    done = [0]
+
+    def on_result(i: int, _r: Any) -> None:
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], len(items))
+
+    try:
+        results = executor.map(run_item, items, on_result=on_result) if items else []
+    finally:
+        if own_executor:
+            executor.close()
+
+    report: dict[str, Any] = {
+        "config": to_dict(cfg),
+        "machine": _machine(),
+        "sections": {},
+    }
+    k = 0
+    course = e4.course(short=budget.short_course)
+    start_x = course.segment_starts["ramp_down"]
+    for name, sec in secs.items():
+        rs = results[k : k + len(sec.items)]
+        k += len(sec.items)
+        doc: dict[str, Any] = {"missing": sec.missing, "notes": sec.notes}
+        if name in ("e1", "e2"):
+            doc.update(_finish_grid(sec, rs, out))
+        elif name == "e3":
+            doc["paper"] = e3.PAPER
+            doc["summary"] = e3.summarise(rs)
+            if rs:
+                doc["figure"] = e3.draw(rs, out / "e3.png").name
+        elif name == "e4":
+            doc["paper"] = e4.PAPER
+            doc["summary"] = e4.summarise(rs)
+            doc["course_m"] = course.course_length
+            if rs:
+                doc["figure"] = e4.draw(doc["summary"], out / "e4.png").name
+        else:
+            doc["paper"] = e5.PAPER
+            doc["summary"] = e5.summarise(rs, start_x=start_x)
+            doc["push_start_x_m"] = start_x
+            if rs:
+                doc["figure"] = e5.draw(rs, out / "e5.png", start_x=start_x).name
+        if name not in ("e1", "e2"):
+            doc["trials"] = strip_traces(rs)
+        doc["episodes"] = len(rs)
+        report["sections"][name] = doc
+    report["wall_s"] = time.perf_counter() - t0
+    import json
+
+    atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
+    atomic_write_text(out / "report.md", markdown(report))
+    report["files"] = {
+        "report": str(out / "report.md"),
+        "json": str(out / "report.json"),
+        "config": str(out / "reproduce.toml"),
+    }
+    return report
+
+
+def _machine() -> dict:
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+
+
+# ------------------------------------------------------------------- markdown
+
+TITLES = {
+    "e1": "E1: flat ground, proposed H = 40 against plain MPC",
+    "e2": "E2: sloped ground, proposed H = 46 against plain MPC",
+    "e3": "E3: lemniscate tracking with the learned values",
+    "e4": "E4: real-timeness and control performance on the 15 deg ramps",
+    "e5": "E5: pushes while descending",
+}
+
+
+def markdown(report: dict) -> str:
+    """The report as Markdown (figures linked by file name)."""
+    from gcmpc.experiments import e3, e4, e5
+
+    cfg = report["config"]
+    b = cfg["budget"]
+    mach = report["machine"]
+    lines = [
+        "# gcmpc: the paper's experiments, our numbers beside the paper's",
+        "",
+        f"- run: {'quick' if cfg['quick'] else 'full'}; sections "
+        f"{', '.join(cfg['sections'])}; seed {cfg['seed']}; executor "
+        f"{cfg['executor']}; wall time {report['wall_s'] / 60:.1f} min",
+        f"- machine: {mach['processor']}, {mach['cpu_count']} CPUs, "
+        f"{mach['platform']}, Python {mach['python']}",
+        f"- budget: {b['trials']} trial(s) per method (E3, E4), {b['e5_trials']} per "
+        f"push condition (E5); E1/E2 grid: "
+        f"{b['grid_points'] or 'full'} point(s) x {b['grid_episode_s']:g} s",
+        "- values: "
+        + "; ".join(
+            f"{k}: `{v}`" if v else f"{k}: missing" for k, v in cfg["values"].items()
+        ),
+        "",
+        "Compute times are of the whole control framework per 10 ms cycle (state "
+        "conversion, upper layer, MPPI), in Python with MuJoCo's rollout on one "
+        "thread per episode, while the plant waits for the controller. The paper's "
+        "are 12-thread C++ on an i9-11900K; compare the methods' ratios, not the "
+        "absolute times. A quick run (1 trial, short episodes, few grid points) "
+        "shows that everything runs, not the paper's statistics.",
+        "",
+    ]
+    for name, doc in report["sections"].items():
+        lines += [f"## {TITLES[name]}", "", f"**Paper:** {doc['paper']}.", ""]
+        for why in doc["missing"].values():
+            lines += [f"> **Not run:** {why}", ""]
+        for note in doc["notes"]:
+            lines += [f"> {note}", ""]
+        if name in ("e1", "e2"):
+            body = _grid_report(doc)
+        elif name == "e3":
+            body = e3.report(doc["summary"], doc["missing"])
+        elif name == "e4":
+            body = [
+                f"Course {doc['course_m']:g} m; normalised cost = cumulative cost / "
+                "(maximum stage cost x cycles), 1 = a fall at t = 0.",
+                "",
+                *e4.report(doc["summary"], doc["missing"]),
+            ]
+        else:
+            body = [
+                f"Forward (+x) push on the base from x = {doc['push_start_x_m']:g} m "
+                "(top of the descent) for 2 s (a lateral push is held by the wheels' "
+                "friction: see `gcmpc.experiments.e5`); recovered = no fall and, over "
+                "the last "
+                f"{e5.RECOVER_WINDOW_S:g} s, forward speed within "
+                f"{e5.RECOVER_TOL:g} m/s of the goal.",
+                "",
+                *e5.report(doc["summary"], doc["missing"]),
+            ]
+        lines += body + [""]
+        if doc.get("figure"):
+            lines += [f"![{name}]({doc['figure']})", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+__all__ = [
+    "FULL",
+    "QUICK",
+    "SECTIONS",
+    "Budget",
+    "ReproduceConfig",
+    "markdown",
+    "reproduce",
+    "resolve_values",
+    "run_item",
+]

@@ -1,0 +1,130 @@
+"""`gcmpc reproduce`: a tiny run writes a report with every section; missing values
+are reported with the command that makes them."""
+
+import json
+
+import pytest
+
+from gcmpc.cli import main
+from gcmpc.executor import LocalExecutor
+from gcmpc.experiments import reproduce as rp
+
+#: one trial, one grid point, 0.1 s episodes everywhere
+TINY = rp.Budget(
+    trials=1,
+    e5_trials=1,
+    grid_points=1,
+    grid_episode_s=0.1,
+    lemniscate_s=0.1,
+    short_course=True,
+    ramp_s=0.1,
+    e5_paper_only=True,
+)
+
+
+def _value(path, task, goal_dim, horizon):
+    from gcmpc.task import OBS_NAMES
+    from gcmpc.value import ValueNet, checkpoint_metadata, save_checkpoint
+
+    goal = ["v", "w", "alpha_deg"][:goal_dim]
+    ranges = [[0, 1], [-1.2, 1.2], [-25, 25]][:goal_dim]
+    meta = checkpoint_metadata(
+        robot="diablo",
+        task=task,
+        obs_layout=OBS_NAMES,
+        goal_layout=goal,
+        goal_ranges=ranges,
+        horizon=horizon,
+        model_dt=0.005,
+        control_period=0.01,
+        gamma=0.99,
+        train_config={},
+    )
+    return str(save_checkpoint(path, ValueNet(goal_dim=goal_dim, seed=0), meta))
+
+
+@pytest.fixture
+def values(tmp_path):
+    return {
+        "flat": _value(tmp_path / "flat.npz", "flat", 2, 40),
+        "slope_dr": _value(tmp_path / "slope_dr.npz", "slope", 3, 46),
+        "slope_nodr": _value(tmp_path / "slope_nodr.npz", "slope", 3, 46),
+    }
+
+
+def test_tiny_run_writes_a_report_with_every_section(tmp_path, values):
+    out = tmp_path / "rep"
+    report = rp.reproduce(
+        out, budget=TINY, values=values, executor=LocalExecutor(1), quick=True
+    )
+    md = (out / "report.md").read_text()
+    doc = json.loads((out / "report.json").read_text())
+    assert (out / "reproduce.toml").is_file()
+    assert list(doc["sections"]) == ["e1", "e2", "e3", "e4", "e5"]
+    for name, title in rp.TITLES.items():
+        assert f"## {title}" in md, name
+        sec = doc["sections"][name]
+        assert sec["missing"] == {} and sec["episodes"] > 0, name
+        assert (out / sec["figure"]).is_file() and f"]({sec['figure']})" in md
+    assert "Not run" not in md
+    # the paper's numbers sit beside ours
+    for needle in ("7.7 ms", "13 ms", "6/10", "H=0.24 s at 40 N falls", "MPC H=70"):
+        assert needle in md, needle
+    e1 = doc["sections"]["e1"]["entries"]
+    assert [e["label"] for e in e1] == [
+        "proposed H=40",
+        "MPC H=40",
+        "MPC H=50",
+        "MPC H=60",
+        "MPC H=70",
+    ]
+    e4 = doc["sections"]["e4"]["summary"]
+    assert set(e4) == {"Proposed (SHDR)", "Proposed (SH)", "MPC (SH)", "MPC (LH)"}
+    for s in e4.values():
+        assert 0.0 <= s["normalised_cost_mean"] <= 1.0
+    assert doc["sections"]["e3"]["summary"]["slope"]["horizon"] == 46
+    assert len(doc["sections"]["e5"]["summary"]) == 3
+    assert report["files"]["report"] == str(out / "report.md")
+
+
+def test_missing_values_are_reported_with_the_command(tmp_path, monkeypatch):
+    monkeypatch.setattr(rp, "shipped_value", lambda name: None)
+    out = tmp_path / "rep"
+    rp.reproduce(out, budget=TINY, sections=("e3", "e5"), executor=LocalExecutor(1))
+    md = (out / "report.md").read_text()
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["sections"]["e3"]["episodes"] == 0
+    assert md.count("**Not run:**") == 3
+    assert "gcmpc train --task flat" in md and "--value-flat" in md
+    assert "gcmpc train --task slope --dr" in md
+
+
+def test_bad_inputs_are_one_line(tmp_path, capsys):
+    rc = main(["reproduce", "--only", "e9", "--out", str(tmp_path)])
+    assert rc == 2 and "--only takes sections" in capsys.readouterr().err
+    rc = main(["reproduce", "--value-flat", str(tmp_path / "nope.npz")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "no such file" in err and "gcmpc train --task flat" in err
+
+
+def test_retrain_trains_the_value_and_draws_the_learning_curve(tmp_path):
+    out = tmp_path / "rep"
+    budget = rp.Budget(
+        trials=1,
+        grid_points=1,
+        grid_episode_s=0.1,
+        train_episodes=1,
+        train_episode_s=0.1,
+    )
+    doc = rp.reproduce(
+        out, budget=budget, sections=("e1",), retrain=True, executor=LocalExecutor(1)
+    )
+    e1 = doc["sections"]["e1"]
+    assert (out / "train-flat" / "value.npz").is_file()
+    assert e1["learning_curve"]["episodes"] == 1
+    assert e1["entries"][0]["value"] == str(out / "train-flat" / "value.npz")
+    assert "Value retrained here" in (out / "report.md").read_text()
+    # a second call resumes the finished run instead of refusing the folder
+    rp.reproduce(
+        out, budget=budget, sections=("e1",), retrain=True, executor=LocalExecutor(1)
+    )
