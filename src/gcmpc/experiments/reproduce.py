@@ -148,9 +148,11 @@ def resolve_values(given: dict[str, str | os.PathLike | None]) -> dict[str, str 
     return out
 
 
-def missing_note(name: str) -> str:
+def missing_note(name: str, *, alt: str | None = None) -> str:
+    """Why a section did not run, and how to make the value it needs."""
+    what = f"`{name}` (or `{alt}`)" if alt else f"`{name}`"
     return (
-        f"no `{name}` value checkpoint (none shipped as "
+        f"no {what} value checkpoint (none shipped as "
         f"`gcmpc/checkpoints/{name}.npz`, none passed with `{VALUE_FLAG[name]}`). "
         f"Make it with `{MAKE_VALUE[name]}` and pass "
         f"`{VALUE_FLAG[name]} runs/.../value.npz`."
@@ -422,7 +424,11 @@ def reproduce(
                 f"of {budget.train_episode_s:g} s)."
             )
         elif value is None:
-            sec.missing["proposed"] = missing_note("flat" if name == "e1" else vname)
+            sec.missing["proposed"] = (
+                missing_note("flat")
+                if name == "e1"
+                else missing_note(vname, alt="slope_dr")
+            )
         elif name == "e2" and slope_note:
             sec.notes.append(slope_note)
         secs[name] = sec
@@ -437,7 +443,7 @@ def reproduce(
         if "flat" in miss:
             sec.missing["flat"] = missing_note("flat")
         if "slope" in miss:
-            sec.missing["slope"] = missing_note("slope_nodr") + " (or `slope_dr`)"
+            sec.missing["slope"] = missing_note("slope_nodr", alt="slope_dr")
         elif slope_note:
             sec.notes.append(slope_note)
         secs["e3"] = sec
