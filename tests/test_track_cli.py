@@ -22,7 +22,9 @@ def _args(*argv):
 
 def test_tiny_run_writes_config_metrics_plot(tmp_path, capsys):
     out = tmp_path / "run"
-    rc = main(["track", *TINY, "--no-video", "--json", "--out", str(out)])
+    rc = main(
+        ["track", *TINY, "--value", "none", "--no-video", "--json", "--out", str(out)]
+    )
     assert rc == 0
     printed = json.loads(capsys.readouterr().out)
     for name in ("config.toml", "metrics.json", "track.png"):
@@ -50,7 +52,9 @@ def test_tiny_run_writes_config_metrics_plot(tmp_path, capsys):
     assert cfg["sim"]["duration_s"] == 0.3
     # the written config reproduces the run's settings
     again, _, _ = resolve(_args("--config", str(out / "config.toml")))
-    first, _, _ = resolve(_args(*TINY, "--no-video", "--out", str(out)))
+    first, _, _ = resolve(
+        _args(*TINY, "--value", "none", "--no-video", "--out", str(out))
+    )
     assert again == first
 
 
@@ -109,7 +113,7 @@ def test_checkpoint_for_another_task_is_refused(tmp_path, capsys):
         model_dt=0.005,
         control_period=0.01,
         gamma=0.99,
-        train_config={},
+        train_config={"controller": {"model_dt": 0.0025, "noise_knots": None}},
     )
     path = save_checkpoint(tmp_path / "slope.npz", ValueNet(goal_dim=3, seed=0), meta)
     rc = main(["track", "--task", "flat", "--value", str(path), *TINY, "--no-video"])
@@ -119,6 +123,12 @@ def test_checkpoint_for_another_task_is_refused(tmp_path, capsys):
     cfg, value, _ = resolve(_args("--task", "slope", "--value", str(path)))
     assert value is not None and cfg.controller.horizon == 46
     assert cfg.value == str(path)
+    # ... and the MPC settings it was trained under, unless a flag overrides them
+    assert cfg.controller.model_dt == 0.0025 and cfg.controller.noise_knots is None
+    cfg, _, _ = resolve(
+        _args("--task", "slope", "--value", str(path), "--horizon", "30")
+    )
+    assert cfg.controller.horizon == 30 and cfg.controller.model_dt == 0.0025
 
 
 def _osmesa_missing() -> bool:

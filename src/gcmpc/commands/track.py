@@ -229,8 +229,15 @@ def resolve(args: argparse.Namespace):
             ctrl["horizon"] = PLAIN_HORIZON
         if "num_samples" not in set_ctrl:
             ctrl.setdefault("num_samples", PLAIN_SAMPLES)
-    elif "horizon" not in set_ctrl and meta.get("horizon"):
-        ctrl["horizon"] = int(meta["horizon"])
+    else:
+        if "horizon" not in set_ctrl and meta.get("horizon"):
+            ctrl["horizon"] = int(meta["horizon"])
+        # the MPC settings the value was trained under shape what it means: keep
+        # them unless a flag overrides them
+        trained = meta.get("train_config", {}).get("controller", {})
+        for key in TRAINED_KEYS:
+            if key in trained and key not in set_ctrl:
+                ctrl[key] = trained[key]
     if cfg.task == "ramps" and "duration_s" not in set_sim:
         from gcmpc.terrain import RampCourse
 
@@ -267,6 +274,10 @@ def load_value(task: str, spec: str):
 
 
 # ----------------------------------------------------------------------- build
+
+
+#: controller settings taken from a value checkpoint's training run by default
+TRAINED_KEYS = ("model_dt", "num_samples", "temperature", "gamma", "noise_knots")
 
 
 def build(cfg: TrackConfig, value=None, meta: dict | None = None, *, terrain=None):
