@@ -145,12 +145,16 @@ class Plant:
         )
         return self._state
 
-    def sensors(self) -> np.ndarray:
-        """Surrogate sensors of the converted plant state (nsensordata,)."""
+    def sensors(self, state: np.ndarray | None = None) -> np.ndarray:
+        """Surrogate sensors of the converted plant state (nsensordata,).
+
+        Args:
+            state: the converted state if the caller has it (saves a conversion).
+        """
         mujoco.mj_setState(
             self.view_model,
             self.view_data,
-            self.surrogate_state(),
+            self.surrogate_state() if state is None else state,
             mujoco.mjtState.mjSTATE_FULLPHYSICS,
         )
         mujoco.mj_forward(self.view_model, self.view_data)
@@ -263,10 +267,11 @@ def run_episode(
             break
         t = k * dt
         pose = plant.pose()
-        sd = plant.sensors()
         tic = time.perf_counter()
         state = plant.surrogate_state(controller.model)
         goals = planner.goals(t, pose, H=H, dt=dt)
+        upper_s = time.perf_counter() - tic
+        sd = plant.sensors(state)  # metrics and the fall test, not timed
         if goal_log is None:
             goal_log = np.zeros((n_cycles, goals.shape[1]))
         g0 = goals[0]
@@ -281,9 +286,10 @@ def run_episode(
             t_log[k:] = np.arange(k, n_cycles) * dt
             break
 
+        tic = time.perf_counter()
         u, info = controller.act(state, goals)
         # the whole control framework: state conversion, upper layer, MPPI
-        comp[k] = (time.perf_counter() - tic) * 1e3
+        comp[k] = (upper_s + time.perf_counter() - tic) * 1e3
 
         # pushes
         if push is not None:
