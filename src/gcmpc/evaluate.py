@@ -196,6 +196,11 @@ def evaluate(
                 rows.append(row)
                 if on_result is not None:
                     on_result(row)
+    return summarise(spec, rows, wall_s=time.perf_counter() - t0)
+
+
+def summarise(spec: EvalSpec, rows: list[dict], *, wall_s: float) -> dict:
+    """The result of :func:`evaluate` from its per-point rows."""
     rewards = np.array([r["reward"] for r in rows])
     return {
         "label": spec.name,
@@ -208,7 +213,7 @@ def evaluate(
         "n": len(rows),
         "mean_reward": float(rewards.mean()),
         "falls": int(sum(r["fell"] for r in rows)),
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": float(wall_s),
         "points": rows,
     }
 

@@ -176,21 +176,9 @@ def run_item(item: Any) -> dict:
 
 def _eval_entry(spec, rows: list[dict]) -> dict:
     """A result of :func:`gcmpc.evaluate.evaluate` from its rows."""
-    rewards = np.array([r["reward"] for r in rows])
-    return {
-        "label": spec.name,
-        "task": spec.task,
-        "horizon": spec.controller.horizon,
-        "num_samples": spec.controller.num_samples,
-        "value": spec.value_path,
-        "episode_s": spec.episode_s,
-        "seed": spec.seed,
-        "n": len(rows),
-        "mean_reward": float(rewards.mean()),
-        "falls": int(sum(r["fell"] for r in rows)),
-        "wall_s": float(sum(r["wall_s"] for r in rows)),
-        "points": rows,
-    }
+    from gcmpc.evaluate import summarise
+
+    return summarise(spec, rows, wall_s=sum(r["wall_s"] for r in rows))
 
 
 @dataclass
