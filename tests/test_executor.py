@@ -37,24 +37,8 @@ def _same(a: list[dict], b: list[dict]) -> None:
 
 
 @pytest.fixture
-def slope_value(tmp_path):
-    from gcmpc.task import OBS_NAMES
-    from gcmpc.value import ValueNet, checkpoint_metadata, save_checkpoint
-
-    meta = checkpoint_metadata(
-        robot="diablo",
-        task="slope",
-        obs_layout=OBS_NAMES,
-        goal_layout=["v", "w", "alpha_deg"],
-        goal_ranges=[[0, 1], [-1.2, 1.2], [-25, 25]],
-        horizon=8,
-        model_dt=0.0025,
-        control_period=0.01,
-        gamma=0.99,
-        train_config={},
-    )
-    net = ValueNet(goal_dim=3, seed=0)
-    return str(save_checkpoint(tmp_path / "slope_dr.npz", net, meta))
+def slope_value(tmp_path, make_value):
+    return make_value(tmp_path / "slope_dr.npz", "slope", 8, model_dt=0.0025)
 
 
 def test_local_executor_keeps_input_order_and_reports_each_result():

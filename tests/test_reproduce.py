@@ -22,33 +22,12 @@ TINY = rp.Budget(
 )
 
 
-def _value(path, task, goal_dim, horizon):
-    from gcmpc.task import OBS_NAMES
-    from gcmpc.value import ValueNet, checkpoint_metadata, save_checkpoint
-
-    goal = ["v", "w", "alpha_deg"][:goal_dim]
-    ranges = [[0, 1], [-1.2, 1.2], [-25, 25]][:goal_dim]
-    meta = checkpoint_metadata(
-        robot="diablo",
-        task=task,
-        obs_layout=OBS_NAMES,
-        goal_layout=goal,
-        goal_ranges=ranges,
-        horizon=horizon,
-        model_dt=0.005,
-        control_period=0.01,
-        gamma=0.99,
-        train_config={},
-    )
-    return str(save_checkpoint(path, ValueNet(goal_dim=goal_dim, seed=0), meta))
-
-
 @pytest.fixture
-def values(tmp_path):
+def values(tmp_path, make_value):
     return {
-        "flat": _value(tmp_path / "flat.npz", "flat", 2, 40),
-        "slope_dr": _value(tmp_path / "slope_dr.npz", "slope", 3, 46),
-        "slope_nodr": _value(tmp_path / "slope_nodr.npz", "slope", 3, 46),
+        "flat": make_value(tmp_path / "flat.npz", "flat", 40),
+        "slope_dr": make_value(tmp_path / "slope_dr.npz", "slope", 46),
+        "slope_nodr": make_value(tmp_path / "slope_nodr.npz", "slope", 46),
     }
 
 

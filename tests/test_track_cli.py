@@ -99,23 +99,13 @@ def test_unknown_task_in_config_is_refused(tmp_path, capsys):
     assert "task" in capsys.readouterr().err
 
 
-def test_checkpoint_for_another_task_is_refused(tmp_path, capsys):
-    from gcmpc.task import OBS_NAMES
-    from gcmpc.value import ValueNet, checkpoint_metadata, save_checkpoint
-
-    meta = checkpoint_metadata(
-        robot="diablo",
-        task="slope",
-        obs_layout=OBS_NAMES,
-        goal_layout=["v", "w", "alpha_deg"],
-        goal_ranges=[[0, 1], [-1.2, 1.2], [-25, 25]],
-        horizon=46,
-        model_dt=0.005,
-        control_period=0.01,
-        gamma=0.99,
+def test_checkpoint_for_another_task_is_refused(tmp_path, capsys, make_value):
+    path = make_value(
+        tmp_path / "slope.npz",
+        "slope",
+        46,
         train_config={"controller": {"model_dt": 0.0025, "noise_knots": None}},
     )
-    path = save_checkpoint(tmp_path / "slope.npz", ValueNet(goal_dim=3, seed=0), meta)
     rc = main(["track", "--task", "flat", "--value", str(path), *TINY, "--no-video"])
     err = capsys.readouterr().err
     assert rc == 2 and "task 'slope'" in err and "'flat'" in err

@@ -1,0 +1,31 @@
+"""Shared test fixtures."""
+
+import pytest
+
+
+@pytest.fixture
+def make_value():
+    """``make_value(path, task, horizon, *, model_dt, train_config) -> str``: a
+    random-weight value checkpoint with complete metadata, for tests that need one
+    on disk but not a trained one."""
+    from gcmpc.task import OBS_NAMES
+    from gcmpc.value import ValueNet, checkpoint_metadata, save_checkpoint
+
+    def make(path, task, horizon, *, model_dt=0.005, train_config=None) -> str:
+        goal_dim = 3 if task == "slope" else 2
+        meta = checkpoint_metadata(
+            robot="diablo",
+            task=task,
+            obs_layout=OBS_NAMES,
+            goal_layout=["v", "w", "alpha_deg"][:goal_dim],
+            goal_ranges=[[0, 1], [-1.2, 1.2], [-25, 25]][:goal_dim],
+            horizon=horizon,
+            model_dt=model_dt,
+            control_period=0.01,
+            gamma=0.99,
+            train_config=train_config or {},
+        )
+        net = ValueNet(goal_dim=goal_dim, seed=0)
+        return str(save_checkpoint(path, net, meta))
+
+    return make
