@@ -2,6 +2,7 @@
 are reported with the command that makes them."""
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -107,3 +108,52 @@ def test_retrain_trains_the_value_and_draws_the_learning_curve(tmp_path):
     rp.reproduce(
         out, budget=budget, sections=("e1",), retrain=True, executor=LocalExecutor(1)
     )
+
+
+class _Counting(LocalExecutor):
+    """A one-process executor that counts the episodes it runs and can stop
+    (as a Ctrl-C would) after ``stop_after`` of them."""
+
+    def __init__(self, stop_after=None):
+        super().__init__(1)
+        self.ran = 0
+        self.stop_after = stop_after
+
+    def map(self, fn, items, *, on_result=None):
+        def counted(item):
+            if self.stop_after is not None and self.ran >= self.stop_after:
+                raise KeyboardInterrupt
+            self.ran += 1
+            return fn(item)
+
+        return super().map(counted, items, on_result=on_result)
+
+
+def test_an_interrupted_run_resumes_with_only_the_missing_episodes(tmp_path, values):
+    out = tmp_path / "rep"
+    kw = dict(budget=TINY, values=values, sections=("e3", "e4"))
+    first = _Counting(stop_after=3)
+    with pytest.raises(KeyboardInterrupt):
+        rp.reproduce(out, executor=first, **kw)
+    assert len(list((out / rp.EPISODES_DIR).glob("*.json"))) == 3
+    total = 2 + 4  # e3: flat + slope; e4: four methods, one trial each
+    second = _Counting()
+    doc = rp.reproduce(out, executor=second, **kw)
+    assert second.ran == total - 3 and doc["episodes_reused"] == 3
+    # a clean run elsewhere gives the same numbers as the resumed one
+    clean = rp.reproduce(tmp_path / "clean", executor=LocalExecutor(1), **kw)
+    for name in ("e3", "e4"):
+        got = [t["metrics"] for t in doc["sections"][name]["trials"]]
+        want = [t["metrics"] for t in clean["sections"][name]["trials"]]
+        assert got == want, name
+    assert "reused from `episodes/`" in (out / "report.md").read_text()
+    # another setting is another episode: a longer E4 reruns E4 only
+    third = _Counting()
+    rp.reproduce(
+        out,
+        executor=third,
+        values=values,
+        sections=("e3", "e4"),
+        budget=replace(TINY, ramp_s=0.2),
+    )
+    assert third.ran == 4

@@ -21,6 +21,11 @@ Executors: local processes (``--workers``, default all cores) or Ray
 (``--ray local`` starts a Ray instance here, ``--ray ADDRESS`` joins a cluster;
 ``pip install 'gcmpc[ray]'``). Every episode is seeded on its own, so the numbers do
 not depend on the executor or the worker count (compute times do).
+
+Nothing is lost on an interrupt: every finished episode is kept in
+``<out>/episodes/``; run the same command again (same ``--out``) and only the
+missing episodes run. ``--trials``, ``--grid-points``, ``--grid-episode-s`` and
+``--lemniscate-s`` trade statistics for time; the report says which budget ran.
 """
 
 from __future__ import annotations
@@ -54,7 +59,30 @@ def register(subparsers) -> None:
         metavar="E,..",
         help="run only these sections, e.g. e3,e4 (default: e1-e5)",
     )
-    p.add_argument("--trials", type=int, default=None, help="trials per method")
+    p.add_argument(
+        "--trials", type=int, default=None, help="trials per method (E3, E4, E5)"
+    )
+    p.add_argument(
+        "--grid-points",
+        type=int,
+        default=None,
+        metavar="N",
+        help="E1/E2: N grid points spread evenly over each grid (default: all)",
+    )
+    p.add_argument(
+        "--grid-episode-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="E1/E2 episode length (default 10 s)",
+    )
+    p.add_argument(
+        "--lemniscate-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="E3 run length (default one period, 40 s)",
+    )
     p.add_argument("--value-flat", type=Path, default=None, help="flat value (.npz)")
     p.add_argument(
         "--value-slope-dr", type=Path, default=None, help="slope value trained with DR"
@@ -103,6 +131,14 @@ def run(args: argparse.Namespace) -> int:
         if args.trials < 1:
             raise ValueError(f"--trials must be >= 1, got {args.trials}")
         budget = replace(budget, trials=args.trials, e5_trials=args.trials)
+    for flag, field in (
+        ("grid_points", "grid_points"),
+        ("grid_episode_s", "grid_episode_s"),
+        ("lemniscate_s", "lemniscate_s"),
+    ):
+        v = getattr(args, flag)
+        if v is not None:
+            budget = replace(budget, **{field: v})
     sections = parse_sections(args.only)
     out = args.out or Path("runs") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
     values = {

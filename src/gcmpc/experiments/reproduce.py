@@ -20,7 +20,11 @@ whose value is missing says so in the report, with the command that makes it, an
 runs only what needs no value (the plain-MPC baselines of E1, E2 and E4).
 
 Output in ``out``: ``report.md`` (Markdown, figures beside it as PNG),
-``report.json`` (every number), ``reproduce.toml`` (the resolved settings).
+``report.json`` (every number), ``reproduce.toml`` (the resolved settings) and
+``episodes/`` (every finished episode, :class:`gcmpc.experiments.cache.EpisodeCache`):
+an interrupted run started again with the same ``out`` and settings reruns only the
+episodes it had not finished, and a run with more sections or trials reuses the
+episodes it shares with an earlier one.
 """
 
 from __future__ import annotations
@@ -36,8 +40,11 @@ from typing import Any
 import numpy as np
 
 from gcmpc.executor import Executor, LocalExecutor
+from gcmpc.experiments.cache import EpisodeCache
 
 SECTIONS: tuple[str, ...] = ("e1", "e2", "e3", "e4", "e5")
+#: finished episodes under ``out`` (reused by a rerun with the same settings)
+EPISODES_DIR = "episodes"
 VALUE_NAMES: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
 #: how each value is made (for the report of a missing one)
 MAKE_VALUE = {
@@ -463,17 +470,28 @@ def reproduce(
             sec.missing["all"] = missing_note("slope_dr")
         secs["e5"] = sec
 
-    # one map over every episode of every section
+    # one map over every episode of every section not already in the cache
     items = [it for s in secs.values() for it in s.items]
-    done = [0]
+    cache = EpisodeCache(out / EPISODES_DIR)
+    results: list[Any] = [cache.get(it) for it in items]
+    todo = [i for i, r in enumerate(results) if r is None]
+    done = [len(items) - len(todo)]
+    if progress is not None and items:
+        progress(done[0], len(items))
 
-    def on_result(i: int, _r: Any) -> None:
+    def on_result(j: int, r: Any) -> None:
+        cache.put(items[todo[j]], r)
         done[0] += 1
         if progress is not None:
             progress(done[0], len(items))
 
     try:
-        results = executor.map(run_item, items, on_result=on_result) if items else []
+        if todo:
+            fresh = executor.map(
+                run_item, [items[i] for i in todo], on_result=on_result
+            )
+            for i, r in zip(todo, fresh, strict=True):
+                results[i] = r
     finally:
         if own_executor:
             executor.close()
@@ -482,6 +500,7 @@ def reproduce(
         "config": to_dict(cfg),
         "machine": _machine(),
         "sections": {},
+        "episodes_reused": len(items) - len(todo),
     }
     k = 0
     course = e4.course(short=budget.short_course)
@@ -548,17 +567,27 @@ TITLES = {
 
 def markdown(report: dict) -> str:
     """The report as Markdown (figures linked by file name)."""
+    from gcmpc.config import to_dict
     from gcmpc.experiments import e3, e4, e5
 
     cfg = report["config"]
     b = cfg["budget"]
     mach = report["machine"]
+    kind = (
+        "full"
+        if b == to_dict(FULL)
+        else "quick"
+        if cfg["quick"]
+        else "custom budget (see below)"
+    )
+    reused = report.get("episodes_reused", 0)
     lines = [
         "# gcmpc: the paper's experiments, our numbers beside the paper's",
         "",
-        f"- run: {'quick' if cfg['quick'] else 'full'}; sections "
+        f"- run: {kind}; sections "
         f"{', '.join(cfg['sections'])}; seed {cfg['seed']}; executor "
-        f"{cfg['executor']}; wall time {report['wall_s'] / 60:.1f} min",
+        f"{cfg['executor']}; wall time {report['wall_s'] / 60:.1f} min"
+        + (f" ({reused} episode(s) reused from `{EPISODES_DIR}/`)" if reused else ""),
         f"- machine: {mach['processor']}, {mach['cpu_count']} CPUs, "
         f"{mach['platform']}, Python {mach['python']}",
         f"- budget: {b['trials']} trial(s) per method (E3, E4), {b['e5_trials']} per "

@@ -1,0 +1,101 @@
+"""A folder of finished episodes, so that an interrupted ``gcmpc reproduce`` resumes.
+
+Every episode of a reproduce run (a :class:`gcmpc.experiments.trials.Trial` or an
+``(EvalSpec, point)`` grid job) is fully described by plain, frozen data and seeded
+on its own, so its result depends only on that description, the value checkpoint's
+bytes and the package version. :class:`EpisodeCache` stores each result under a
+hash of exactly those, as JSON (NumPy arrays tagged with dtype and shape; floats
+round-trip exactly). A rerun with the same ``--out`` loads the episodes it finds
+and runs only the others; changing a setting, a checkpoint or the package version
+changes the key, so a stale result is never reused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import gcmpc
+from gcmpc.config import atomic_write_text
+
+_ND = "__ndarray__"
+
+
+def _encode(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return {_ND: x.tolist(), "dtype": str(x.dtype), "shape": list(x.shape)}
+    if isinstance(x, dict):
+        return {k: _encode(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_encode(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def _decode(x: Any) -> Any:
+    if isinstance(x, dict):
+        if _ND in x:
+            return np.asarray(x[_ND], dtype=x["dtype"]).reshape(x["shape"])
+        return {k: _decode(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_decode(v) for v in x]
+    return x
+
+
+def _file_digest(path: str, memo: dict[str, str]) -> str:
+    if path not in memo:
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        memo[path] = h.hexdigest()
+    return memo[path]
+
+
+class EpisodeCache:
+    """Results of finished episodes in ``folder`` (one JSON file each)."""
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._digests: dict[str, str] = {}
+        self.hits = 0
+
+    def key(self, item: Any) -> str:
+        """A hash of the episode's description, its checkpoint's bytes and the
+        package version."""
+        spec = item[0] if isinstance(item, tuple) else item
+        value = getattr(spec, "value_path", None)
+        parts = [gcmpc.__version__, repr(item)]
+        if value:
+            parts.append(_file_digest(str(value), self._digests))
+        return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
+
+    def path(self, item: Any) -> Path:
+        return self.folder / f"{self.key(item)}.json"
+
+    def get(self, item: Any) -> dict | None:
+        """The stored result of ``item``, or None (also for an unreadable file,
+        which is then run again)."""
+        p = self.path(item)
+        if not p.is_file():
+            return None
+        try:
+            result = _decode(json.loads(p.read_text()))
+        except (OSError, ValueError):
+            return None
+        self.hits += 1
+        return result
+
+    def put(self, item: Any, result: dict) -> None:
+        """Store ``result`` atomically."""
+        atomic_write_text(self.path(item), json.dumps(_encode(result)))
+
+
+__all__ = ["EpisodeCache"]
