@@ -115,6 +115,10 @@ class ConfigConflictError(ValueError):
     """A run is resumed with settings that differ from the saved ones."""
 
 
+#: the MPC's internal timestep while training (the shipped values use it)
+TRAIN_MODEL_DT = 0.01
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run (written to ``config.toml`` in the run directory).
@@ -143,7 +147,9 @@ class TrainConfig:
         eval_points: grid points of that evaluation (evenly spread subset).
         eval_episode_s: episode length of that evaluation (s).
         eval_workers: processes of that evaluation (0: os.cpu_count()).
-        controller: the MPC (horizon, samples, noise, cost, ...).
+        controller: the MPC (horizon, samples, noise, cost, ...); its internal
+            timestep defaults to :data:`TRAIN_MODEL_DT` (10 ms), which halves the
+            cost of every training cycle against the 5 ms of the tracking tasks.
         value: value training (lr, batch size, minibatches per update, ...).
     """
 
@@ -167,7 +173,9 @@ class TrainConfig:
     eval_points: int = 5
     eval_episode_s: float = 10.0
     eval_workers: int = 0
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    controller: ControllerConfig = field(
+        default_factory=lambda: ControllerConfig(model_dt=TRAIN_MODEL_DT)
+    )
     value: ValueTrainConfig = field(default_factory=ValueTrainConfig)
 
     def __post_init__(self) -> None:

@@ -63,6 +63,13 @@ def register(subparsers) -> None:
         "--trials", type=int, default=None, help="trials per method (E3, E4, E5)"
     )
     p.add_argument(
+        "--e5-trials",
+        type=int,
+        default=None,
+        metavar="N",
+        help="trials per push condition in E5 (default 3, or --trials)",
+    )
+    p.add_argument(
         "--grid-points",
         type=int,
         default=None,
@@ -132,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--trials must be >= 1, got {args.trials}")
         budget = replace(budget, trials=args.trials, e5_trials=args.trials)
     for flag, field in (
+        ("e5_trials", "e5_trials"),
         ("grid_points", "grid_points"),
         ("grid_episode_s", "grid_episode_s"),
         ("lemniscate_s", "lemniscate_s"),

@@ -211,6 +211,7 @@ def _grid_section(
     from gcmpc.controller import ControllerConfig
     from gcmpc.evaluate import EvalSpec, grid, grid_subset, spec_from_checkpoint
     from gcmpc.experiments.e1_e2 import EXPERIMENTS
+    from gcmpc.train import TRAIN_MODEL_DT
 
     exp = EXPERIMENTS[name]
     pts = grid(exp.task)
@@ -229,8 +230,10 @@ def _grid_section(
                 **common,
             )
         )
+    # the plain-MPC baselines run at the internal timestep the values are trained
+    # with, so that the methods on a grid differ only in horizon and terminal value
     for h in exp.baseline_horizons:
-        ccfg = replace(ControllerConfig(), horizon=h)
+        ccfg = replace(ControllerConfig(), horizon=h, model_dt=TRAIN_MODEL_DT)
         specs.append(EvalSpec(task=exp.task, controller=ccfg, **common))
     sec.context["specs"] = specs
     sec.items = [(s, p) for s in specs for p in pts]
@@ -323,7 +326,6 @@ def _grid_report(res: dict) -> list[str]:
 
 
 def _retrain(task: str, horizon: int, budget: Budget, out: Path, seed: int) -> Path:
-    from gcmpc.controller import ControllerConfig
     from gcmpc.train import STATE_FILE, VALUE_FILE, TrainConfig, train
 
     run_dir = out / f"train-{task}"
@@ -332,7 +334,7 @@ def _retrain(task: str, horizon: int, budget: Budget, out: Path, seed: int) -> P
         episodes=budget.train_episodes,
         episode_s=budget.train_episode_s,
         seed=seed,
-        controller=replace(ControllerConfig(), horizon=horizon),
+        controller=replace(TrainConfig().controller, horizon=horizon),
     )
     train(cfg, run_dir, resume=(run_dir / STATE_FILE).exists())
     return run_dir / VALUE_FILE
