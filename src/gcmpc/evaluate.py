@@ -199,6 +199,15 @@ def evaluate(
     return summarise(spec, rows, wall_s=time.perf_counter() - t0)
 
 
+def baseline_controller() -> ControllerConfig:
+    """The MPC settings of a plain-MPC grid baseline: those the values are trained
+    with (:class:`gcmpc.train.TrainConfig`'s, internal dt 10 ms), so that plain MPC
+    and a value on one grid differ only in horizon and terminal value."""
+    from gcmpc.train import TRAIN_MODEL_DT
+
+    return ControllerConfig(model_dt=TRAIN_MODEL_DT)
+
+
 def summarise(spec: EvalSpec, rows: list[dict], *, wall_s: float) -> dict:
     """The result of :func:`evaluate` from its per-point rows."""
     rewards = np.array([r["reward"] for r in rows])
@@ -207,6 +216,7 @@ def summarise(spec: EvalSpec, rows: list[dict], *, wall_s: float) -> dict:
         "task": spec.task,
         "horizon": spec.controller.horizon,
         "num_samples": spec.controller.num_samples,
+        "model_dt": spec.controller.model_dt,
         "value": spec.value_path,
         "episode_s": spec.episode_s,
         "seed": spec.seed,
@@ -247,6 +257,7 @@ def spec_from_checkpoint(
 
 
 __all__ = [
+    "baseline_controller",
     "E1_V",
     "E1_W",
     "E2_ALPHA",

@@ -103,8 +103,7 @@ def run_specs(specs, points, *, workers, progress: bool = True) -> list[dict]:
 
 def run(args: argparse.Namespace) -> int:
     from gcmpc.config import atomic_write_text
-    from gcmpc.controller import ControllerConfig
-    from gcmpc.evaluate import EvalSpec, spec_from_checkpoint
+    from gcmpc.evaluate import EvalSpec, baseline_controller, spec_from_checkpoint
 
     horizons = parse_horizons(args.horizon)
     common = {"episode_s": args.episode_s, "seed": args.seed}
@@ -122,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         if args.task is None:
             raise ValueError("--task flat|slope is required without --value")
-        base = ControllerConfig()
+        base = baseline_controller()
         if args.samples is not None:
             base = replace(base, num_samples=args.samples)
         specs = [

@@ -49,7 +49,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gcmpc.config import atomic_write_text
-    from gcmpc.controller import ControllerConfig
+    from gcmpc.evaluate import baseline_controller
     from gcmpc.experiments import e1_e2
 
     exp = e1_e2.EXPERIMENTS[args.name]
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             base += json.loads(Path(f).read_text())["entries"]
         base = [b for b in base if b.get("value") is None] or base
     else:
-        ccfg = ControllerConfig()
+        ccfg = baseline_controller()
         if args.samples is not None:
             ccfg = replace(ccfg, num_samples=args.samples)
         horizons = tuple(parse_horizons(args.baseline_horizons)) or None

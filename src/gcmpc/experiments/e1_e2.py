@@ -27,7 +27,7 @@ import numpy as np
 
 from gcmpc.config import atomic_write_text
 from gcmpc.controller import ControllerConfig
-from gcmpc.evaluate import EvalSpec, evaluate
+from gcmpc.evaluate import EvalSpec, baseline_controller, evaluate
 
 
 @dataclass(frozen=True)
@@ -101,7 +101,7 @@ def baselines(
     A ``cache`` JSON file keeps finished horizons: an entry is reused when its
     horizon, sample count, episode length, seed and points match.
     """
-    base = controller or ControllerConfig()
+    base = controller or baseline_controller()
     cached: list[dict] = []
     if cache is not None and Path(cache).is_file():
         cached = json.loads(Path(cache).read_text()).get("entries", [])
@@ -115,6 +115,7 @@ def baselines(
                 if e["horizon"] == h
                 and e["value"] is None
                 and e["num_samples"] == base.num_samples
+                and e.get("model_dt") == base.model_dt
                 and e["episode_s"] == episode_s
                 and e["seed"] == seed
                 and [[p["v"], p["w"], p["alpha_deg"]] for p in e["points"]] == pts

@@ -208,10 +208,14 @@ def _grid_section(
     seed: int,
     run_dir: Path | None,
 ) -> _Section:
-    from gcmpc.controller import ControllerConfig
-    from gcmpc.evaluate import EvalSpec, grid, grid_subset, spec_from_checkpoint
+    from gcmpc.evaluate import (
+        EvalSpec,
+        baseline_controller,
+        grid,
+        grid_subset,
+        spec_from_checkpoint,
+    )
     from gcmpc.experiments.e1_e2 import EXPERIMENTS
-    from gcmpc.train import TRAIN_MODEL_DT
 
     exp = EXPERIMENTS[name]
     pts = grid(exp.task)
@@ -233,7 +237,7 @@ def _grid_section(
     # the plain-MPC baselines run at the internal timestep the values are trained
     # with, so that the methods on a grid differ only in horizon and terminal value
     for h in exp.baseline_horizons:
-        ccfg = replace(ControllerConfig(), horizon=h, model_dt=TRAIN_MODEL_DT)
+        ccfg = replace(baseline_controller(), horizon=h)
         specs.append(EvalSpec(task=exp.task, controller=ccfg, **common))
     sec.context["specs"] = specs
     sec.items = [(s, p) for s in specs for p in pts]
