@@ -82,6 +82,10 @@ def test_missing_values_are_reported_with_the_command(tmp_path, monkeypatch):
 def test_bad_inputs_are_one_line(tmp_path, capsys):
     rc = main(["reproduce", "--only", "e9", "--out", str(tmp_path)])
     assert rc == 2 and "--only takes sections" in capsys.readouterr().err
+    rc = main(["reproduce", "--grid-points", "0", "--out", str(tmp_path)])
+    assert rc == 2 and "grid_points must be >= 1" in capsys.readouterr().err
+    rc = main(["reproduce", "--lemniscate-s", "-1", "--out", str(tmp_path)])
+    assert rc == 2 and "lemniscate_s must be > 0" in capsys.readouterr().err
     rc = main(["reproduce", "--value-flat", str(tmp_path / "nope.npz")])
     err = capsys.readouterr().err
     assert rc == 2 and "no such file" in err and "gcmpc train --task flat" in err
