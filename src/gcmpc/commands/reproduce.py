@@ -25,7 +25,8 @@ not depend on the executor or the worker count (compute times do).
 Nothing is lost on an interrupt: every finished episode is kept in
 ``<out>/episodes/``; run the same command again (same ``--out``) and only the
 missing episodes run. ``--trials``, ``--grid-points``, ``--grid-episode-s`` and
-``--lemniscate-s`` trade statistics for time; the report says which budget ran.
+``--lemniscate-s`` and ``--short-course`` trade statistics for time; the report
+says which budget ran.
 """
 
 from __future__ import annotations
@@ -68,6 +69,12 @@ def register(subparsers) -> None:
         default=None,
         metavar="N",
         help="trials per push condition in E5 (default 3, or --trials)",
+    )
+    p.add_argument(
+        "--short-course",
+        action="store_true",
+        help="E4/E5 on the 6.5 m ramp course (the same ramps, shorter flats) "
+        "instead of 14 m",
     )
     p.add_argument(
         "--grid-points",
@@ -147,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, flag)
         if v is not None:
             budget = replace(budget, **{field: v})
+    if args.short_course:
+        budget = replace(budget, short_course=True)
     sections = parse_sections(args.only)
     out = args.out or Path("runs") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
     values = {
