@@ -32,7 +32,8 @@ def register(subparsers) -> None:
         type=Path,
         action="append",
         default=None,
-        help="gcmpc evaluate JSON file(s) with the MPC baselines (skips computing)",
+        help="gcmpc evaluate JSON file(s) or a gcmpc reproduce report.json with "
+        "the MPC baselines (skips computing)",
     )
     p.add_argument(
         "--baseline-horizons",
@@ -45,6 +46,24 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None, help="default: the run dir")
     p.add_argument("--json", action="store_true", help="print the JSON")
     p.set_defaults(func=run)
+
+
+def baseline_entries(path: Path, name: str) -> list[dict]:
+    """The grid entries of a ``gcmpc evaluate --out`` file or of section ``name``
+    of a ``gcmpc reproduce`` report.json."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"--baselines {path}: no such file")
+    doc = json.loads(Path(path).read_text())
+    if "sections" in doc:
+        sec = doc["sections"].get(name)
+        if not sec or not sec.get("entries"):
+            raise ValueError(f"--baselines {path}: the report has no {name} grid")
+        return sec["entries"]
+    if "entries" not in doc:
+        raise ValueError(
+            f"--baselines {path}: neither a gcmpc evaluate JSON nor a reproduce report"
+        )
+    return doc["entries"]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     if args.baselines:
         base = []
         for f in args.baselines:
-            base += json.loads(Path(f).read_text())["entries"]
+            base += baseline_entries(f, args.name)
         base = [b for b in base if b.get("value") is None] or base
     else:
         ccfg = baseline_controller()
