@@ -81,3 +81,19 @@ def test_checkpoint_evaluation_and_e1_figure(tmp_path, capsys):
     assert summary["proposed"]["episodes"] == 2
     assert [b["horizon"] for b in summary["baselines"]] == [8, 10]
     assert "MPC H=8" in capsys.readouterr().out
+
+    # the same baselines from a reproduce report.json; a report without the grid
+    # is refused in one line
+    report = tmp_path / "report.json"
+    report.write_text(json.dumps({"sections": {"e1": {"entries": doc["entries"]}}}))
+    rc = main(
+        ["experiment", "e1", "--run", str(run), "--baselines", str(report)]
+        + ["--out", str(tmp_path / "fig2"), "--json"]
+    )
+    assert rc == 0
+    got = json.loads((tmp_path / "fig2" / "e1.json").read_text())["baselines"]
+    assert got == summary["baselines"]
+    report.write_text(json.dumps({"sections": {"e3": {}}}))
+    capsys.readouterr()
+    rc = main(["experiment", "e1", "--run", str(run), "--baselines", str(report)])
+    assert rc == 2 and "has no e1 grid" in capsys.readouterr().err
