@@ -85,3 +85,15 @@ def test_ray_missing_is_one_sentence(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", fake)
     with pytest.raises(ValueError, match=r"pip install 'gcmpc\[ray\]'"):
         make_executor(ray="local")
+
+
+def test_a_failed_trial_stops_the_pool_without_waiting_for_the_others():
+    import multiprocessing
+    import time
+
+    t0 = time.monotonic()
+    with pytest.raises(TypeError):
+        # the second item fails at once; the first would sleep for two minutes
+        LocalExecutor(2).map(time.sleep, [120.0, "not a number"])
+    assert time.monotonic() - t0 < 60.0
+    assert multiprocessing.active_children() == []

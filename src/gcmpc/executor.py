@@ -87,7 +87,8 @@ class LocalExecutor:
             return out
         results: list[Any] = [None] * len(items)
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+        try:
             pending = {pool.submit(fn, item): i for i, item in enumerate(items)}
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -96,6 +97,17 @@ class LocalExecutor:
                     results[i] = fut.result()
                     if on_result is not None:
                         on_result(i, results[i])
+        except BaseException:
+            # an interrupt or a failed trial: stop the running trials now instead
+            # of waiting for them (they may take minutes), and leave no workers
+            pool.shutdown(wait=False, cancel_futures=True)
+            children = multiprocessing.active_children()
+            for child in children:
+                child.terminate()
+            for child in children:
+                child.join(timeout=5.0)
+            raise
+        pool.shutdown(wait=True)
         return results
 
     def close(self) -> None:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from dataclasses import replace
@@ -169,6 +170,10 @@ def run(args: argparse.Namespace) -> int:
         bar.total = total
         bar.update(done - bar.n)
 
+    def _terminate(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     with make_executor(ray=args.ray, workers=args.workers) as ex:
         try:
             report = reproduce(
@@ -182,6 +187,17 @@ def run(args: argparse.Namespace) -> int:
                 executor=ex,
                 progress=progress,
             )
+        except KeyboardInterrupt:
+            bar.close()
+            from gcmpc.experiments.reproduce import EPISODES_DIR
+
+            kept = len(list((Path(out) / EPISODES_DIR).glob("*.json")))
+            print(
+                f"gcmpc reproduce: interrupted; {kept} finished episode(s) are kept in "
+                f"{Path(out) / EPISODES_DIR}: run the same command again to go on",
+                file=sys.stderr,
+            )
+            return 130
         finally:
             bar.close()
     if args.json:
