@@ -13,7 +13,9 @@ carry the slope column (``[v, w, alpha]``) only when the value was trained with 
 
 Value: ``--value PATH`` (a checkpoint of ``gcmpc train``; one trained for another
 task is refused), ``--value none`` (plain MPC), or by default a checkpoint shipped
-in the package (``gcmpc/checkpoints/<task>.npz``) if one exists, else plain MPC with
+in the package (``gcmpc/checkpoints/flat.npz`` on flat ground, ``slope_dr.npz``,
+trained with bumpy-ground randomisation, on the slope and the ramps, else
+``slope_nodr.npz``) if one exists, else plain MPC with
 a horizon long enough not to fall (60 steps, 35 samples). With a value the default
 horizon is the checkpoint's.
 
@@ -43,6 +45,13 @@ from gcmpc.sim import SimConfig
 TASKS = ("flat", "slope", "ramps")
 #: the value task each tracking task uses (the ramps climb uses a slope value)
 VALUE_TASK = {"flat": "flat", "slope": "slope", "ramps": "slope"}
+#: the shipped checkpoints a task uses by default, first found wins: on sloped
+#: ground the value trained with domain randomisation (the robust one, E4)
+SHIPPED_VALUES = {
+    "flat": ("flat",),
+    "slope": ("slope_dr", "slope_nodr"),
+    "ramps": ("slope_dr", "slope_nodr"),
+}
 #: plain MPC without a value: long enough a horizon not to fall (docs/tuning.md)
 PLAIN_HORIZON = 60
 PLAIN_SAMPLES = 35
@@ -170,7 +179,7 @@ def shipped_checkpoint(task: str) -> Path | None:
     from importlib.resources import files
 
     root = files("gcmpc") / "checkpoints"
-    for name in dict.fromkeys((task, VALUE_TASK[task])):
+    for name in SHIPPED_VALUES[task]:
         p = root / f"{name}.npz"
         if p.is_file():
             return Path(str(p))
