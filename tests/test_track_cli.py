@@ -147,3 +147,15 @@ def test_video_run_writes_an_mp4(tmp_path):
     assert frames.shape[1:] == (240, 320, 3)
     assert len(frames) >= 5  # 0.2 s at 30 frames per simulated second
     assert frames.std() > 1.0  # not a blank image
+
+
+def test_shipped_values_are_the_defaults_per_task():
+    from gcmpc.commands.track import shipped_checkpoint
+    from gcmpc.value import load_checkpoint
+
+    assert shipped_checkpoint("flat").name == "flat.npz"
+    for task in ("slope", "ramps"):
+        path = shipped_checkpoint(task)
+        assert path.name == "slope_dr.npz", task
+        _, meta = load_checkpoint(path, numpy=True, expect={"task": "slope"})
+        assert meta["horizon"] == 46 and meta["train_config"]["dr"] is True
