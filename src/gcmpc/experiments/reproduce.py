@@ -12,9 +12,11 @@ Every episode (grid point or trial) of every section goes through one
 :class:`gcmpc.executor.Executor` map, so a Ray cluster can run all of them at
 once; each is seeded on its own, so the numbers do not depend on the executor.
 
-Values: ``flat`` (E1, E3 flat), ``slope_dr`` (E4 SHDR, E5), ``slope_nodr`` (E4 SH;
-E2 and E3 slope, whose training in the paper has no domain randomisation; when it
-is missing they fall back to ``slope_dr``, and the report says so). Each is a path
+Values: ``flat`` (E1, E3 flat), ``slope_dr`` (E2, E3 slope, E4 SHDR, E5: the
+sloped-ground value ``gcmpc track`` uses by default), ``slope_nodr`` (E4 SH). E2
+and E3 fall back to ``slope_nodr`` when ``slope_dr`` is missing, and the report says
+which one ran (the paper does not say whether its E2/E3 value saw randomised
+ground; its E4 compares the two). Each is a path
 given by the caller or the package's ``gcmpc/checkpoints/<name>.npz``; a section
 whose value is missing says so in the report, with the command that makes it, and
 runs only what needs no value (the plain-MPC baselines of E1, E2 and E4).
@@ -401,18 +403,22 @@ def reproduce(
     write_config(out / "reproduce.toml", cfg)
     t0 = time.perf_counter()
 
-    slope = vals["slope_nodr"] or vals["slope_dr"]
-    slope_note = None
-    if vals["slope_nodr"] is None and vals["slope_dr"] is not None:
+    slope = vals["slope_dr"] or vals["slope_nodr"]
+    slope_note = (
+        "The sloped-ground value here is `slope_dr` (trained with bumpy-ground "
+        "randomisation), the one `gcmpc track` uses by default."
+    )
+    if vals["slope_dr"] is None and vals["slope_nodr"] is not None:
         slope_note = (
-            "`slope_nodr` is missing: the DR slope value (`slope_dr`) is used instead."
+            "`slope_dr` is missing: the value trained without randomisation "
+            "(`slope_nodr`) is used instead."
         )
     secs: dict[str, _Section] = {}
     for name in ("e1", "e2"):
         if name not in sections:
             continue
         exp = EXPERIMENTS[name]
-        vname = "flat" if name == "e1" else "slope_nodr"
+        vname = "flat" if name == "e1" else "slope_dr"
         value = vals["flat"] if name == "e1" else slope
         run_dir = None
         if retrain:
@@ -428,7 +434,7 @@ def reproduce(
             sec.missing["proposed"] = (
                 missing_note("flat")
                 if name == "e1"
-                else missing_note(vname, alt="slope_dr")
+                else missing_note(vname, alt="slope_nodr")
             )
         elif name == "e2" and slope_note:
             sec.notes.append(slope_note)
@@ -444,7 +450,7 @@ def reproduce(
         if "flat" in miss:
             sec.missing["flat"] = missing_note("flat")
         if "slope" in miss:
-            sec.missing["slope"] = missing_note("slope_nodr", alt="slope_dr")
+            sec.missing["slope"] = missing_note("slope_dr", alt="slope_nodr")
         elif slope_note:
             sec.notes.append(slope_note)
         secs["e3"] = sec
