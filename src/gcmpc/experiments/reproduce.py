@@ -486,7 +486,12 @@ def reproduce(
     items = [it for s in secs.values() for it in s.items]
     cache = EpisodeCache(out / EPISODES_DIR)
     results: list[Any] = [cache.get(it) for it in items]
-    todo = [i for i, r in enumerate(results) if r is None]
+    # trial 0 of every method first, then trial 1, ...: a run stopped part-way has
+    # kept a balanced share of every method, which a rerun with fewer --trials uses
+    todo = sorted(
+        (i for i, r in enumerate(results) if r is None),
+        key=lambda i: getattr(items[i], "index", 0),
+    )
     done = [len(items) - len(todo)]
     if progress is not None and items:
         progress(done[0], len(items))
