@@ -378,7 +378,7 @@ def reproduce(
     from gcmpc.config import atomic_write_text, to_dict, write_config
     from gcmpc.experiments import e3, e4, e5
     from gcmpc.experiments.e1_e2 import EXPERIMENTS
-    from gcmpc.experiments.trials import strip_traces
+    from gcmpc.experiments.trials import Trial, strip_traces
 
     bad = [s for s in sections if s not in SECTIONS]
     if bad or not sections:
@@ -490,7 +490,7 @@ def reproduce(
     # kept a balanced share of every method, which a rerun with fewer --trials uses
     todo = sorted(
         (i for i, r in enumerate(results) if r is None),
-        key=lambda i: getattr(items[i], "index", 0),
+        key=lambda i: items[i].index if isinstance(items[i], Trial) else 0,
     )
     done = [len(items) - len(todo)]
     if progress is not None and items:
