@@ -228,3 +228,32 @@ def test_cli_train_and_refused_resume(tmp_path, capsys):
     rc = main(["train", "--resume", "--out", str(out), "--horizon", "12"])
     assert rc == 2
     assert "refusing to resume" in capsys.readouterr().err
+
+
+def test_sigterm_stops_like_ctrl_c_and_resume_goes_on(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "gcmpc.cli", "train", "--task", "flat"]
+    args += ["--horizon", "6", "--samples", "6", "--episode-s", "0.3"]
+    args += ["--episodes", "50", "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
+    log = out / "train_log.jsonl"
+    deadline = time.monotonic() + 120
+    while not (log.is_file() and log.read_text().count("\n") >= 1):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    done = len(log.read_text().splitlines())
+    assert 1 <= done < 50
+    rc = main(["train", "--resume", "--episodes", str(done + 1), "--out", str(out)])
+    assert rc == 0
+    rows = [json.loads(x) for x in log.read_text().splitlines()]
+    assert [r["episode"] for r in rows] == list(range(done + 1))

@@ -649,16 +649,19 @@ def config_conflicts(saved: dict, current: dict, *, prefix: str = "") -> list[st
 
 @contextlib.contextmanager
 def defer_sigint() -> Iterator[None]:
-    """Hold Ctrl-C back while the block runs (main thread only), then raise it."""
+    """Hold Ctrl-C (and SIGTERM) back while the block runs (main thread only), then
+    raise KeyboardInterrupt."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     hit: list[bool] = []
-    old = signal.signal(signal.SIGINT, lambda *_: hit.append(True))
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.signal(s, lambda *_: hit.append(True)) for s in sigs}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        for s, h in old.items():
+            signal.signal(s, h)
     if hit:
         raise KeyboardInterrupt
 

@@ -23,6 +23,7 @@ episodes and the periodic evaluation.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -129,6 +130,13 @@ def run(args: argparse.Namespace) -> int:
     # a 2 x 100 MLP gains nothing from threads, which would only compete with the
     # rollout pool; one thread also keeps the updates reproducible across machines
     torch.set_num_threads(1)
+
+    def _terminate(signum, frame):
+        raise KeyboardInterrupt
+
+    # `kill` (SIGTERM) stops like Ctrl-C: the state of the last finished episode
+    # stays on disk (saves are never cut in half) and --resume continues from it
+    signal.signal(signal.SIGTERM, _terminate)
     n_cyc = cfg.cycles_per_episode
     bar = tqdm(
         total=cfg.episodes * n_cyc,
