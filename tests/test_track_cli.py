@@ -70,10 +70,15 @@ def test_defaults_and_precedence(tmp_path):
     toml.write_text(
         'task = "slope"\n[controller]\nhorizon = 25\n[sim]\nduration_s = 3.0\n'
     )
-    cfg, _, _ = resolve(_args("--config", str(toml), "--duration", "1.5"))
+    args = ("--config", str(toml), "--duration", "1.5")
+    cfg, _, _ = resolve(_args(*args, "--value", "none"))
     assert cfg.task == "slope" and cfg.controller.horizon == 25
     assert cfg.controller.num_samples == 35
     assert cfg.sim.duration_s == 1.5
+    # with the shipped slope value: its trained MPC settings, the config's horizon
+    cfg, value, _ = resolve(_args(*args))
+    assert value is not None and cfg.value.endswith("slope_dr.npz")
+    assert cfg.controller.horizon == 25 and cfg.controller.num_samples == 30
 
 
 @pytest.mark.parametrize(
