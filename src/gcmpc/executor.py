@@ -53,7 +53,17 @@ class Executor(Protocol):
     def close(self) -> None: ...
 
 
-class LocalExecutor:
+class _Closing:
+    """``with executor:`` closes it on the way out."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class LocalExecutor(_Closing):
     """Trials in this process (``workers=1``) or in spawned worker processes.
 
     Args:
@@ -113,18 +123,12 @@ class LocalExecutor:
     def close(self) -> None:
         pass
 
-    def __enter__(self) -> LocalExecutor:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
 
 def _call(fn: Callable[[T], R], item: T) -> R:
     return fn(item)
 
 
-class RayExecutor:
+class RayExecutor(_Closing):
     """Trials as Ray tasks, one CPU each.
 
     Args:
@@ -196,12 +200,6 @@ class RayExecutor:
         if self._owns and self._ray.is_initialized():
             self._ray.shutdown()
         self._owns = False
-
-    def __enter__(self) -> RayExecutor:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 def make_executor(
