@@ -86,17 +86,22 @@ def register(subparsers) -> None:
 
 
 def run_specs(specs, points, *, workers, progress: bool = True) -> list[dict]:
-    from tqdm import tqdm
-
+    from gcmpc.commands.progress import EpisodeProgress
     from gcmpc.evaluate import evaluate
 
     results = []
-    bar = tqdm(total=len(specs) * len(points), unit="ep", disable=not progress)
+    total = len(specs) * len(points)
+    bar = EpisodeProgress("evaluate", enabled=progress, min_interval_s=30.0)
+    done = [0]
+    bar(0, total)
+
+    def tick(_row) -> None:
+        done[0] += 1
+        bar(done[0], total)
+
     for spec in specs:
-        bar.set_description(spec.name)
-        results.append(
-            evaluate(spec, points, workers=workers, on_result=lambda r: bar.update(1))
-        )
+        bar.describe(spec.name)
+        results.append(evaluate(spec, points, workers=workers, on_result=tick))
     bar.close()
     return results
 

@@ -136,8 +136,7 @@ def parse_sections(spec: str | None) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+    from gcmpc.commands.progress import EpisodeProgress
     from gcmpc.executor import make_executor
     from gcmpc.experiments.reproduce import FULL, QUICK, reproduce
 
@@ -164,11 +163,8 @@ def run(args: argparse.Namespace) -> int:
         "slope_dr": args.value_slope_dr,
         "slope_nodr": args.value_slope_nodr,
     }
-    bar = tqdm(desc="reproduce", unit="ep", file=sys.stderr, disable=None)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.update(done - bar.n)
+    # a bar on a terminal; under nohup or a batch queue, a line a minute
+    bar = EpisodeProgress("reproduce", min_interval_s=60.0)
 
     def _terminate(signum, frame):
         raise KeyboardInterrupt
@@ -185,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
                 retrain=args.retrain,
                 seed=args.seed,
                 executor=ex,
-                progress=progress,
+                progress=bar,
             )
         except KeyboardInterrupt:
             bar.close()
