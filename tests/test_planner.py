@@ -125,12 +125,32 @@ def test_straight_line_and_zero_rate_limit():
     np.testing.assert_allclose(a[1], 4.5e-9, rtol=1e-6)
 
 
+def test_straight_line_starts_from_rest_at_constant_acceleration():
+    ref = StraightLine(v=1.2, start_s=2.0, psi0=0.5)
+    t = np.array([-1.0, 0.0, 1.0, 2.0, 3.0])
+    x, y, psi, v, w = ref.at(t)
+    d = np.array([0.0, 0.0, 1.2 * 1.0 / 4.0, 1.2, 1.2 * 2.0])  # v t^2/(2 ta), then v
+    np.testing.assert_allclose(x, d * np.cos(0.5), atol=1e-12)
+    np.testing.assert_allclose(y, d * np.sin(0.5), atol=1e-12)
+    np.testing.assert_allclose(v, [0.0, 0.0, 0.6, 1.2, 1.2])
+    np.testing.assert_allclose(psi, 0.5)
+    np.testing.assert_allclose(w, 0.0)
+    # the speed is the derivative of the distance
+    tt = np.linspace(0.1, 4.0, 40)
+    h = 1e-6
+    num = (ref.at(tt + h)[0] - ref.at(tt - h)[0]) / (2 * h) / np.cos(0.5)
+    np.testing.assert_allclose(num, ref.at(tt)[3], atol=1e-5)
+    with pytest.raises(ValueError, match="start_s must be >= 0"):
+        StraightLine(start_s=-1.0)
+
+
 @pytest.mark.parametrize(
     "ref",
     [
         Lemniscate(r=1.0, T=20.0, x0=0.5, finite_difference=True, fd_dt=0.005),
         ConstantVelocity(v=0.4, w=0.5, psi0=1.0),
         StraightLine(v=0.8, length_s=5.0),
+        StraightLine(v=0.8, length_s=5.0, start_s=1.5),
     ],
 )
 def test_reference_round_trip_and_sample(ref):

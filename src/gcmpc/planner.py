@@ -355,15 +355,21 @@ class ConstantVelocity(_ReferenceMixin):
 
 @dataclass(frozen=True)
 class StraightLine(_ReferenceMixin):
-    """Drive straight at constant speed ``v`` from ``(x0, y0)`` along ``psi0``.
+    """Drive straight at speed ``v`` from ``(x0, y0)`` along ``psi0``.
 
     The default drives along +x from the origin, the direction of
-    ``gcmpc.terrain.RampCourse``.
+    ``gcmpc.terrain.RampCourse``. With ``start_s > 0`` the reference starts at rest
+    and reaches ``v`` at constant acceleration ``v / start_s`` (distance
+    ``v t^2 / (2 start_s)``, then ``v (t - start_s / 2)``), so that a robot standing
+    still at t = 0 is not asked for full speed at once: an inverted pendulum must
+    first roll back to lean forward, and a step in the goal speed makes that
+    manoeuvre large enough to tip it backwards.
 
     Attributes:
         v: forward speed (m/s).
         x0, y0, psi0: pose at t = 0.
         length_s: optional episode length (s), reported as ``duration``.
+        start_s: time to reach ``v`` from rest (s); 0 starts at full speed.
     """
 
     v: float = 1.0
@@ -371,13 +377,19 @@ class StraightLine(_ReferenceMixin):
     y0: float = 0.0
     psi0: float = 0.0
     length_s: float | None = None
+    start_s: float = 0.0
     kind: str = field(default="straight_line", init=False, repr=False)
 
     def __post_init__(self) -> None:
-        for name in ("v", "x0", "y0", "psi0"):
+        for name in ("v", "x0", "y0", "psi0", "start_s"):
             _check_finite(f"StraightLine {name}", getattr(self, name))
         if self.length_s is not None:
             _check_positive("StraightLine length_s", self.length_s)
+        if self.start_s < 0:
+            raise ValueError(
+                f"StraightLine start_s must be >= 0 (0: full speed at once), "
+                f"got {self.start_s}."
+            )
 
     @property
     def duration(self) -> float | None:
@@ -386,7 +398,16 @@ class StraightLine(_ReferenceMixin):
     def at(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(x, y, psi, v, w)`` at times ``t`` (any shape)."""
         t = np.asarray(t, dtype=float)
-        return _arc(t, self.v, 0.0, self.x0, self.y0, self.psi0)
+        if self.start_s == 0.0:
+            return _arc(t, self.v, 0.0, self.x0, self.y0, self.psi0)
+        ta = self.start_s
+        tc = np.clip(t, 0.0, ta)
+        # distance: v t^2 / (2 ta) while accelerating, then v (t - ta / 2)
+        d = self.v * (tc * tc / (2.0 * ta) + np.maximum(t - ta, 0.0))
+        speed = self.v * tc / ta
+        x = self.x0 + d * math.cos(self.psi0)
+        y = self.y0 + d * math.sin(self.psi0)
+        return x, y, np.full_like(t, self.psi0), speed, np.zeros_like(t)
 
 
 _REFERENCES: dict[str, type] = {

@@ -62,17 +62,25 @@ W_RANGE = (-1.2, 1.2)
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    """The reference: lemniscate size and period, ramp-course speed."""
+    """The reference: lemniscate size and period; ramp-course speed and the time
+    the ramp-course reference takes to reach it from rest (``start_s``, 0: full
+    speed at t = 0; see :class:`gcmpc.planner.StraightLine`)."""
 
     r: float = 2.0
     T: float = 40.0
     v: float = 1.0
+    start_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("r", "T", "v"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"reference.{name} must be > 0, got {v}")
+        if not (math.isfinite(self.start_s) and self.start_s >= 0):
+            raise ValueError(
+                f"reference.start_s must be >= 0 (0: full speed at once), "
+                f"got {self.start_s}"
+            )
 
 
 @dataclass(frozen=True)
@@ -131,6 +139,12 @@ def register(subparsers) -> None:
     p.add_argument("--radius", type=float, default=None, help="lemniscate r (m)")
     p.add_argument("--period", type=float, default=None, help="lemniscate T (s)")
     p.add_argument("--speed", type=float, default=None, help="ramps speed (m/s)")
+    p.add_argument(
+        "--start-time",
+        type=float,
+        default=None,
+        help="ramps: seconds to reach the speed from rest (1; 0: at once)",
+    )
     p.add_argument("--config", type=Path, default=None, help="TOML config file")
     p.add_argument("--out", type=Path, default=None, help="output folder")
     p.add_argument(
@@ -207,7 +221,12 @@ def resolve(args: argparse.Namespace):
     if args.out is not None:
         top["out_dir"] = str(args.out)
     ref = {}
-    for flag, key in (("radius", "r"), ("period", "T"), ("speed", "v")):
+    for flag, key in (
+        ("radius", "r"),
+        ("period", "T"),
+        ("speed", "v"),
+        ("start_time", "start_s"),
+    ):
         if getattr(args, flag) is not None:
             ref[key] = getattr(args, flag)
     if ref:
@@ -311,7 +330,9 @@ def build(cfg: TrackConfig, value=None, meta: dict | None = None, *, terrain=Non
         reference = Lemniscate(r=rc.r, T=rc.T)
     else:
         task_terrain = partial(RampCourse, alpha_deg=15.0)
-        reference = StraightLine(v=rc.v, length_s=cfg.sim.duration_s)
+        reference = StraightLine(
+            v=rc.v, length_s=cfg.sim.duration_s, start_s=rc.start_s
+        )
     if terrain is None:
         terrain = task_terrain()
     slope_fn = terrain.slope_ahead if goal_dim == 3 else None
