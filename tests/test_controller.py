@@ -38,3 +38,45 @@ def test_terminal_value_is_clipped_and_falls_get_the_largest_value():
         np.testing.assert_allclose(v, [0.0, 10.0, vmax, 20.0, vmax, 40.0])
     finally:
         mpc.close()
+
+
+def test_terminal_alpha_from_the_state_reads_the_ground_under_each_rollout():
+    """'goal' asks V about the planned goal slope; 'state' about the slope along
+    the heading under each rollout's final base position (here: half the rollouts
+    end on a 15 deg ramp, half before it)."""
+    from gcmpc.terrain import RampCourse
+
+    K = 4
+    terrain = RampCourse(alpha_deg=15.0)
+    seen = {}
+
+    def value(o, g):
+        seen["g"] = np.array(g, copy=True)
+        return np.zeros(o.shape[0])
+
+    for mode in ("goal", "state"):
+        cfg = ControllerConfig(horizon=4, num_samples=K, nthread=0, terminal_alpha=mode)
+        mpc = DiabloMPC(cfg, terrain=terrain, value=value, goal_dim=3)
+        try:
+            b = _batch(mpc, K, tipped=[])
+            sl = mpc.cost.layout.slots["base_pos"]
+            x_up = terrain.segment_starts["ramp_up"] + 0.5
+            b.sensordata[:, -1, sl[0]] = [0.5, 0.5, x_up, x_up]  # base x
+            b.goals = np.tile([1.0, 0.0, -7.0], (3, 1))
+            mpc._terminal(b)
+        finally:
+            mpc.close()
+        if mode == "goal":
+            np.testing.assert_allclose(seen["g"], [1.0, 0.0, -7.0])
+        else:
+            assert seen["g"].shape == (K, 3)
+            np.testing.assert_allclose(seen["g"][:, :2], [[1.0, 0.0]] * K)
+            alpha = seen["g"][:, 2]
+            np.testing.assert_allclose(alpha, [0.0, 0.0, 15.0, 15.0], atol=1e-6)
+
+
+def test_terminal_alpha_is_checked():
+    import pytest
+
+    with pytest.raises(ValueError, match="terminal_alpha must be 'goal' or 'state'"):
+        ControllerConfig(terminal_alpha="plan")

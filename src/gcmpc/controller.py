@@ -9,6 +9,7 @@ NumPy forward pass as the terminal cost, the stance as the nominal command.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -50,6 +51,12 @@ class ControllerConfig:
     noise_knots: int | None = 3
     #: scale of the terminal value (1 = the paper's ``gamma^H V``)
     value_weight: float = 1.0
+    #: the slope the terminal value is asked about (3-number goals only):
+    #: "goal" the last knot's goal alpha, as the upper layer planned it; "state"
+    #: the nominal ground's slope along the heading under each rollout's own
+    #: final base position, so that V sees a goal slope that matches the ground
+    #: its state stands on, as in training
+    terminal_alpha: Literal["goal", "state"] = "goal"
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:
@@ -65,6 +72,11 @@ class ControllerConfig:
             raise ValueError("controller.sigma needs 6 variances (the Diablo's nu)")
         if self.value_weight < 0:
             raise ValueError("controller.value_weight must be >= 0")
+        if self.terminal_alpha not in ("goal", "state"):
+            raise ValueError(
+                f"controller.terminal_alpha must be 'goal' or 'state', "
+                f"got {self.terminal_alpha!r}"
+            )
 
     @property
     def horizon_s(self) -> float:
@@ -103,6 +115,16 @@ class DiabloMPC:
         )
         self.value = value
         self.goal_dim = int(goal_dim)
+        self.terrain = terrain
+        if terrain is not None and not callable(getattr(terrain, "slope_ahead", None)):
+            raise ValueError(
+                "terrain must be a gcmpc.terrain.Terrain (it needs slope_ahead), "
+                f"got {type(terrain).__name__}"
+            )
+        self._alpha_from_state = (
+            cfg.terminal_alpha == "state" and value is not None and self.goal_dim == 3
+        )
+        self._goal_rows = np.empty((cfg.num_samples, max(self.goal_dim, 1)))
         self._stance = nominal_surrogate_ctrl()
         mcfg = MPPIConfig(
             num_samples=cfg.num_samples,
@@ -149,10 +171,22 @@ class DiabloMPC:
         """
         sd = batch.sensordata[:, -1]
         o = observation(self.cost.layout, sd, out=self._obs)
+        goal = batch.goals[-1]
+        if self._alpha_from_state:
+            # the slope under each rollout's final base position, along its heading
+            g = self._goal_rows[: sd.shape[0]]
+            g[:] = goal
+            if self.terrain is None:  # the flat plane
+                g[:, 2] = 0.0
+            else:
+                pos = self.cost.layout.get(sd, "base_pos")
+                alpha = self.terrain.slope_ahead(pos[:, 0], pos[:, 1], o[:, 6])
+                np.degrees(alpha, out=g[:, 2])
+            goal = g
         if self._value_out is not None:
-            v = self.value(o, batch.goals[-1], out=self._value_out)
+            v = self.value(o, goal, out=self._value_out)
         else:
-            v = np.asarray(self.value(o, batch.goals[-1]), dtype=float)
+            v = np.asarray(self.value(o, goal), dtype=float)
         np.clip(v, 0.0, self.value_max, out=v)
         v[self.cost.fallen(sd)] = self.value_max
         if self.config.value_weight != 1.0:
