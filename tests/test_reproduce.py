@@ -161,3 +161,50 @@ def test_an_interrupted_run_resumes_with_only_the_missing_episodes(tmp_path, val
         budget=replace(TINY, ramp_s=0.2),
     )
     assert third.ran == 4
+
+
+def test_cache_keys_ignore_options_left_at_their_defaults():
+    """An option added with a default that keeps the old behaviour must not
+    invalidate the episodes already kept; setting it must."""
+    from dataclasses import dataclass
+
+    from gcmpc.experiments.cache import describe
+
+    @dataclass(frozen=True)
+    class Job:
+        h: int
+        dt: float = 0.01
+
+    old = describe(Job(40))
+
+    @dataclass(frozen=True)
+    class Job:  # noqa: F811 - the same job, one option later
+        h: int
+        dt: float = 0.01
+        mode: str = "goal"
+
+    assert describe(Job(40)) == old == "Job(h=40)"
+    assert describe(Job(40, mode="state")) != old
+    assert describe(Job(40, dt=0.02)) == "Job(h=40, dt=0.02)"
+    assert describe((Job(1), (0.2, 0.0))) == "(Job(h=1), (0.2, 0.0, ), )"
+
+
+def test_terminal_alpha_state_reaches_only_the_slope_value_episodes(tmp_path, values):
+    from gcmpc.experiments import e3, e4
+
+    trials = e3.plan({"flat": values["flat"], "slope": values["slope_dr"]}, runs=1)[0]
+    trials += e4.plan(values, trials=1, short=True)[0]
+    got = {
+        t.method: rp._with_terminal_alpha(t, "state").controller.terminal_alpha
+        for t in trials
+    }
+    assert got == {
+        "flat": "goal",
+        "slope": "state",
+        "Proposed (SHDR)": "state",
+        "Proposed (SH)": "state",
+        "MPC (SH)": "goal",
+        "MPC (LH)": "goal",
+    }
+    with pytest.raises(ValueError, match="terminal_alpha must be 'goal' or 'state'"):
+        rp.reproduce(tmp_path, sections=("e4",), terminal_alpha="plan")

@@ -118,6 +118,13 @@ def register(subparsers) -> None:
         metavar="ADDRESS",
         help="run the episodes on Ray: 'local' or a cluster address",
     )
+    p.add_argument(
+        "--terminal-alpha",
+        choices=("goal", "state"),
+        default="goal",
+        help="slope values: ask V about the planned goal slope (goal, the paper's) "
+        "or the slope under each rollout's final position (state)",
+    )
     p.set_defaults(func=run)
 
 
@@ -182,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 executor=ex,
                 progress=bar,
+                terminal_alpha=args.terminal_alpha,
             )
         except KeyboardInterrupt:
             bar.close()

@@ -12,6 +12,7 @@ changes the key, so a stale result is never reused.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -48,6 +49,48 @@ def _decode(x: Any) -> Any:
     return x
 
 
+def describe(x: Any) -> str:
+    """A job's description for its key: ``repr``, except that a dataclass field
+    at its default value is left out.
+
+    So an option added later, whose default keeps the old behaviour, leaves the
+    keys of the jobs that do not use it unchanged (their cached results stay
+    valid), while any job that sets it gets a new key. The flip side: a change of
+    a default, or of what a setting does, is invisible here and must come with a
+    new package version (which is part of every key).
+    """
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        parts = []
+        for f in dataclasses.fields(x):
+            v = getattr(x, f.name)
+            if f.default is not dataclasses.MISSING:
+                d = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                d = f.default_factory()
+            else:
+                parts.append(f"{f.name}={describe(v)}")
+                continue
+            if not _same(v, d):
+                parts.append(f"{f.name}={describe(v)}")
+        return f"{type(x).__name__}({', '.join(parts)})"
+    if isinstance(x, tuple):
+        return "(" + "".join(describe(v) + ", " for v in x) + ")"
+    if isinstance(x, list):
+        return "[" + ", ".join(describe(v) for v in x) + "]"
+    if isinstance(x, dict):
+        return "{" + ", ".join(f"{k!r}: {describe(v)}" for k, v in x.items()) + "}"
+    return repr(x)
+
+
+def _same(a: Any, b: Any) -> bool:
+    if type(a) is not type(b):
+        return False
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):  # e.g. arrays
+        return False
+
+
 def _file_digest(path: str, memo: dict[str, str]) -> str:
     if path not in memo:
         h = hashlib.sha256()
@@ -68,11 +111,11 @@ class EpisodeCache:
         self.hits = 0
 
     def key(self, item: Any) -> str:
-        """A hash of the episode's description, its checkpoint's bytes and the
-        package version."""
+        """A hash of the episode's description (:func:`describe`), its
+        checkpoint's bytes and the package version."""
         spec = item[0] if isinstance(item, tuple) else item
         value = getattr(spec, "value_path", None)
-        parts = [gcmpc.__version__, repr(item)]
+        parts = [gcmpc.__version__, describe(item)]
         if value:
             parts.append(_file_digest(str(value), self._digests))
         return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]

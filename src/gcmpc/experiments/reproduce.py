@@ -128,6 +128,8 @@ class ReproduceConfig:
     #: value checkpoint paths as resolved ("" = missing)
     values: dict[str, str] = field(default_factory=dict)
     budget: Budget = field(default_factory=Budget)
+    #: the slope values' terminal-goal slope (ControllerConfig.terminal_alpha)
+    terminal_alpha: str = "goal"
 
 
 def shipped_value(name: str) -> Path | None:
@@ -346,6 +348,15 @@ def _retrain(task: str, horizon: int, budget: Budget, out: Path, seed: int) -> P
     return run_dir / VALUE_FILE
 
 
+def _with_terminal_alpha(item: Any, mode: str) -> Any:
+    """``item`` with ``terminal_alpha = mode`` if it runs a slope value."""
+    spec = item[0] if isinstance(item, tuple) else item
+    if spec.value_path is None or spec.task == "flat":
+        return item
+    spec = replace(spec, controller=replace(spec.controller, terminal_alpha=mode))
+    return (spec, *item[1:]) if isinstance(item, tuple) else spec
+
+
 def reproduce(
     out: str | os.PathLike,
     *,
@@ -357,6 +368,7 @@ def reproduce(
     seed: int = 0,
     executor: Executor | None = None,
     progress: Callable[[int, int], None] | None = None,
+    terminal_alpha: str = "goal",
 ) -> dict:
     """Run the experiments and write ``report.md``, ``report.json``,
     ``reproduce.toml`` and the figures into ``out``.
@@ -371,6 +383,10 @@ def reproduce(
         seed: the experiment seed.
         executor: where the episodes run (default: local processes, all cores).
         progress: ``progress(done, total)`` after each episode.
+        terminal_alpha: for every episode with a slope value (E2, E3 slope, E4
+            Proposed, E5): :attr:`gcmpc.controller.ControllerConfig.terminal_alpha`
+            ("goal": the planned goal slope, as the paper; "state": the slope
+            under each rollout's final position).
 
     Returns:
         The report as a dict (what ``report.json`` holds).
@@ -384,6 +400,10 @@ def reproduce(
     if bad or not sections:
         raise ValueError(
             f"unknown section(s) {bad or sections}; choose from {', '.join(SECTIONS)}"
+        )
+    if terminal_alpha not in ("goal", "state"):
+        raise ValueError(
+            f"terminal_alpha must be 'goal' or 'state', got {terminal_alpha!r}"
         )
     vals = resolve_values(values or {})
     out = Path(out)
@@ -399,6 +419,7 @@ def reproduce(
         executor=executor.name,
         values={k: v or "" for k, v in vals.items()},
         budget=budget,
+        terminal_alpha=terminal_alpha,
     )
     write_config(out / "reproduce.toml", cfg)
     t0 = time.perf_counter()
@@ -482,6 +503,14 @@ def reproduce(
             sec.missing["all"] = missing_note("slope_dr")
         secs["e5"] = sec
 
+    if terminal_alpha != "goal":
+        for sec in secs.values():
+            sec.items = [_with_terminal_alpha(it, terminal_alpha) for it in sec.items]
+            if "specs" in sec.context:
+                sec.context["specs"] = [
+                    _with_terminal_alpha(sp, terminal_alpha)
+                    for sp in sec.context["specs"]
+                ]
     # one map over every episode of every section not already in the cache
     items = [it for s in secs.values() for it in s.items]
     cache = EpisodeCache(out / EPISODES_DIR)
@@ -610,6 +639,13 @@ def markdown(report: dict) -> str:
         f"- budget: {b['trials']} trial(s) per method (E3, E4), {b['e5_trials']} per "
         f"push condition (E5); E1/E2 grid: "
         f"{b['grid_points'] or 'full'} point(s) x {b['grid_episode_s']:g} s",
+        "- slope values' terminal goal slope: "
+        + (
+            "the upper layer's (as the paper)"
+            if cfg.get("terminal_alpha", "goal") == "goal"
+            else "the ground's under each rollout's final position "
+            "(`--terminal-alpha state`)"
+        ),
         "- values: "
         + "; ".join(
             f"{k}: `{v}`" if v else f"{k}: missing" for k, v in cfg["values"].items()
