@@ -124,7 +124,10 @@ class DiabloMPC:
         self._alpha_from_state = (
             cfg.terminal_alpha == "state" and value is not None and self.goal_dim == 3
         )
-        self._goal_rows = np.empty((cfg.num_samples, max(self.goal_dim, 1)))
+        # per-rollout goals, filled each cycle (only with terminal_alpha = "state")
+        self._goal_rows = (
+            np.empty((cfg.num_samples, 3)) if self._alpha_from_state else None
+        )
         self._stance = nominal_surrogate_ctrl()
         mcfg = MPPIConfig(
             num_samples=cfg.num_samples,

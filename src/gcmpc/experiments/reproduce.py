@@ -401,10 +401,9 @@ def reproduce(
         raise ValueError(
             f"unknown section(s) {bad or sections}; choose from {', '.join(SECTIONS)}"
         )
-    if terminal_alpha not in ("goal", "state"):
-        raise ValueError(
-            f"terminal_alpha must be 'goal' or 'state', got {terminal_alpha!r}"
-        )
+    from gcmpc.controller import ControllerConfig
+
+    ControllerConfig(terminal_alpha=terminal_alpha)  # the one check of the value
     vals = resolve_values(values or {})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
