@@ -3,8 +3,8 @@
 import json
 import os
 
-from gcmpc.controller import ControllerConfig, DiabloMPC
-from gcmpc.planner import GoalPlanner, Lemniscate
+from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
+from gcmpc.diablo.planner import GoalPlanner, Lemniscate
 from gcmpc.sim import Plant, SimConfig, run_episode
 from gcmpc.value import load_checkpoint
 

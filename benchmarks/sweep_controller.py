@@ -5,10 +5,10 @@ import sys
 
 import numpy as np
 
-from gcmpc.controller import ControllerConfig, DiabloMPC
-from gcmpc.planner import ConstantGoal
+from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
+from gcmpc.diablo.cost import CostConfig
+from gcmpc.diablo.planner import ConstantGoal
 from gcmpc.sim import Plant, SimConfig, run_episode
-from gcmpc.task import CostConfig
 
 plant = Plant()
 H, K = int(sys.argv[1]), int(sys.argv[2])

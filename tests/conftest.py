@@ -8,7 +8,7 @@ def make_value():
     """``make_value(path, task, horizon, *, model_dt, train_config) -> str``: a
     random-weight value checkpoint with complete metadata, for tests that need one
     on disk but not a trained one."""
-    from gcmpc.task import OBS_NAMES
+    from gcmpc.diablo.cost import OBS_NAMES
     from gcmpc.value import ValueNet, checkpoint_metadata, save_checkpoint
 
     def make(path, task, horizon, *, model_dt=0.005, train_config=None) -> str:

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import pytest
 
 from gcmpc.config import atomic_write_text, load_config, write_config
-from gcmpc.controller import ControllerConfig
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.sim import Push, SimConfig
 
 

@@ -6,8 +6,8 @@ from types import SimpleNamespace
 import mujoco
 import numpy as np
 
-from gcmpc.controller import ControllerConfig, DiabloMPC
-from gcmpc.task import max_stage_cost
+from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
+from gcmpc.diablo.cost import max_stage_cost
 
 
 def _batch(mpc: DiabloMPC, K: int, tipped: list[int]):
@@ -44,7 +44,7 @@ def test_terminal_alpha_from_the_state_reads_the_ground_under_each_rollout():
     """'goal' asks V about the planned goal slope; 'state' about the slope along
     the heading under each rollout's final base position (here: half the rollouts
     end on a 15 deg ramp, half before it)."""
-    from gcmpc.terrain import RampCourse
+    from gcmpc.diablo.terrain import RampCourse
 
     K = 4
     terrain = RampCourse(alpha_deg=15.0)

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import gcmpc.env  # noqa: F401  (registers gcmpc/Diablo-v0)
+import gcmpc.diablo.env  # noqa: F401  (registers gcmpc/Diablo-v0)
 
 
 @pytest.mark.parametrize("task", ["flat", "slope"])
 def test_check_env(task):
-    env = gcmpc.env.DiabloEnv(task)
+    env = gcmpc.diablo.env.DiabloEnv(task)
     check_env(env, skip_render_check=True)
     env.close()
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from gcmpc.cli import main
-from gcmpc.controller import ControllerConfig
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.evaluate import (
     EvalSpec,
     evaluate,

@@ -6,7 +6,7 @@ import operator
 import numpy as np
 import pytest
 
-from gcmpc.controller import ControllerConfig
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.executor import LocalExecutor, make_executor
 from gcmpc.experiments import e4
 from gcmpc.experiments.trials import Trial, run_trial

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from gcmpc.robots.diablo import kinematics as K
-from gcmpc.robots.diablo.model import load_surrogate, plant_spec, sensor_slices
+from gcmpc.diablo import kinematics as K
+from gcmpc.diablo.model import load_surrogate, plant_spec, sensor_slices
 
 #: FK against MuJoCo's solved chain (m)
 FK_TOL = 1e-4

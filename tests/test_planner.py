@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gcmpc.planner import (
+from gcmpc.diablo.planner import (
     ConstantGoal,
     ConstantVelocity,
     GoalPlanner,

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from gcmpc.robots.diablo import kinematics as K
-from gcmpc.robots.diablo.model import (
+from gcmpc.diablo import kinematics as K
+from gcmpc.diablo.model import (
     COMMON_SENSORS,
     PLANT_ACTUATORS,
     SURROGATE_ACTUATORS,

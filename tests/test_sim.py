@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from gcmpc.controller import ControllerConfig, DiabloMPC
-from gcmpc.planner import ConstantGoal
+from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
+from gcmpc.diablo.planner import ConstantGoal
 from gcmpc.sim import Plant, SimConfig, run_episode
 
 # short horizon and few samples: still balances at 0.3 m/s on flat ground

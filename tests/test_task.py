@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from gcmpc.task import (
+from gcmpc.diablo.cost import (
     OBS_DIM,
     TASK_SENSORS,
     CostConfig,

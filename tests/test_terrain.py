@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from gcmpc.terrain import (
+from gcmpc.diablo.terrain import (
     Bumpy,
     Flat,
     RampCourse,

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from gcmpc.cli import main
-from gcmpc.controller import ControllerConfig
+from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.cost import OBS_NAMES
 from gcmpc.mppi import MPPI, MPPIConfig
-from gcmpc.task import OBS_NAMES
 from gcmpc.train import (
     GOAL_RANGES,
     STATE_FILE,

@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from gcmpc.controller import ControllerConfig, DiabloMPC
-from gcmpc.planner import ConstantGoal
+from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
+from gcmpc.diablo.planner import ConstantGoal
+from gcmpc.diablo.terrain import Flat, Slope
 from gcmpc.sim import Plant, SimConfig, run_episode
-from gcmpc.terrain import Flat, Slope
 
 E1_V: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
 E1_W: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)

@@ -46,7 +46,7 @@ def track_figure(
 
     Args:
         episode: a :class:`gcmpc.sim.Episode`.
-        terrain: the :class:`gcmpc.terrain.Terrain` (None: flat, no map).
+        terrain: the :class:`gcmpc.diablo.terrain.Terrain` (None: flat, no map).
         reference: the reference, drawn over the whole episode if given
             (otherwise the per-cycle reference samples of the episode).
         control_period_ms: the deadline line of panel 3.

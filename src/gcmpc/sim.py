@@ -25,9 +25,8 @@ from dataclasses import asdict, dataclass, field
 import mujoco
 import numpy as np
 
-from gcmpc.robots.diablo import kinematics
-from gcmpc.robots.diablo.model import load_plant, load_surrogate
-from gcmpc.task import (
+from gcmpc.diablo import kinematics
+from gcmpc.diablo.cost import (
     CostConfig,
     SensorLayout,
     fallen,
@@ -36,6 +35,7 @@ from gcmpc.task import (
     stage_cost,
     yaw_rate,
 )
+from gcmpc.diablo.model import load_plant, load_surrogate
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ class Plant:
     """The plant model and data, with the surrogate view of its state.
 
     Args:
-        terrain: a :class:`gcmpc.terrain.Terrain` (None: flat ground).
+        terrain: a :class:`gcmpc.diablo.terrain.Terrain` (None: flat ground).
         plant_dt: the plant's timestep (s).
     """
 

@@ -8,7 +8,7 @@ Per episode e (0-based) of a run with seed s:
 - the plant stands on ``Flat()`` or ``Slope(alpha)``; with domain randomisation
   (``dr``) on ``Bumpy(base, max_height=bump_height, seed=...)``; the MPC's internal
   model always sees the smooth base terrain;
-- the MPC (:class:`gcmpc.controller.DiabloMPC`) acts every control period with the
+- the MPC (:class:`gcmpc.diablo.controller.DiabloMPC`) acts every control period with the
   goal constant over the horizon and the current V as its terminal value; the
   episode runs in :func:`gcmpc.sim.run_episode` and ends on tip-over or after
   ``episode_s`` (10 s); cumulative reward = minus the sim's cumulative cost (after a
@@ -67,12 +67,12 @@ from typing import Any, Literal
 import numpy as np
 
 from gcmpc.config import atomic_write_text, to_dict, write_config
-from gcmpc.controller import ControllerConfig, DiabloMPC
+from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
+from gcmpc.diablo.cost import OBS_DIM, OBS_NAMES, observation
+from gcmpc.diablo.planner import ConstantGoal
+from gcmpc.diablo.terrain import Bumpy, Flat, Slope, Terrain
 from gcmpc.mppi import MPPI
-from gcmpc.planner import ConstantGoal
 from gcmpc.sim import Plant, SimConfig, run_episode
-from gcmpc.task import OBS_DIM, OBS_NAMES, observation
-from gcmpc.terrain import Bumpy, Flat, Slope, Terrain
 from gcmpc.value import (
     NumpyValue,
     ReplayBuffer,

@@ -2,7 +2,7 @@
 
 For each setting (the paper's short and long horizons, at the 5 ms and 2.5 ms
 internal model timesteps), an MPPI with the Diablo running cost
-(:class:`gcmpc.task.DiabloCost`) controls a copy of the surrogate from the perturbed
+(:class:`gcmpc.diablo.cost.DiabloCost`) controls a copy of the surrogate from the perturbed
 ``stand`` keyframe, tracking a velocity goal that changes over time, so that the
 rollouts start from realistic, evolving states (the copy is reset to a new
 perturbed stand when it tips over). Every cycle is timed twice on the same thread
@@ -139,9 +139,9 @@ def bench_mppi(
         A dict of the setting, the timings in ms (see the module docstring), the
         number of tip-over resets of the controlled copy, and the mean ESS.
     """
+    from gcmpc.diablo import load_surrogate
+    from gcmpc.diablo.cost import DiabloCost
     from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig
-    from gcmpc.robots.diablo import load_surrogate
-    from gcmpc.task import DiabloCost
 
     if cycles < 1 or warmup < 0:
         raise ValueError("need --cycles >= 1 and --warmup >= 0")

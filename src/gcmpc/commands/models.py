@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from gcmpc.robots.diablo.model import load_plant, load_surrogate
+from gcmpc.diablo.model import load_plant, load_surrogate
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 

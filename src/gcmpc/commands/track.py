@@ -4,7 +4,7 @@ Tasks:
 
 - ``flat``: the figure eight (lemniscate, r = 2 m, T = 40 s: speeds 0.22-0.70 m/s)
   on flat ground;
-- ``slope``: the same figure eight on the rolling :class:`gcmpc.terrain.SlopedField`;
+- ``slope``: the same figure eight on the rolling :class:`gcmpc.diablo.terrain.SlopedField`;
 - ``ramps``: straight along +x at 1 m/s over the 15 deg :class:`RampCourse` (up,
   plateau, down); the episode lasts the course length / v + 2 s unless set.
 
@@ -13,7 +13,7 @@ carry the slope column (``[v, w, alpha]``) only when the value was trained with 
 
 Value: ``--value PATH`` (a checkpoint of ``gcmpc train``; one trained for another
 task is refused), ``--value none`` (plain MPC), or by default a checkpoint shipped
-in the package (``gcmpc/checkpoints/flat.npz`` on flat ground, ``slope_dr.npz``,
+in the package (``gcmpc/diablo/checkpoints/flat.npz`` on flat ground, ``slope_dr.npz``,
 trained with bumpy-ground randomisation, on the slope and the ramps, else
 ``slope_nodr.npz``) if one exists, else plain MPC with
 a horizon long enough not to fall (60 steps, 35 samples). With a value the default
@@ -39,7 +39,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
-from gcmpc.controller import ControllerConfig
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.sim import SimConfig
 
 TASKS = ("flat", "slope", "ramps")
@@ -64,7 +64,7 @@ W_RANGE = (-1.2, 1.2)
 class ReferenceConfig:
     """The reference: lemniscate size and period; ramp-course speed and the time
     the ramp-course reference takes to reach it from rest (``start_s``, 0: full
-    speed at t = 0; see :class:`gcmpc.planner.StraightLine`)."""
+    speed at t = 0; see :class:`gcmpc.diablo.planner.StraightLine`)."""
 
     r: float = 2.0
     T: float = 40.0
@@ -192,7 +192,7 @@ def shipped_checkpoint(task: str) -> Path | None:
     """A value checkpoint shipped with the package for ``task``, if any."""
     from importlib.resources import files
 
-    root = files("gcmpc") / "checkpoints"
+    root = files("gcmpc.diablo") / "checkpoints"
     for name in SHIPPED_VALUES[task]:
         p = root / f"{name}.npz"
         if p.is_file():
@@ -267,7 +267,7 @@ def resolve(args: argparse.Namespace):
             if key in trained and key not in set_ctrl:
                 ctrl[key] = trained[key]
     if cfg.task == "ramps" and "duration_s" not in set_sim:
-        from gcmpc.terrain import RampCourse
+        from gcmpc.diablo.terrain import RampCourse
 
         sim["duration_s"] = RampCourse(alpha_deg=15.0).course_length / cfg.reference.v
         sim["duration_s"] += 2.0
@@ -313,9 +313,9 @@ def build(cfg: TrackConfig, value=None, meta: dict | None = None, *, terrain=Non
 
     ``terrain`` replaces the task's own terrain (e.g. a shorter ramp course).
     """
-    from gcmpc.controller import DiabloMPC
-    from gcmpc.planner import GoalPlanner, Lemniscate, StraightLine
-    from gcmpc.terrain import Flat, RampCourse, SlopedField
+    from gcmpc.diablo.controller import DiabloMPC
+    from gcmpc.diablo.planner import GoalPlanner, Lemniscate, StraightLine
+    from gcmpc.diablo.terrain import Flat, RampCourse, SlopedField
 
     goal_dim = int(meta.get("goal_dim", 2)) if value is not None else 2
     v_range, w_range = V_RANGE, W_RANGE

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from gcmpc.config import atomic_write_text
-from gcmpc.controller import ControllerConfig
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.evaluate import EvalSpec, baseline_controller, evaluate
 
 

@@ -4,7 +4,7 @@ Two methods, each ``runs`` episodes that differ only in the MPPI seed:
 
 - ``flat``: the lemniscate (r = 2 m, T = 40 s) on flat ground, the flat value,
   H = 40 steps (0.4 s);
-- ``slope``: the same lemniscate on :class:`gcmpc.terrain.SlopedField`, the slope
+- ``slope``: the same lemniscate on :class:`gcmpc.diablo.terrain.SlopedField`, the slope
   value (goal ``[v, w, alpha]``), H = 46 steps (0.46 s).
 
 The MPC's internal timestep is 5 ms (the paper's E3 setting) and the other MPPI
@@ -147,14 +147,14 @@ def draw_snapshots(ax, trace: dict, *, every_s: float = 2.0, color="k") -> None:
 
 
 def _terrain(task: str):
-    from gcmpc.terrain import Flat, SlopedField
+    from gcmpc.diablo.terrain import Flat, SlopedField
 
     return Flat() if task == "flat" else SlopedField()
 
 
 def draw(results: list[dict], path: str | os.PathLike) -> Path:
     """The E3 figure (PNG): paths over the terrain, snapshots, compute times."""
-    from gcmpc.planner import Lemniscate
+    from gcmpc.diablo.planner import Lemniscate
     from gcmpc.plots import plt, save_figure
 
     tasks = [t for t in METHODS if any(r["method"] == t for r in results)]

@@ -1,7 +1,7 @@
 """E4: real-timeness and control performance on the ramp course (paper Sec. 6.2).
 
 The robot drives straight along +x at v = 1 m/s, w = 0 over the 15 deg
-:class:`gcmpc.terrain.RampCourse` (flat, up, plateau, down, flat), the MPC's
+:class:`gcmpc.diablo.terrain.RampCourse` (flat, up, plateau, down, flat), the MPC's
 internal timestep 2.5 ms, the control cycle 10 ms. Methods (paper Table
 "MPPI parameters for each method"):
 
@@ -41,10 +41,10 @@ from pathlib import Path
 import numpy as np
 
 from gcmpc.commands.track import ReferenceConfig
-from gcmpc.controller import ControllerConfig
+from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.terrain import RampCourse
 from gcmpc.experiments.trials import Trial, compute_summary
 from gcmpc.sim import Push, SimConfig
-from gcmpc.terrain import RampCourse
 
 MODEL_DT = 0.0025
 SPEED = 1.0

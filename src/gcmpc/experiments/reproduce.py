@@ -17,7 +17,7 @@ sloped-ground value ``gcmpc track`` uses by default), ``slope_nodr`` (E4 SH). E2
 and E3 fall back to ``slope_nodr`` when ``slope_dr`` is missing, and the report says
 which one ran (the paper does not say whether its E2/E3 value saw randomised
 ground; its E4 compares the two). Each is a path
-given by the caller or the package's ``gcmpc/checkpoints/<name>.npz``; a section
+given by the caller or the package's ``gcmpc/diablo/checkpoints/<name>.npz``; a section
 whose value is missing says so in the report, with the command that makes it, and
 runs only what needs no value (the plain-MPC baselines of E1, E2 and E4).
 
@@ -133,10 +133,10 @@ class ReproduceConfig:
 
 
 def shipped_value(name: str) -> Path | None:
-    """``gcmpc/checkpoints/<name>.npz`` if the package ships it."""
+    """``gcmpc/diablo/checkpoints/<name>.npz`` if the package ships it."""
     from importlib.resources import files
 
-    p = files("gcmpc") / "checkpoints" / f"{name}.npz"
+    p = files("gcmpc.diablo") / "checkpoints" / f"{name}.npz"
     return Path(str(p)) if p.is_file() else None
 
 
@@ -164,7 +164,7 @@ def missing_note(name: str, *, alt: str | None = None) -> str:
     what = f"`{name}` (or `{alt}`)" if alt else f"`{name}`"
     return (
         f"no {what} value checkpoint (none shipped as "
-        f"`gcmpc/checkpoints/{name}.npz`, none passed with `{VALUE_FLAG[name]}`). "
+        f"`gcmpc/diablo/checkpoints/{name}.npz`, none passed with `{VALUE_FLAG[name]}`). "
         f"Make it with `{MAKE_VALUE[name]}` and pass "
         f"`{VALUE_FLAG[name]} runs/.../value.npz`."
     )
@@ -384,7 +384,7 @@ def reproduce(
         executor: where the episodes run (default: local processes, all cores).
         progress: ``progress(done, total)`` after each episode.
         terminal_alpha: for every episode with a slope value (E2, E3 slope, E4
-            Proposed, E5): :attr:`gcmpc.controller.ControllerConfig.terminal_alpha`
+            Proposed, E5): :attr:`gcmpc.diablo.controller.ControllerConfig.terminal_alpha`
             ("goal": the planned goal slope, as the paper; "state": the slope
             under each rollout's final position).
 
@@ -401,7 +401,7 @@ def reproduce(
         raise ValueError(
             f"unknown section(s) {bad or sections}; choose from {', '.join(SECTIONS)}"
         )
-    from gcmpc.controller import ControllerConfig
+    from gcmpc.diablo.controller import ControllerConfig
 
     ControllerConfig(terminal_alpha=terminal_alpha)  # the one check of the value
     vals = resolve_values(values or {})

@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 
 from gcmpc.commands.track import VALUE_TASK, ReferenceConfig, TrackConfig, build
-from gcmpc.controller import ControllerConfig
+from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.cost import max_stage_cost
 from gcmpc.sim import Plant, SimConfig, run_episode
-from gcmpc.task import max_stage_cost
 
 
 def trial_seed(seed: int, experiment: str, method: str, index: int) -> int:

@@ -31,7 +31,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from gcmpc.robots.diablo.model import COMMON_SENSORS, SURROGATE_SENSORS
+from gcmpc.diablo.model import COMMON_SENSORS, SURROGATE_SENSORS
 
 #: Sensors the task reads, and their sizes.
 TASK_SENSORS: dict[str, int] = {**COMMON_SENSORS, **SURROGATE_SENSORS}
@@ -79,7 +79,7 @@ class SensorLayout:
         if missing:
             raise ValueError(
                 f"model lacks the sensors {missing} that the Diablo task reads; "
-                "use gcmpc.robots.diablo.load_surrogate() or add them to the MJCF"
+                "use gcmpc.diablo.load_surrogate() or add them to the MJCF"
             )
         for name, size in TASK_SENSORS.items():
             if slots[name][1] != size:

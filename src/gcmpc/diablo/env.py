@@ -1,9 +1,9 @@
 """A Gymnasium environment for the Diablo goal-conditioned locomotion task.
 
 ``gymnasium.make("gcmpc/Diablo-v0", task="flat")`` (registered when gymnasium loads
-the package's plugin entry point, or on ``import gcmpc.env``).
+the package's plugin entry point, or on ``import gcmpc.diablo.env``).
 
-- observation: the 20-number o of :mod:`gcmpc.task` joined with the goal g
+- observation: the 20-number o of :mod:`gcmpc.diablo.cost` joined with the goal g
   (``[v, w]`` flat, ``[v, w, alpha_deg]`` slope), float64;
 - action: the surrogate command in the MPC's order (wheel speed L, R in rad/s, then
   r, theta per side), within the surrogate's control range;
@@ -22,7 +22,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from gcmpc.task import (
+from gcmpc.diablo.cost import (
     OBS_DIM,
     CostConfig,
     fallen,
@@ -48,7 +48,7 @@ class DiabloEnv(gym.Env):
         cost: CostConfig | None = None,
         render_mode: str | None = None,
     ) -> None:
-        from gcmpc.robots.diablo.model import load_surrogate
+        from gcmpc.diablo.model import load_surrogate
         from gcmpc.sim import Plant
 
         if task not in GOAL_LOW:
@@ -92,7 +92,7 @@ class DiabloEnv(gym.Env):
             goal = self.np_random.uniform(lo, hi)
         self.goal = goal
         if self.task == "slope":
-            from gcmpc.terrain import Bumpy, Slope
+            from gcmpc.diablo.terrain import Bumpy, Slope
 
             terrain = Slope(alpha_deg=float(goal[2]))
             if self.domain_randomization:
@@ -146,7 +146,7 @@ def register_envs() -> None:
     if "gcmpc/Diablo-v0" not in gym.registry:
         gym.register(
             id="gcmpc/Diablo-v0",
-            entry_point="gcmpc.env:DiabloEnv",
+            entry_point="gcmpc.diablo.env:DiabloEnv",
             max_episode_steps=None,
         )
 

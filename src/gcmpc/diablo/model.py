@@ -88,7 +88,7 @@ def plant_spec(terrain=None, *, timestep: float = 0.001) -> mujoco.MjSpec:
     """The plant's MjSpec with ground added (edit it, then ``.compile()``).
 
     Args:
-        terrain: a ``gcmpc.terrain.Terrain`` (gets ``add_to_spec(spec,
+        terrain: a ``gcmpc.diablo.terrain.Terrain`` (gets ``add_to_spec(spec,
             nominal=False)``), or None for flat ground.
         timestep: physics timestep (s), > 0.
 
@@ -111,7 +111,7 @@ def load_plant(terrain=None, *, timestep: float = 0.001) -> mujoco.MjModel:
     """The closed-chain Diablo (nq 17, nv 16, nu 6) on ``terrain``.
 
     Args:
-        terrain: a ``gcmpc.terrain.Terrain`` (the plant sees the full terrain,
+        terrain: a ``gcmpc.diablo.terrain.Terrain`` (the plant sees the full terrain,
             bumps included), or None for flat ground at z = 0.
         timestep: physics timestep (s), > 0.
 
@@ -128,7 +128,7 @@ def load_surrogate(terrain=None, *, timestep: float = 0.005) -> mujoco.MjModel:
     """The prismatic-leg surrogate (nq 13, nv 12, nu 6), the MPC's internal model.
 
     Args:
-        terrain: a ``gcmpc.terrain.Terrain`` (the surrogate sees its nominal, smooth
+        terrain: a ``gcmpc.diablo.terrain.Terrain`` (the surrogate sees its nominal, smooth
             form), or None for flat ground at z = 0.
         timestep: physics timestep (s), > 0 (5 ms and 2.5 ms are the tested ones).
 

@@ -1,6 +1,6 @@
 """Diablo wheel-legged biped: closed-chain plant, prismatic surrogate, kinematics."""
 
-from gcmpc.robots.diablo.kinematics import (
+from gcmpc.diablo.kinematics import (
     NOMINAL_STANCE,
     dfk,
     fk,
@@ -9,7 +9,7 @@ from gcmpc.robots.diablo.kinematics import (
     surrogate_ctrl_from_plant,
     surrogate_to_plant_ctrl,
 )
-from gcmpc.robots.diablo.model import (
+from gcmpc.diablo.model import (
     load_plant,
     load_surrogate,
     plant_spec,

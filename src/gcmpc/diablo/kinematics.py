@@ -151,7 +151,7 @@ class _Layout:
                 j = model.joint(n)
             except KeyError as exc:
                 raise ValueError(
-                    f"model has no joint '{n}'; use gcmpc.robots.diablo.model loaders"
+                    f"model has no joint '{n}'; use gcmpc.diablo.model loaders"
                 ) from exc
             self.qpos[n] = int(j.qposadr[0])
             self.dof[n] = int(j.dofadr[0])

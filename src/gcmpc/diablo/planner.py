@@ -15,7 +15,7 @@ Conventions used throughout:
   ``v`` in m/s, ``w`` in rad/s and ``alpha`` in **degrees**, positive uphill along
   the heading. Degrees match the paper's goal ranges (Table "Goal Variables":
   alpha in (-25, 25) deg). Slope functions (``slope_fn``, e.g.
-  ``gcmpc.terrain.Terrain.slope_ahead``) return radians; the planners convert.
+  ``gcmpc.diablo.terrain.Terrain.slope_ahead``) return radians; the planners convert.
 
 Kanayama control (Kanayama et al. 1990; gains from the paper's table) with the
 pose error in the robot frame::
@@ -358,7 +358,7 @@ class StraightLine(_ReferenceMixin):
     """Drive straight at speed ``v`` from ``(x0, y0)`` along ``psi0``.
 
     The default drives along +x from the origin, the direction of
-    ``gcmpc.terrain.RampCourse``. With ``start_s > 0`` the reference starts at rest
+    ``gcmpc.diablo.terrain.RampCourse``. With ``start_s > 0`` the reference starts at rest
     and reaches ``v`` at constant acceleration ``v / start_s`` (distance
     ``v t^2 / (2 start_s)``, then ``v (t - start_s / 2)``), so that a robot standing
     still at t = 0 is not asked for full speed at once: an inverted pendulum must

@@ -2,7 +2,7 @@
 optional goal-conditioned terminal value ``V(o_H, g_H)``.
 
 This ties the generic :class:`gcmpc.mppi.MPPI` to the robot: the surrogate model on
-the nominal terrain, :class:`gcmpc.task.DiabloCost` as the running cost, the value's
+the nominal terrain, :class:`gcmpc.diablo.cost.DiabloCost` as the running cost, the value's
 NumPy forward pass as the terminal cost, the stance as the nominal command.
 """
 
@@ -13,10 +13,16 @@ from typing import Literal
 
 import numpy as np
 
+from gcmpc.diablo.cost import (
+    OBS_DIM,
+    CostConfig,
+    DiabloCost,
+    max_stage_cost,
+    observation,
+)
+from gcmpc.diablo.kinematics import nominal_surrogate_ctrl
+from gcmpc.diablo.model import load_surrogate
 from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig, MPPIInfo
-from gcmpc.robots.diablo.kinematics import nominal_surrogate_ctrl
-from gcmpc.robots.diablo.model import load_surrogate
-from gcmpc.task import OBS_DIM, CostConfig, DiabloCost, max_stage_cost, observation
 from gcmpc.value import NumpyValue
 
 
@@ -118,7 +124,7 @@ class DiabloMPC:
         self.terrain = terrain
         if terrain is not None and not callable(getattr(terrain, "slope_ahead", None)):
             raise ValueError(
-                "terrain must be a gcmpc.terrain.Terrain (it needs slope_ahead), "
+                "terrain must be a gcmpc.diablo.terrain.Terrain (it needs slope_ahead), "
                 f"got {type(terrain).__name__}"
             )
         self._alpha_from_state = (
