@@ -5,14 +5,14 @@ import os
 
 from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
 from gcmpc.diablo.planner import GoalPlanner, Lemniscate
-from gcmpc.sim import Plant, SimConfig, run_episode
-from gcmpc.value import load_checkpoint
+from gcmpc.diablo.plant import DiabloPlant
+from gcmpc.diablo.scenarios import planar_tracking
+from gcmpc.diablo.values import load_value, shipped_value
+from gcmpc.loop import SimConfig, run_episode
 
-value, meta = load_checkpoint(
-    "src/gcmpc/checkpoints/flat.npz", numpy=True, expect={"task": "flat"}
-)
+value = load_value(shipped_value("flat"), kind="flat").value
 ref = Lemniscate(r=2.0, T=40.0)
-plant = Plant()
+plant = DiabloPlant()
 res = []
 for seed in range(10):
     ctrl = DiabloMPC(
@@ -23,8 +23,9 @@ for seed in range(10):
         plant,
         ctrl,
         GoalPlanner(ref, v_range=(0.0, 1.0), w_range=(-1.2, 1.2)),
+        task=ctrl.task,
         sim=SimConfig(duration_s=20.0),
-        reference=ref,
+        tracking=planar_tracking(ref),
     )
     ctrl.close()
     m = ep.metrics.to_dict()

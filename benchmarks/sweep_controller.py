@@ -7,10 +7,10 @@ import numpy as np
 
 from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
 from gcmpc.diablo.cost import CostConfig
-from gcmpc.diablo.planner import ConstantGoal
-from gcmpc.sim import Plant, SimConfig, run_episode
+from gcmpc.diablo.plant import DiabloPlant
+from gcmpc.loop import ConstantGoal, SimConfig, run_episode
 
-plant = Plant()
+plant = DiabloPlant()
 H, K = int(sys.argv[1]), int(sys.argv[2])
 temps = [float(x) for x in sys.argv[3].split(",")]
 knots = [None if x == "none" else int(x) for x in sys.argv[4].split(",")]
@@ -32,7 +32,9 @@ for temp, nk in itertools.product(temps, knots):
                 ),
             )
         )
-        ep = run_episode(plant, ctrl, ConstantGoal(g), sim=SimConfig(duration_s=dur))
+        ep = run_episode(
+            plant, ctrl, ConstantGoal(g), task=ctrl.task, sim=SimConfig(duration_s=dur)
+        )
         ctrl.close()
         m = ep.metrics
         err = (

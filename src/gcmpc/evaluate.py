@@ -1,12 +1,13 @@
-"""Evaluation on the paper's goal grids (E1 flat, E2 slope).
+"""Evaluation of a controller on a task's goal grid.
 
-A grid point is a constant goal ``(v, w)`` on flat ground (E1: v in {0.2, 0.4, 0.6,
-0.8} x w in {-1, -0.5, 0, 0.5, 1}) or ``(v, w, alpha)`` on ``Slope(alpha)`` (E2: the
-same times alpha in {-20, -10, 0, 10, 20} deg; no bumps). Each point is one episode
-of :func:`gcmpc.sim.run_episode` (10 s unless told otherwise) with the goal constant
-over the horizon; its reward is minus the sim's cumulative cost (after a fall every
-remaining cycle of the episode is charged ``task.max_stage_cost``). The controller
-is plain MPC (no terminal value) or MPC with a value checkpoint.
+A grid point is a constant goal (its first ``goal_dim`` entries; the Diablo's
+points are ``(v, w, alpha_deg)``, the paper's E1 and E2 grids, see
+:meth:`gcmpc.diablo.task.DiabloTask.eval_goals`) in the scene the task assumes for it
+(:meth:`gcmpc.task.Task.mpc_scene`; no domain randomisation). Each point is one
+episode of :func:`gcmpc.loop.run_episode` with the goal constant over the horizon;
+its reward is minus the loop's cumulative cost (after a fall every remaining cycle
+of the episode is charged ``task.max_stage_cost``). The controller is plain MPC (no
+terminal value) or MPC with a value checkpoint.
 
 Episodes are spread over processes (``ProcessPoolExecutor``, spawn start method:
 the parent may hold torch and MuJoCo thread pools); every worker builds its own
@@ -14,7 +15,7 @@ controller with one rollout thread. Each episode's MPPI seed comes from
 ``(seed, the grid point)``, so results do not depend on the worker count or on which
 subset of the grid is evaluated. (Spawned workers re-import the caller's main
 module: a script that calls :func:`evaluate` with ``workers > 1`` needs the usual
-``if __name__ == "__main__":`` guard; the ``gcmpc`` command has it.)
+``if __name__ == "__main__":`` guard, and its task class must be importable.)
 """
 
 from __future__ import annotations
@@ -25,30 +26,17 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 
-from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
-from gcmpc.diablo.planner import ConstantGoal
-from gcmpc.diablo.terrain import Flat, Slope
-from gcmpc.sim import Plant, SimConfig, run_episode
+from gcmpc.loop import ConstantGoal, SimConfig, run_episode
+from gcmpc.task import Task
+from gcmpc.value import NumpyValue
+from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
 
-E1_V: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
-E1_W: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
-E2_ALPHA: tuple[float, ...] = (-20.0, -10.0, 0.0, 10.0, 20.0)
-
-#: A grid point: (v m/s, w rad/s, alpha deg); alpha is 0 on the flat task.
-Point = tuple[float, float, float]
-
-
-def grid(task: str) -> list[Point]:
-    """The paper's evaluation grid of ``task`` ("flat": 20 points, "slope": 100)."""
-    if task == "flat":
-        return [(v, w, 0.0) for v in E1_V for w in E1_W]
-    if task == "slope":
-        return [(v, w, a) for a in E2_ALPHA for v in E1_V for w in E1_W]
-    raise ValueError(f"task must be 'flat' or 'slope', got {task!r}")
+#: A grid point: the goal first, then anything else the task records
+#: (:attr:`gcmpc.task.Task.point_names`).
+Point = tuple[float, ...]
 
 
 def grid_subset(points: Sequence[Point], n: int) -> list[Point]:
@@ -72,7 +60,7 @@ class EvalSpec:
     """What one evaluation runs.
 
     Attributes:
-        task: "flat" or "slope".
+        task: the task (a picklable :class:`gcmpc.task.Task`).
         controller: MPC settings (horizon, samples, ...); nthread is set per worker.
         value_path: a value checkpoint, or None for plain MPC.
         episode_s: episode length (s), paper: 10.
@@ -81,8 +69,8 @@ class EvalSpec:
         label: name in tables and figures (default "MPC H=.." / "value H=..").
     """
 
-    task: str
-    controller: ControllerConfig
+    task: Task
+    controller: ValueMPCConfig
     value_path: str | None = None
     episode_s: float = 10.0
     seed: int = 0
@@ -90,8 +78,10 @@ class EvalSpec:
     label: str | None = None
 
     def __post_init__(self) -> None:
-        if self.task not in ("flat", "slope"):
-            raise ValueError(f"task must be 'flat' or 'slope', got {self.task!r}")
+        if not isinstance(self.task, Task):
+            raise ValueError(
+                f"EvalSpec.task must be a gcmpc.task.Task, got {self.task!r}"
+            )
         if not self.episode_s > 0:
             raise ValueError(f"episode_s must be > 0, got {self.episode_s}")
 
@@ -103,33 +93,39 @@ class EvalSpec:
         return f"{kind} H={self.controller.horizon}"
 
 
-_VALUES: dict[tuple[str, float], Any] = {}
+_VALUES: dict[tuple, tuple[NumpyValue, dict]] = {}
 
 
-def _load_value(path: str, task: str, max_batch: int):
-    from gcmpc.value import NumpyValue
-
-    key = (os.path.abspath(path), os.path.getmtime(path))
+def cached_value(
+    path: str | os.PathLike, *, expect: dict | None = None, max_batch: int = 64
+) -> tuple[NumpyValue, dict]:
+    """``(NumpyValue, metadata)`` of a checkpoint, loaded once per process and file
+    version (worker processes run many episodes with one value)."""
+    p = os.path.abspath(path)
+    key = (p, os.path.getmtime(p), max_batch, tuple(sorted((expect or {}).items())))
     if key not in _VALUES:
         _VALUES.clear()
-        _VALUES[key] = NumpyValue.from_checkpoint(
-            path, expect={"robot": "diablo", "task": task}, max_batch=max_batch
-        )[0]
+        _VALUES[key] = NumpyValue.from_checkpoint(p, expect=expect, max_batch=max_batch)
     return _VALUES[key]
 
 
 def run_point(spec: EvalSpec, point: Point, *, nthread: int | None = 1) -> dict:
     """One episode at ``point``: reward, fall, length (a row of the results)."""
-    v, w, alpha = (float(x) for x in point)
-    goal = [v, w, alpha] if spec.task == "slope" else [v, w]
+    task = spec.task
+    point = tuple(float(x) for x in point)
+    goal = np.asarray(point[: task.goal_space.dim])
     seed = point_seed(spec.seed, point)
     ccfg = replace(spec.controller, seed=seed, nthread=nthread)
     value = None
     if spec.value_path is not None:
-        value = _load_value(spec.value_path, spec.task, ccfg.num_samples)
-    terrain = Slope(alpha) if spec.task == "slope" else Flat()
-    plant = Plant(terrain, plant_dt=spec.plant_dt)
-    mpc = DiabloMPC(ccfg, terrain=terrain, value=value, goal_dim=len(goal))
+        value = cached_value(
+            spec.value_path,
+            expect=task.checkpoint_expect(),
+            max_batch=ccfg.num_samples,
+        )[0]
+    scene = task.mpc_scene(goal)
+    plant = task.make_plant(scene, plant_dt=spec.plant_dt)
+    mpc = ValueMPC(task, ccfg, scene=scene, value=value)
     sim = SimConfig(
         duration_s=spec.episode_s,
         control_period=ccfg.control_period,
@@ -137,14 +133,12 @@ def run_point(spec: EvalSpec, point: Point, *, nthread: int | None = 1) -> dict:
     )
     t0 = time.perf_counter()
     try:
-        ep = run_episode(plant, mpc, ConstantGoal(goal), sim=sim, cost_config=ccfg.cost)
+        ep = run_episode(plant, mpc, ConstantGoal(goal), task=task, sim=sim)
     finally:
         mpc.close()
     m = ep.metrics
     return {
-        "v": v,
-        "w": w,
-        "alpha_deg": alpha,
+        **dict(zip(task.point_names, point, strict=True)),
         "reward": -float(m.cumulative_cost),
         "fell": bool(m.fell),
         "fall_time_s": m.fall_time_s,
@@ -199,21 +193,12 @@ def evaluate(
     return summarise(spec, rows, wall_s=time.perf_counter() - t0)
 
 
-def baseline_controller() -> ControllerConfig:
-    """The MPC settings of a plain-MPC grid baseline: those the values are trained
-    with (:class:`gcmpc.train.TrainConfig`'s, internal dt 10 ms), so that plain MPC
-    and a value on one grid differ only in horizon and terminal value."""
-    from gcmpc.train import TRAIN_MODEL_DT
-
-    return ControllerConfig(model_dt=TRAIN_MODEL_DT)
-
-
 def summarise(spec: EvalSpec, rows: list[dict], *, wall_s: float) -> dict:
     """The result of :func:`evaluate` from its per-point rows."""
     rewards = np.array([r["reward"] for r in rows])
     return {
         "label": spec.name,
-        "task": spec.task,
+        "task": spec.task.name,
         "horizon": spec.controller.horizon,
         "num_samples": spec.controller.num_samples,
         "model_dt": spec.controller.model_dt,
@@ -228,44 +213,12 @@ def summarise(spec: EvalSpec, rows: list[dict], *, wall_s: float) -> dict:
     }
 
 
-def spec_from_checkpoint(
-    path: str | os.PathLike,
-    *,
-    task: str | None = None,
-    horizon: int | None = None,
-    num_samples: int | None = None,
-    **kwargs: Any,
-) -> EvalSpec:
-    """An EvalSpec for a value checkpoint: task and the MPC settings it was trained
-    with (from its metadata), the horizon unless ``horizon`` is given."""
-    from gcmpc.config import from_dict
-    from gcmpc.value import load_checkpoint
-
-    _, meta = load_checkpoint(path)
-    ck_task = meta.get("task")
-    if task is not None and task != ck_task:
-        raise ValueError(
-            f"checkpoint {path} was trained for task {ck_task!r}; evaluate it with "
-            f"--task {ck_task} or pass a {task} checkpoint"
-        )
-    tc = meta.get("train_config", {}).get("controller")
-    ccfg = from_dict(ControllerConfig, tc) if tc else ControllerConfig()
-    ccfg = replace(ccfg, horizon=int(horizon or meta.get("horizon", ccfg.horizon)))
-    if num_samples is not None:
-        ccfg = replace(ccfg, num_samples=int(num_samples))
-    return EvalSpec(task=ck_task, controller=ccfg, value_path=str(path), **kwargs)
-
-
 __all__ = [
-    "baseline_controller",
-    "E1_V",
-    "E1_W",
-    "E2_ALPHA",
     "EvalSpec",
+    "cached_value",
     "evaluate",
-    "grid",
     "grid_subset",
     "point_seed",
     "run_point",
-    "spec_from_checkpoint",
+    "summarise",
 ]

@@ -45,7 +45,7 @@ def track_figure(
     (3) per-cycle compute time against the control period.
 
     Args:
-        episode: a :class:`gcmpc.sim.Episode`.
+        episode: a :class:`gcmpc.loop.Episode`.
         terrain: the :class:`gcmpc.diablo.terrain.Terrain` (None: flat, no map).
         reference: the reference, drawn over the whole episode if given
             (otherwise the per-cycle reference samples of the episode).

@@ -1,19 +1,18 @@
-"""Training the goal-conditioned terminal value (paper Algorithm 1).
+"""Training the goal-conditioned terminal value (paper Algorithm 1), on any Task.
 
 Per episode e (0-based) of a run with seed s:
 
-- the goal is drawn uniformly from the paper's ranges (Table "Goal Variables"):
-  v in (0, 1) m/s, w in (-1.2, 1.2) rad/s and, on the sloped task, alpha in
-  (-25, 25) deg; goal layout ``[v, w]`` (flat) or ``[v, w, alpha_deg]`` (slope);
-- the plant stands on ``Flat()`` or ``Slope(alpha)``; with domain randomisation
-  (``dr``) on ``Bumpy(base, max_height=bump_height, seed=...)``; the MPC's internal
-  model always sees the smooth base terrain;
-- the MPC (:class:`gcmpc.diablo.controller.DiabloMPC`) acts every control period with the
-  goal constant over the horizon and the current V as its terminal value; the
-  episode runs in :func:`gcmpc.sim.run_episode` and ends on tip-over or after
-  ``episode_s`` (10 s); cumulative reward = minus the sim's cumulative cost (after a
-  fall every remaining cycle of the episode is charged ``task.max_stage_cost``);
-- every control cycle the observation o, the goal, the surrogate state and the
+- the task draws the episode (:meth:`gcmpc.task.Task.draw_episode`): the goal
+  (uniform in the task's training ranges), the scene the MPC assumes and the
+  plant's scene (with domain randomisation, ``dr``, if the task has it); the
+  Diablo: ``[v, w]`` on flat ground or ``[v, w, alpha_deg]`` on ``Slope(alpha)``,
+  bumpy under the plant with ``dr``;
+- the value MPC (:class:`gcmpc.value_mpc.ValueMPC`) acts every control period with
+  the goal constant over the horizon and the current V as its terminal value; the
+  episode runs in :func:`gcmpc.loop.run_episode` and ends on a fall or after
+  ``episode_s``; cumulative reward = minus the loop's cumulative cost (after a fall
+  every remaining cycle of the episode is charged ``task.max_stage_cost``);
+- every control cycle the observation o, the goal, the MPC model's state and the
   acting MPC's cost estimate (``info.cost``, the cheap target) go into the replay
   buffer; every ``update_every`` (Z = 16) control steps, counted over the whole run,
   once the buffer holds at least ``value.batch_size`` entries, the value is updated
@@ -21,10 +20,10 @@ Per episode e (0-based) of a run with seed s:
   refreshed from the net (:meth:`NumpyValue.update_from`).
 
 Randomness is explicit: everything an episode draws comes from generators seeded by
-``(seed, episode)`` (goal, slope, bumps, MPPI noise); the minibatch sampler is the
-trainer's generator, saved with the training state; the re-solve noise of update u
-is seeded by ``(seed, u)``. A run resumed from its saved state therefore continues
-exactly as the uninterrupted run would.
+``(seed, episode)`` (:func:`gcmpc.task.episode_rng`: goal and scene, MPPI noise);
+the minibatch sampler is the trainer's generator, saved with the training state; the
+re-solve noise of update u is seeded by ``(seed, u)``. A run resumed from its saved
+state therefore continues exactly as the uninterrupted run would.
 
 Before the first update the net is untrained; by default (``value_before_first_update
 = False``) the MPC runs with the terminal value switched off (weight 0, plain MPC)
@@ -32,7 +31,7 @@ until then, so that an arbitrary initial net does not steer the first episode. T
 cheap targets stored in that phase are the plain MPC's costs (V = 0), consistent with
 "the current V".
 
-Targets (SPEC section 5, ``targets``):
+Targets (``targets``):
 
 - ``"acting"``: the cost of the MPC solution found while acting, stored with the
   entry (``info.cost``: the softmax-weighted trajectory cost ``sum_t gamma^t c_t +
@@ -42,37 +41,44 @@ Targets (SPEC section 5, ``targets``):
   each update re-solves ``resolve_states`` (32) entries drawn uniformly from the
   buffer: one MPPI solve each (``resolve_iterations`` iterations at the same state),
   warm-started from the nominal sequence the acting MPC sampled around at that state
-  (``resolve_warm_start``; else from the stance), on the entry's own nominal terrain
-  (``Slope(alpha)`` from its goal on the sloped task). The fresh targets overwrite
+  (``resolve_warm_start``; else from the task's nominal), in the scene the task
+  assumes for the entry's goal (:meth:`Task.mpc_scene`). The fresh targets overwrite
   the stored targets of those entries (so every entry's target is refreshed over
   time), and each of the update's minibatches takes ``round(resolve_fraction *
   batch_size)`` rows from the freshly solved ones and the rest uniformly from the
   whole buffer (stored targets).
+
+The run directory (files, lock, atomic saves, resume) is :mod:`gcmpc.rundir`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import signal
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+import mujoco
 import numpy as np
 
-from gcmpc.config import atomic_write_text, to_dict, write_config
-from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
-from gcmpc.diablo.cost import OBS_DIM, OBS_NAMES, observation
-from gcmpc.diablo.planner import ConstantGoal
-from gcmpc.diablo.terrain import Bumpy, Flat, Slope, Terrain
+from gcmpc.config import to_dict, write_config
+from gcmpc.evaluate import EvalSpec, evaluate, grid_subset
+from gcmpc.loop import ConstantGoal, Plant, SimConfig, run_episode
 from gcmpc.mppi import MPPI
-from gcmpc.sim import Plant, SimConfig, run_episode
+from gcmpc.rundir import (
+    CONFIG_FILE,
+    STATE_FILE,
+    VALUE_FILE,
+    ConfigConflictError,
+    config_conflicts,
+    run_lock,
+    save_run,
+)
+from gcmpc.task import EpisodeDraw, Task, episode_rng, int_seed
 from gcmpc.value import (
     NumpyValue,
     ReplayBuffer,
@@ -82,41 +88,8 @@ from gcmpc.value import (
     checkpoint_metadata,
     load_training_state,
     save_checkpoint,
-    save_training_state,
 )
-
-#: Goal entries per task and their training ranges (paper Table "Goal Variables").
-GOAL_LAYOUTS: dict[str, tuple[str, ...]] = {
-    "flat": ("v", "w"),
-    "slope": ("v", "w", "alpha_deg"),
-}
-GOAL_RANGES: dict[str, tuple[float, float]] = {
-    "v": (0.0, 1.0),
-    "w": (-1.2, 1.2),
-    "alpha_deg": (-25.0, 25.0),
-}
-
-#: Files of a run directory.
-CONFIG_FILE = "config.toml"
-STATE_FILE = "training_state.pt"
-VALUE_FILE = "value.npz"
-LOG_FILE = "train_log.jsonl"
-EVAL_LOG_FILE = "eval_log.jsonl"
-CURVE_FILE = "learning_curve.png"
-LOCK_FILE = ".lock"
-
-#: Config keys that may differ when a run is resumed (everything else must match).
-RESUMABLE_KEYS = frozenset(
-    {"episodes", "eval_every", "eval_points", "eval_episode_s", "eval_workers"}
-)
-
-
-class ConfigConflictError(ValueError):
-    """A run is resumed with settings that differ from the saved ones."""
-
-
-#: the MPC's internal timestep while training (the shipped values use it)
-TRAIN_MODEL_DT = 0.01
+from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
 
 
 @dataclass(frozen=True)
@@ -124,11 +97,10 @@ class TrainConfig:
     """One training run (written to ``config.toml`` in the run directory).
 
     Attributes:
-        task: "flat" (goal [v, w]) or "slope" (goal [v, w, alpha_deg]).
         episodes: number of episodes (paper: 150).
         episode_s: longest episode (s), paper: 10.
-        dr: domain randomisation: bumpy plant ground (the MPC keeps the smooth one).
-        bump_height: tile heights ~ U(0, bump_height) m with ``dr``.
+        dr: domain randomisation of the plant's scene (the task's; the Diablo:
+            bumpy ground while the MPC keeps the smooth one).
         targets: "acting" (cost found while acting) or "resolve" (re-solved with the
             current V); see the module docstring.
         resolve_states: entries re-solved per update ("resolve").
@@ -147,17 +119,13 @@ class TrainConfig:
         eval_points: grid points of that evaluation (evenly spread subset).
         eval_episode_s: episode length of that evaluation (s).
         eval_workers: processes of that evaluation (0: os.cpu_count()).
-        controller: the MPC (horizon, samples, noise, cost, ...); its internal
-            timestep defaults to :data:`TRAIN_MODEL_DT` (10 ms), which halves the
-            cost of every training cycle against the 5 ms of the tracking tasks.
+        controller: the MPC (horizon, samples, noise, ...).
         value: value training (lr, batch size, minibatches per update, ...).
     """
 
-    task: Literal["flat", "slope"] = "flat"
     episodes: int = 150
     episode_s: float = 10.0
     dr: bool = False
-    bump_height: float = 0.05
     targets: Literal["acting", "resolve"] = "acting"
     resolve_states: int = 32
     resolve_fraction: float = 0.5
@@ -173,14 +141,10 @@ class TrainConfig:
     eval_points: int = 5
     eval_episode_s: float = 10.0
     eval_workers: int = 0
-    controller: ControllerConfig = field(
-        default_factory=lambda: ControllerConfig(model_dt=TRAIN_MODEL_DT)
-    )
+    controller: ValueMPCConfig = field(default_factory=ValueMPCConfig)
     value: ValueTrainConfig = field(default_factory=ValueTrainConfig)
 
     def __post_init__(self) -> None:
-        if self.task not in GOAL_LAYOUTS:
-            raise ValueError(f"task must be 'flat' or 'slope', got {self.task!r}")
         if self.targets not in ("acting", "resolve"):
             raise ValueError(
                 f"targets must be 'acting' or 'resolve', got {self.targets!r}"
@@ -196,8 +160,6 @@ class TrainConfig:
             raise ValueError("train.resolve_fraction must lie in [0, 1]")
         if not self.episode_s > 0 or not self.eval_episode_s > 0:
             raise ValueError("train.episode_s and train.eval_episode_s must be > 0")
-        if self.bump_height < 0:
-            raise ValueError("train.bump_height must be >= 0")
         if self.eval_every < 0 or self.eval_points < 1 or self.eval_workers < 0:
             raise ValueError(
                 "train.eval_every and eval_workers must be >= 0, eval_points >= 1"
@@ -209,67 +171,8 @@ class TrainConfig:
             )
 
     @property
-    def goal_layout(self) -> tuple[str, ...]:
-        return GOAL_LAYOUTS[self.task]
-
-    @property
-    def goal_ranges(self) -> list[tuple[float, float]]:
-        return [GOAL_RANGES[n] for n in self.goal_layout]
-
-    @property
     def cycles_per_episode(self) -> int:
         return int(round(self.episode_s / self.controller.control_period))
-
-
-# ------------------------------------------------------------------ seeding
-
-
-def episode_rng(seed: int, episode: int, stream: int) -> np.random.Generator:
-    """The generator of one stream of one episode, seeded by (seed, episode, stream).
-
-    Streams: 0 goal and slope, 1 MPPI noise seed, 2 bump seed.
-    """
-    return np.random.default_rng([int(seed), int(episode), int(stream)])
-
-
-def _int_seed(rng: np.random.Generator) -> int:
-    return int(rng.integers(0, 2**31 - 1))
-
-
-@dataclass(frozen=True)
-class EpisodeSetup:
-    """What an episode draws from its seeds."""
-
-    goal: np.ndarray  # (goal_dim,)
-    mppi_seed: int
-    bump_seed: int
-
-    @property
-    def alpha_deg(self) -> float:
-        return float(self.goal[2]) if self.goal.shape[0] == 3 else 0.0
-
-
-def episode_setup(cfg: TrainConfig, episode: int) -> EpisodeSetup:
-    """Goal (uniform in the goal ranges), MPPI seed and bump seed of ``episode``."""
-    lo, hi = np.array(cfg.goal_ranges).T
-    goal = episode_rng(cfg.seed, episode, 0).uniform(lo, hi)
-    return EpisodeSetup(
-        goal=goal,
-        mppi_seed=_int_seed(episode_rng(cfg.seed, episode, 1)),
-        bump_seed=_int_seed(episode_rng(cfg.seed, episode, 2)),
-    )
-
-
-def nominal_terrain(task: str, alpha_deg: float) -> Terrain:
-    """The smooth terrain of a goal: Flat() or Slope(alpha_deg)."""
-    return Slope(alpha_deg) if task == "slope" else Flat()
-
-
-def plant_terrain(cfg: TrainConfig, setup: EpisodeSetup) -> Terrain:
-    base = nominal_terrain(cfg.task, setup.alpha_deg)
-    if cfg.dr:
-        return Bumpy(base, max_height=cfg.bump_height, seed=setup.bump_seed)
-    return base
 
 
 # ------------------------------------------------------------- terminal value
@@ -367,32 +270,38 @@ class UpdateStats:
 
 
 class Trainer:
-    """Algorithm 1 on the Diablo: episodes, replay buffer, value updates, state.
+    """Algorithm 1 on a task: episodes, replay buffer, value updates, state.
 
     Args:
+        task: the task (models, cost, observation, goals, episode draws).
         cfg: the run's settings.
         on_cycle: optional ``on_cycle(k, plant)`` after every control cycle (e.g. a
             progress bar).
     """
 
     def __init__(
-        self, cfg: TrainConfig, *, on_cycle: Callable[[int, Plant], None] | None = None
+        self,
+        task: Task,
+        cfg: TrainConfig,
+        *,
+        on_cycle: Callable[[int, Plant], None] | None = None,
     ) -> None:
+        self.task = task
         self.cfg = cfg
         self.on_cycle = on_cycle
-        gd = len(cfg.goal_layout)
+        space = task.goal_space
+        gd = space.dim
         self.goal_dim = gd
         ccfg = cfg.controller
-        self.net = ValueNet(OBS_DIM, gd, cfg.hidden, seed=cfg.seed)
-        lo, hi = np.array(cfg.goal_ranges).T
-        self.net.set_goal_range(lo, hi)
+        self.net = ValueNet(task.obs_dim, gd, cfg.hidden, seed=cfg.seed)
+        self.net.set_goal_range(np.asarray(space.low), np.asarray(space.high))
         self.trainer = ValueTrainer(self.net, cfg.value, seed=cfg.seed)
-        probe = DiabloMPC(replace(ccfg, nthread=0), goal_dim=gd)
-        self.state_dim = int(probe.mppi.nstate)
-        self.nu = int(probe.mppi.nu)
-        probe.close()
+        probe = task.mpc_model(None, timestep=ccfg.model_dt)
+        full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.state_dim = int(mujoco.mj_stateSize(probe, full))
+        self.nu = int(probe.nu)
         self.buffer = ReplayBuffer(
-            cfg.buffer_size, OBS_DIM, gd, self.state_dim, seed=cfg.seed
+            cfg.buffer_size, task.obs_dim, gd, self.state_dim, seed=cfg.seed
         )
         # the nominal sequence the acting MPC sampled around, per buffer row
         self.nominals = np.zeros((cfg.buffer_size, ccfg.horizon, self.nu))
@@ -406,7 +315,7 @@ class Trainer:
         self.log: list[dict[str, Any]] = []
         self.eval_log: list[dict[str, Any]] = []
         self.update_stats: list[UpdateStats] = []
-        self._resolvers: dict[float, DiabloMPC] = {}
+        self._resolvers: dict[str, ValueMPC] = {}
 
     # ---------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
@@ -444,12 +353,13 @@ class Trainer:
     def metadata(self) -> dict[str, Any]:
         """Checkpoint metadata (robot, task, layouts, ranges, timing, config)."""
         c = self.cfg.controller
+        t = self.task.metadata()
         return checkpoint_metadata(
-            robot="diablo",
-            task=self.cfg.task,
-            obs_layout=OBS_NAMES,
-            goal_layout=self.cfg.goal_layout,
-            goal_ranges=self.cfg.goal_ranges,
+            robot=t["robot"],
+            task=t["task"],
+            obs_layout=t["obs_layout"],
+            goal_layout=t["goal_layout"],
+            goal_ranges=t["goal_ranges"],
             horizon=c.horizon,
             model_dt=c.model_dt,
             control_period=c.control_period,
@@ -462,19 +372,18 @@ class Trainer:
         )
 
     # -------------------------------------------------------------- updates
-    def _resolver(self, alpha_deg: float) -> DiabloMPC:
-        key = float(alpha_deg) if self.cfg.task == "slope" else 0.0
+    def _resolver(self, goal: np.ndarray) -> ValueMPC:
+        """A value MPC in the scene the task assumes for ``goal`` (kept per scene)."""
+        scene = self.task.mpc_scene(goal)
+        key = repr(scene)
         mpc = self._resolvers.get(key)
         if mpc is None:
             if len(self._resolvers) >= 64:
                 for old in self._resolvers.values():
                     old.close()
                 self._resolvers.clear()
-            mpc = DiabloMPC(
-                self.cfg.controller,
-                terrain=nominal_terrain(self.cfg.task, key),
-                value=self.value,
-                goal_dim=self.goal_dim,
+            mpc = ValueMPC(
+                self.task, self.cfg.controller, scene=scene, value=self.value
             )
             self._resolvers[key] = mpc
         return mpc
@@ -489,8 +398,7 @@ class Trainer:
         )
         for j, i in enumerate(rows):
             goal = self.buffer.goal[i]
-            alpha = float(goal[2]) if self.goal_dim == 3 else 0.0
-            mpc = self._resolver(alpha)
+            mpc = self._resolver(goal)
             out[j] = solve_target(
                 mpc.mppi,
                 self.buffer.state[i],
@@ -536,16 +444,17 @@ class Trainer:
         """Run episode ``self.episode``, learning as it goes; returns its log row."""
         cfg = self.cfg
         e = self.episode
-        setup = episode_setup(cfg, e)
-        plant = Plant(plant_terrain(cfg, setup), plant_dt=cfg.plant_dt)
-        mpc = DiabloMPC(
-            replace(cfg.controller, seed=setup.mppi_seed),
-            terrain=nominal_terrain(cfg.task, setup.alpha_deg),
+        draw = self.draw(e)
+        mppi_seed = int_seed(episode_rng(cfg.seed, e, 1))
+        plant = self.task.make_plant(draw.plant_scene, plant_dt=cfg.plant_dt)
+        mpc = ValueMPC(
+            self.task,
+            replace(cfg.controller, seed=mppi_seed),
+            scene=draw.mpc_scene,
             value=self.value,
-            goal_dim=self.goal_dim,
         )
         n_upd0 = len(self.update_stats)
-        agent = _LearningAgent(self, mpc, plant, setup.goal)
+        agent = _LearningAgent(self, mpc, plant, draw.goal)
         sim = SimConfig(
             duration_s=cfg.episode_s,
             control_period=cfg.controller.control_period,
@@ -556,10 +465,11 @@ class Trainer:
             ep = run_episode(
                 plant,
                 agent,
-                ConstantGoal(setup.goal),
+                ConstantGoal(draw.goal),
+                task=self.task,
                 sim=sim,
-                cost_config=cfg.controller.cost,
                 on_cycle=self.on_cycle,
+                start=draw.start,
             )
         finally:
             mpc.close()
@@ -568,7 +478,7 @@ class Trainer:
         ups = self.update_stats[n_upd0:]
         row = {
             "episode": e,
-            "goal": [float(x) for x in setup.goal],
+            "goal": [float(x) for x in draw.goal],
             "reward": -float(m.cumulative_cost),
             "fell": bool(m.fell),
             "length_s": float(
@@ -586,6 +496,10 @@ class Trainer:
         self.episode += 1
         return row
 
+    def draw(self, episode: int) -> EpisodeDraw:
+        """What episode ``episode`` of this run draws (goal, scenes, start)."""
+        return self.task.draw_episode(self.cfg.seed, episode, dr=self.cfg.dr)
+
     def close(self) -> None:
         for mpc in self._resolvers.values():
             mpc.close()
@@ -593,17 +507,16 @@ class Trainer:
 
 
 class _LearningAgent:
-    """The controller :func:`gcmpc.sim.run_episode` drives during training: acts with
+    """The controller :func:`gcmpc.loop.run_episode` drives during training: acts with
     the MPC, buffers (o, g, x, cost, nominal) and triggers the value updates."""
 
-    def __init__(self, trainer: Trainer, mpc: DiabloMPC, plant: Plant, goal):
+    def __init__(self, trainer: Trainer, mpc: ValueMPC, plant: Plant, goal):
         self.t = trainer
         self.mpc = mpc
         self.plant = plant
         self.goal = np.asarray(goal, dtype=float)
         self.goals = np.tile(self.goal, (mpc.horizon + 1, 1))
         self.model = mpc.model
-        self.cost_config = mpc.cost_config
         self.horizon = mpc.horizon
         self.skipped = 0
 
@@ -613,7 +526,7 @@ class _LearningAgent:
     def act(self, state: np.ndarray, goals: np.ndarray):
         t = self.t
         x = np.array(state, dtype=float)
-        o = observation(self.plant.layout, self.plant.sensors())
+        o = t.task.observation(self.plant.sensors(x))
         nominal = self.mpc.mppi.U
         u, info = self.mpc.act(x, self.goals)
         if math.isfinite(info.cost):
@@ -630,107 +543,8 @@ class _LearningAgent:
         return u, info
 
 
-# ------------------------------------------------------------------- run dir
-
-
-def config_conflicts(saved: dict, current: dict, *, prefix: str = "") -> list[str]:
-    """``key: saved -> current`` for every differing key outside RESUMABLE_KEYS."""
-    out = []
-    for k in sorted(set(saved) | set(current)):
-        if not prefix and k in RESUMABLE_KEYS:
-            continue
-        a, b = saved.get(k), current.get(k)
-        if isinstance(a, dict) and isinstance(b, dict):
-            out += config_conflicts(a, b, prefix=f"{prefix}{k}.")
-        elif a != b and not (isinstance(a, list) and list(a) == list(b or [])):
-            out.append(f"{prefix}{k}: {a!r} (saved) vs {b!r} (now)")
-    return out
-
-
-@contextlib.contextmanager
-def defer_sigint() -> Iterator[None]:
-    """Hold Ctrl-C (and SIGTERM) back while the block runs (main thread only), then
-    raise KeyboardInterrupt."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    hit: list[bool] = []
-    sigs = (signal.SIGINT, signal.SIGTERM)
-    old = {s: signal.signal(s, lambda *_: hit.append(True)) for s in sigs}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    if hit:
-        raise KeyboardInterrupt
-
-
-def save_run(trainer: Trainer, out: Path) -> None:
-    """Training state, value checkpoint, logs and the learning curve, each atomic.
-
-    The training state is written first and is the source of truth on resume.
-    """
-    with defer_sigint():
-        save_training_state(out / STATE_FILE, trainer.state_dict())
-        save_checkpoint(out / VALUE_FILE, trainer.net, trainer.metadata())
-        atomic_write_text(
-            out / LOG_FILE, "".join(json.dumps(r) + "\n" for r in trainer.log)
-        )
-        if trainer.eval_log:
-            atomic_write_text(
-                out / EVAL_LOG_FILE,
-                "".join(json.dumps(r) + "\n" for r in trainer.eval_log),
-            )
-    plot_learning_curve(trainer.log, out / CURVE_FILE, eval_log=trainer.eval_log)
-
-
-def rolling_mean(x: np.ndarray, window: int) -> np.ndarray:
-    """Trailing mean over up to ``window`` entries: (n,)."""
-    x = np.asarray(x, dtype=float)
-    if x.size == 0:
-        return x
-    c = np.cumsum(np.insert(x, 0, 0.0))
-    n = np.arange(1, x.size + 1)
-    lo = np.maximum(0, n - window)
-    return (c[n] - c[lo]) / (n - lo)
-
-
-def plot_learning_curve(
-    log: list[dict], path: Path, *, eval_log: list[dict] | None = None, window: int = 10
-) -> None:
-    """Reward per episode with a rolling mean (and grid evaluations), as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ep = np.array([r["episode"] for r in log])
-    rew = np.array([r["reward"] for r in log])
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    if ep.size:
-        ax.plot(ep, rew, lw=0.8, alpha=0.5, label="episode")
-        ax.plot(ep, rolling_mean(rew, window), lw=2, label=f"rolling mean ({window})")
-    if eval_log:
-        ax.plot(
-            [r["episode"] for r in eval_log],
-            [r["mean_reward"] for r in eval_log],
-            "o-",
-            label="grid evaluation",
-        )
-    ax.set_xlabel("episode")
-    ax.set_ylabel("cumulative reward")
-    ax.legend(loc="lower right", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
 def train(
+    task: Task,
     cfg: TrainConfig,
     out: str | os.PathLike,
     *,
@@ -739,11 +553,12 @@ def train(
     on_episode: Callable[[dict], None] | None = None,
     stop_after: int | None = None,
 ) -> Trainer:
-    """Run (or continue) a training run in directory ``out``.
+    """Run (or continue) a training run of ``task`` in directory ``out``.
 
     Args:
+        task: the task to learn a value for.
         cfg: settings (on resume they must match the saved ones but for
-            :data:`RESUMABLE_KEYS`).
+            :data:`gcmpc.rundir.RESUMABLE_KEYS`).
         out: run directory (created).
         resume: continue from ``out/training_state.pt``.
         on_cycle: per control cycle callback.
@@ -762,84 +577,47 @@ def train(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with run_lock(out):
-        return _train(
-            cfg,
-            out,
-            resume=resume,
-            on_cycle=on_cycle,
-            on_episode=on_episode,
-            stop_after=stop_after,
-        )
-
-
-@contextlib.contextmanager
-def run_lock(out: Path) -> Iterator[None]:
-    """An exclusive lock on the run directory (one training process at a time)."""
-    import fcntl
-
-    with open(out / LOCK_FILE, "a+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        state_path = out / STATE_FILE
+        if not resume and state_path.exists():
             raise ValueError(
-                f"another process is training in {out}; wait for it or stop it first"
-            ) from None
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
-
-
-def _train(
-    cfg: TrainConfig,
-    out: Path,
-    *,
-    resume: bool,
-    on_cycle: Callable[[int, Plant], None] | None,
-    on_episode: Callable[[dict], None] | None,
-    stop_after: int | None,
-) -> Trainer:
-    state_path = out / STATE_FILE
-    if not resume and state_path.exists():
-        raise ValueError(
-            f"{out} already holds a training run; pass --resume to continue it or "
-            "choose another --out"
-        )
-    trainer = Trainer(cfg, on_cycle=on_cycle)
-    if resume:
-        if not state_path.exists():
-            raise FileNotFoundError(
-                f"no training state {state_path} to resume; start without --resume"
+                f"{out} already holds a training run; pass --resume to continue it "
+                "or choose another --out"
             )
-        trainer.load_state_dict(load_training_state(state_path))
-    write_config(out / CONFIG_FILE, cfg)
-    if resume:
-        save_run(trainer, out)  # drop anything written after the saved state
-    done = 0
-    try:
-        while trainer.episode < cfg.episodes:
-            if stop_after is not None and done >= stop_after:
-                break
-            row = trainer.run_episode()
-            done += 1
-            if cfg.eval_every and trainer.episode % cfg.eval_every == 0:
-                save_checkpoint(out / VALUE_FILE, trainer.net, trainer.metadata())
-                trainer.eval_log.append(_periodic_eval(cfg, out / VALUE_FILE, trainer))
-            save_run(trainer, out)
-            if on_episode is not None:
-                on_episode(row)
-    finally:
-        trainer.close()
-    return trainer
+        trainer = Trainer(task, cfg, on_cycle=on_cycle)
+        if resume:
+            if not state_path.exists():
+                raise FileNotFoundError(
+                    f"no training state {state_path} to resume; start without --resume"
+                )
+            trainer.load_state_dict(load_training_state(state_path))
+        write_config(out / CONFIG_FILE, cfg)
+        if resume:
+            save_run(trainer, out)  # drop anything written after the saved state
+        done = 0
+        try:
+            while trainer.episode < cfg.episodes:
+                if stop_after is not None and done >= stop_after:
+                    break
+                row = trainer.run_episode()
+                done += 1
+                if cfg.eval_every and trainer.episode % cfg.eval_every == 0:
+                    save_checkpoint(out / VALUE_FILE, trainer.net, trainer.metadata())
+                    trainer.eval_log.append(_periodic_eval(trainer, out / VALUE_FILE))
+                save_run(trainer, out)
+                if on_episode is not None:
+                    on_episode(row)
+        finally:
+            trainer.close()
+        return trainer
 
 
-def _periodic_eval(cfg: TrainConfig, value_path: Path, trainer: Trainer) -> dict:
-    from gcmpc import evaluate as ev
-
-    points = ev.grid_subset(ev.grid(cfg.task), cfg.eval_points)
-    res = ev.evaluate(
-        ev.EvalSpec(
-            task=cfg.task,
+def _periodic_eval(trainer: Trainer, value_path: Path) -> dict:
+    cfg = trainer.cfg
+    task = trainer.task
+    points = grid_subset(task.eval_goals(), cfg.eval_points)
+    res = evaluate(
+        EvalSpec(
+            task=task,
             controller=cfg.controller,
             value_path=str(value_path),
             episode_s=cfg.eval_episode_s,
@@ -861,15 +639,9 @@ def _periodic_eval(cfg: TrainConfig, value_path: Path, trainer: Trainer) -> dict
 
 __all__ = [
     "ConfigConflictError",
-    "GOAL_LAYOUTS",
-    "GOAL_RANGES",
     "TerminalValue",
     "TrainConfig",
     "Trainer",
-    "config_conflicts",
-    "episode_setup",
-    "plot_learning_curve",
-    "rolling_mean",
     "solve_target",
     "train",
 ]

@@ -2,7 +2,8 @@
 
 For each setting (the paper's short and long horizons, at the 5 ms and 2.5 ms
 internal model timesteps), an MPPI with the Diablo running cost
-(:class:`gcmpc.diablo.cost.DiabloCost`) controls a copy of the surrogate from the perturbed
+(:meth:`gcmpc.diablo.task.DiabloTask.running_cost`) controls a copy of the
+surrogate from the perturbed
 ``stand`` keyframe, tracking a velocity goal that changes over time, so that the
 rollouts start from realistic, evolving states (the copy is reset to a new
 perturbed stand when it tips over). Every cycle is timed twice on the same thread
@@ -140,7 +141,7 @@ def bench_mppi(
         number of tip-over resets of the controlled copy, and the mean ESS.
     """
     from gcmpc.diablo import load_surrogate
-    from gcmpc.diablo.cost import DiabloCost
+    from gcmpc.diablo.task import DiabloTask
     from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig
 
     if cycles < 1 or warmup < 0:
@@ -158,7 +159,7 @@ def bench_mppi(
         nthread=nthread,
         chunk_size=chunk_size,
     )
-    cost = DiabloCost(model, np.asarray(DIABLO_SIGMA), temperature=cfg.temperature)
+    cost = DiabloTask(sigma=DIABLO_SIGMA, temperature=cfg.temperature).running_cost
     rng = np.random.default_rng(seed + 1)
     stand_ctrl = sim.key_ctrl[key].copy()
 

@@ -57,9 +57,10 @@ def add_grid_args(p: argparse.ArgumentParser) -> None:
 
 
 def grid_points(task: str, args: argparse.Namespace):
-    from gcmpc.evaluate import grid, grid_subset
+    from gcmpc.diablo.training import baseline_controller
+    from gcmpc.evaluate import grid_subset
 
-    pts = grid(task)
+    pts = baseline_controller().task(task).eval_goals()
     n = 5 if args.quick else args.grid_subset
     return grid_subset(pts, n) if n is not None else pts
 
@@ -108,7 +109,8 @@ def run_specs(specs, points, *, workers, progress: bool = True) -> list[dict]:
 
 def run(args: argparse.Namespace) -> int:
     from gcmpc.config import atomic_write_text
-    from gcmpc.evaluate import EvalSpec, baseline_controller, spec_from_checkpoint
+    from gcmpc.diablo.training import baseline_controller
+    from gcmpc.diablo.values import eval_spec, spec_from_checkpoint
 
     horizons = parse_horizons(args.horizon)
     common = {"episode_s": args.episode_s, "seed": args.seed}
@@ -130,10 +132,10 @@ def run(args: argparse.Namespace) -> int:
         if args.samples is not None:
             base = replace(base, num_samples=args.samples)
         specs = [
-            EvalSpec(task=args.task, controller=replace(base, horizon=h), **common)
+            eval_spec(args.task, replace(base, horizon=h), **common)
             for h in (horizons or [base.horizon])
         ]
-    task = specs[0].task
+    task = specs[0].task.name
     points = grid_points(task, args)
     results = run_specs(specs, points, workers=args.workers, progress=not args.json)
     doc = {"task": task, "episode_s": args.episode_s, "entries": results}

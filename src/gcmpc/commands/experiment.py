@@ -68,7 +68,7 @@ def baseline_entries(path: Path, name: str) -> list[dict]:
 
 def run(args: argparse.Namespace) -> int:
     from gcmpc.config import atomic_write_text
-    from gcmpc.evaluate import baseline_controller
+    from gcmpc.diablo.training import baseline_controller
     from gcmpc.experiments import e1_e2
 
     exp = e1_e2.EXPERIMENTS[args.name]

@@ -1,15 +1,9 @@
 """``gcmpc track``: drive the Diablo along a reference and record the run.
 
-Tasks:
-
-- ``flat``: the figure eight (lemniscate, r = 2 m, T = 40 s: speeds 0.22-0.70 m/s)
-  on flat ground;
-- ``slope``: the same figure eight on the rolling :class:`gcmpc.diablo.terrain.SlopedField`;
-- ``ramps``: straight along +x at 1 m/s over the 15 deg :class:`RampCourse` (up,
-  plateau, down); the episode lasts the course length / v + 2 s unless set.
-
-The upper layer (Kanayama over the horizon) turns the reference into goals; goals
-carry the slope column (``[v, w, alpha]``) only when the value was trained with it.
+Tasks (:mod:`gcmpc.diablo.scenarios`): ``flat`` (the figure eight on flat ground),
+``slope`` (the figure eight on the rolling sloped field), ``ramps`` (straight over
+the 15 deg ramp course at 1 m/s; the episode lasts the course length / v + 2 s
+unless set).
 
 Value: ``--value PATH`` (a checkpoint of ``gcmpc train``; one trained for another
 task is refused), ``--value none`` (plain MPC), or by default a checkpoint shipped
@@ -17,7 +11,8 @@ in the package (``gcmpc/diablo/checkpoints/flat.npz`` on flat ground, ``slope_dr
 trained with bumpy-ground randomisation, on the slope and the ramps, else
 ``slope_nodr.npz``) if one exists, else plain MPC with
 a horizon long enough not to fall (60 steps, 35 samples). With a value the default
-horizon is the checkpoint's.
+horizon is the checkpoint's, and every other controller setting is the one it was
+trained with (:func:`gcmpc.diablo.values.trained_controller`) unless set.
 
 Settings resolve as defaults < ``--config FILE.toml`` < flags; the resolved config
 is written next to the results (``config.toml``) with ``metrics.json``, ``track.png``
@@ -34,82 +29,21 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass, field, replace
-from functools import partial
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.sim import SimConfig
-
-TASKS = ("flat", "slope", "ramps")
-#: the value task each tracking task uses (the ramps climb uses a slope value)
-VALUE_TASK = {"flat": "flat", "slope": "slope", "ramps": "slope"}
-#: the shipped checkpoints a task uses by default, first found wins: on sloped
-#: ground the value trained with domain randomisation (the robust one, E4)
-SHIPPED_VALUES = {
-    "flat": ("flat",),
-    "slope": ("slope_dr", "slope_nodr"),
-    "ramps": ("slope_dr", "slope_nodr"),
-}
-#: plain MPC without a value: long enough a horizon not to fall (docs/tuning.md)
-PLAIN_HORIZON = 60
-PLAIN_SAMPLES = 35
-#: goal clip ranges for plain MPC (a value's own training ranges replace them)
-V_RANGE = (0.0, 1.2)
-W_RANGE = (-1.2, 1.2)
-
-
-@dataclass(frozen=True)
-class ReferenceConfig:
-    """The reference: lemniscate size and period; ramp-course speed and the time
-    the ramp-course reference takes to reach it from rest (``start_s``, 0: full
-    speed at t = 0; see :class:`gcmpc.diablo.planner.StraightLine`)."""
-
-    r: float = 2.0
-    T: float = 40.0
-    v: float = 1.0
-    start_s: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("r", "T", "v"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"reference.{name} must be > 0, got {v}")
-        if not (math.isfinite(self.start_s) and self.start_s >= 0):
-            raise ValueError(
-                f"reference.start_s must be >= 0 (0: full speed at once), "
-                f"got {self.start_s}"
-            )
-
-
-@dataclass(frozen=True)
-class TrackConfig:
-    """Everything ``gcmpc track`` needs (written as ``config.toml``).
-
-    ``value``: "auto" (a shipped checkpoint for the task, else plain MPC), "none",
-    or a checkpoint path. ``out_dir`` "" means ``runs/track-<timestamp>``.
-    """
-
-    task: Literal["flat", "slope", "ramps"] = "flat"
-    value: str = "auto"
-    video: bool = True
-    video_fps: int = 30
-    video_size: tuple[int, ...] = (320, 240)
-    out_dir: str = ""
-    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    sim: SimConfig = field(default_factory=SimConfig)
-
-    def __post_init__(self) -> None:
-        if self.task not in TASKS:
-            raise ValueError(
-                f"unknown task {self.task!r}; choose one of {', '.join(TASKS)}"
-            )
-        if len(self.video_size) != 2 or min(self.video_size) <= 0:
-            raise ValueError("video_size must be [width, height], both > 0")
-        if self.video_fps <= 0:
-            raise ValueError("video_fps must be > 0")
+from gcmpc.diablo.scenarios import (
+    PLAIN_HORIZON,
+    PLAIN_SAMPLES,
+    TASKS,
+    TrackConfig,
+    build,
+    planar_tracking,
+    ramp_duration,
+    scenario_value,
+)
+from gcmpc.diablo.values import TrainedValue, trained_controller
 
 
 def register(subparsers) -> None:
@@ -180,7 +114,7 @@ def _load_toml(path: Path) -> dict:
 def _fix_push(cfg: TrackConfig) -> TrackConfig:
     # from_dict leaves an optional nested table as a dict
     from gcmpc.config import from_dict
-    from gcmpc.sim import Push
+    from gcmpc.loop import Push
 
     push = cfg.sim.push
     if isinstance(push, dict):
@@ -188,20 +122,8 @@ def _fix_push(cfg: TrackConfig) -> TrackConfig:
     return cfg
 
 
-def shipped_checkpoint(task: str) -> Path | None:
-    """A value checkpoint shipped with the package for ``task``, if any."""
-    from importlib.resources import files
-
-    root = files("gcmpc.diablo") / "checkpoints"
-    for name in SHIPPED_VALUES[task]:
-        p = root / f"{name}.npz"
-        if p.is_file():
-            return Path(str(p))
-    return None
-
-
 def resolve(args: argparse.Namespace):
-    """Defaults < --config < flags. Returns (TrackConfig, value, meta)."""
+    """Defaults < --config < flags. Returns (TrackConfig, TrainedValue or None)."""
     from gcmpc.config import from_dict
 
     raw: dict = _load_toml(args.config) if args.config is not None else {}
@@ -251,102 +173,30 @@ def resolve(args: argparse.Namespace):
         sim["realtime"] = True
     cfg = replace(cfg, **top)
 
-    value, meta, value_path = load_value(cfg.task, cfg.value)
-    if value is None:
+    trained = scenario_value(cfg.task, cfg.value)
+    if trained is None:
         if "horizon" not in set_ctrl:
             ctrl["horizon"] = PLAIN_HORIZON
         if "num_samples" not in set_ctrl:
             ctrl.setdefault("num_samples", PLAIN_SAMPLES)
+        controller = replace(cfg.controller, **ctrl)
     else:
-        if "horizon" not in set_ctrl and meta.get("horizon"):
-            ctrl["horizon"] = int(meta["horizon"])
-        # the MPC settings the value was trained under shape what it means: keep
-        # them unless a flag overrides them
-        trained = meta.get("train_config", {}).get("controller", {})
-        for key in TRAINED_KEYS:
-            if key in trained and key not in set_ctrl:
-                ctrl[key] = trained[key]
+        # the MPC the value was trained with shapes what it means: keep it but for
+        # what --config or a flag sets
+        user = {k: ctrl.get(k, getattr(cfg.controller, k)) for k in set_ctrl}
+        controller = trained_controller(trained.meta, **user)
     if cfg.task == "ramps" and "duration_s" not in set_sim:
-        from gcmpc.diablo.terrain import RampCourse
-
-        sim["duration_s"] = RampCourse(alpha_deg=15.0).course_length / cfg.reference.v
-        sim["duration_s"] += 2.0
+        sim["duration_s"] = ramp_duration(cfg)
     cfg = replace(
         cfg,
-        value=str(value_path) if value_path is not None else "none",
-        controller=replace(cfg.controller, **ctrl),
+        value=str(trained.path) if trained is not None else "none",
+        controller=controller,
         sim=replace(cfg.sim, **sim),
     )
     if not cfg.out_dir:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         cfg = replace(cfg, out_dir=str(Path("runs") / f"track-{stamp}"))
-    return cfg, value, meta
-
-
-def load_value(task: str, spec: str):
-    """(NumpyValue or None, metadata or None, path or None) for ``--value``."""
-    if spec == "none":
-        return None, None, None
-    if spec == "auto":
-        path = shipped_checkpoint(task)
-        if path is None:
-            return None, None, None
-    else:
-        path = Path(spec)
-    from gcmpc.value import load_checkpoint
-
-    value, meta = load_checkpoint(
-        path, numpy=True, expect={"robot": "diablo", "task": VALUE_TASK[task]}
-    )
-    return value, meta, path
-
-
-# ----------------------------------------------------------------------- build
-
-
-#: controller settings taken from a value checkpoint's training run by default
-TRAINED_KEYS = ("model_dt", "num_samples", "temperature", "gamma", "noise_knots")
-
-
-def build(cfg: TrackConfig, value=None, meta: dict | None = None, *, terrain=None):
-    """(terrain, reference, planner, controller) for a resolved config.
-
-    ``terrain`` replaces the task's own terrain (e.g. a shorter ramp course).
-    """
-    from gcmpc.diablo.controller import DiabloMPC
-    from gcmpc.diablo.planner import GoalPlanner, Lemniscate, StraightLine
-    from gcmpc.diablo.terrain import Flat, RampCourse, SlopedField
-
-    goal_dim = int(meta.get("goal_dim", 2)) if value is not None else 2
-    v_range, w_range = V_RANGE, W_RANGE
-    if value is not None and meta.get("goal_ranges"):
-        v_range, w_range = (tuple(r) for r in meta["goal_ranges"][:2])
-    rc = cfg.reference
-    if cfg.task == "flat":
-        task_terrain = Flat
-        reference = Lemniscate(r=rc.r, T=rc.T)
-    elif cfg.task == "slope":
-        task_terrain = SlopedField
-        reference = Lemniscate(r=rc.r, T=rc.T)
-    else:
-        task_terrain = partial(RampCourse, alpha_deg=15.0)
-        reference = StraightLine(
-            v=rc.v, length_s=cfg.sim.duration_s, start_s=rc.start_s
-        )
-    if terrain is None:
-        terrain = task_terrain()
-    slope_fn = terrain.slope_ahead if goal_dim == 3 else None
-    planner = GoalPlanner(
-        reference,
-        slope_fn=slope_fn,
-        goal_dim=goal_dim,
-        v_range=v_range,
-        w_range=w_range,
-    )
-    controller = DiabloMPC(
-        cfg.controller, terrain=terrain, value=value, goal_dim=goal_dim
-    )
-    return terrain, reference, planner, controller
+    return cfg, trained
 
 
 # ------------------------------------------------------------------------- run
@@ -380,18 +230,20 @@ class _StopOnSigint:
             signal.signal(signal.SIGINT, self._old)
 
 
-def run_track(cfg: TrackConfig, value=None, meta=None, *, viewer: bool = False):
+def run_track(
+    cfg: TrackConfig, trained: TrainedValue | None = None, *, viewer: bool = False
+):
     """Run one tracking episode and write its files. Returns (metrics, files)."""
     from tqdm import tqdm
 
     from gcmpc.config import atomic_write_text, write_config
-    from gcmpc.sim import Plant, run_episode
+    from gcmpc.loop import run_episode
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {"config": str(write_config(out / "config.toml", cfg))}
-    terrain, reference, planner, controller = build(cfg, value, meta)
-    plant = Plant(terrain, plant_dt=cfg.sim.plant_dt)
+    task, terrain, reference, planner, controller = build(cfg, trained)
+    plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
 
     recorder = None
     if cfg.video:
@@ -430,10 +282,12 @@ def run_track(cfg: TrackConfig, value=None, meta=None, *, viewer: bool = False):
                 plant,
                 controller,
                 planner,
+                task=task,
                 sim=cfg.sim,
-                reference=reference,
+                tracking=planar_tracking(reference),
                 on_cycle=on_cycle,
                 stop=stop,
+                start=cfg.sim.start_pose,
             )
     finally:
         bar.close()
@@ -445,7 +299,7 @@ def run_track(cfg: TrackConfig, value=None, meta=None, *, viewer: bool = False):
 
     m = ep.metrics
     title = (
-        f"{cfg.task}: {'value ' + Path(cfg.value).name if value is not None else 'MPC'}"
+        f"{cfg.task}: {'value ' + Path(cfg.value).name if trained else 'MPC'}"
         f", H={cfg.controller.horizon}, K={cfg.controller.num_samples}"
     )
     fig = track_figure(
@@ -484,8 +338,8 @@ def _open_viewer(plant):
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg, value, meta = resolve(args)
-    metrics, files = run_track(cfg, value, meta, viewer=args.viewer)
+    cfg, trained = resolve(args)
+    metrics, files = run_track(cfg, trained, viewer=args.viewer)
     if args.json:
         print(json.dumps({**metrics, "files": files}, indent=2))
         return 0
@@ -496,7 +350,7 @@ def run(args: argparse.Namespace) -> int:
     if metrics["interrupted"]:
         status += f" (interrupted after {metrics['cycles']} cycles)"
     print(
-        f"track {cfg.task} ({'value' if value is not None else 'plain MPC'}, "
+        f"track {cfg.task} ({'value' if trained is not None else 'plain MPC'}, "
         f"H={cfg.controller.horizon}, K={cfg.controller.num_samples}): {status}; "
         f"tracking error RMS {metrics['rms_error_m']:.3f} m, max "
         f"{metrics['max_error_m']:.3f} m; cumulative cost "
@@ -512,4 +366,4 @@ def run(args: argparse.Namespace) -> int:
     return 130 if metrics["interrupted"] else 0
 
 
-__all__ = ["TrackConfig", "ReferenceConfig", "build", "resolve", "run_track"]
+__all__ = ["resolve", "run_track"]

@@ -87,7 +87,8 @@ def register(subparsers) -> None:
 
 def resolve_config(args: argparse.Namespace):
     """Defaults <- run dir config (--resume) or --config <- flags."""
-    from gcmpc.train import CONFIG_FILE, TrainConfig
+    from gcmpc.diablo.training import DiabloTrainConfig as TrainConfig
+    from gcmpc.rundir import CONFIG_FILE
 
     if args.config is not None:
         cfg = load_config(TrainConfig, args.config)
@@ -123,7 +124,9 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from gcmpc.train import ConfigConflictError, train
+    from gcmpc.rundir import STATE_FILE, ConfigConflictError
+    from gcmpc.train import train
+    from gcmpc.value import load_training_state
 
     cfg = resolve_config(args)
     out = args.out or Path("runs") / f"train-{cfg.task}-H{cfg.controller.horizon}"
@@ -165,22 +168,21 @@ def run(args: argparse.Namespace) -> int:
         )
 
     if args.resume:
-        from gcmpc.train import STATE_FILE
-        from gcmpc.value import load_training_state
-
         if (out / STATE_FILE).is_file():
             done = int(load_training_state(out / STATE_FILE)["episode"])
             bar.update(min(done, cfg.episodes) * n_cyc)
             state["episode"] = done
     try:
         trainer = train(
-            cfg, out, resume=args.resume, on_cycle=on_cycle, on_episode=on_episode
+            cfg.make_task(),
+            cfg,
+            out,
+            resume=args.resume,
+            on_cycle=on_cycle,
+            on_episode=on_episode,
         )
     except KeyboardInterrupt:
         bar.close()
-        from gcmpc.train import STATE_FILE
-        from gcmpc.value import load_training_state
-
         done = 0
         if (out / STATE_FILE).is_file():
             done = int(load_training_state(out / STATE_FILE)["episode"])

@@ -1,4 +1,4 @@
-"""The Diablo locomotion task: the paper's running cost, the observation o, tip-over.
+"""The Diablo's running cost, observation o and tip-over test, on sensor data.
 
 Everything here works on *sensor data* of the surrogate model, vectorised over any
 leading batch shape, so the same functions serve the MPPI rollouts (``(K, H + 1,
@@ -79,7 +79,7 @@ class SensorLayout:
         if missing:
             raise ValueError(
                 f"model lacks the sensors {missing} that the Diablo task reads; "
-                "use gcmpc.diablo.load_surrogate() or add them to the MJCF"
+                "use gcmpc.diablo.model.load_surrogate() or add them to the MJCF"
             )
         for name, size in TASK_SENSORS.items():
             if slots[name][1] != size:
@@ -241,62 +241,3 @@ def fallen(layout: SensorLayout, sd: np.ndarray, cfg: CostConfig) -> np.ndarray:
     return (base_height_above_wheels(layout, sd) < cfg.z_fall) | (
         tilt(layout, sd) > cfg.max_tilt
     )
-
-
-class DiabloCost:
-    """The running cost on MPPI rollout batches, and the plant's tip-over test.
-
-    Args:
-        model: the surrogate MjModel (for the sensor layout).
-        sigma: (nu,) diagonal of MPPI's noise covariance (for ``Sigma^-1``).
-        temperature: MPPI's beta (used by the ``"cross"`` control cost).
-        config: weights.
-        u_ref: (nu,) the passive command of the ``"cross"`` term (default zeros).
-    """
-
-    def __init__(
-        self,
-        model: mujoco.MjModel,
-        sigma: np.ndarray,
-        *,
-        temperature: float = 0.1,
-        config: CostConfig | None = None,
-        u_ref: np.ndarray | None = None,
-    ) -> None:
-        self.layout = SensorLayout.from_model(model)
-        self.u_ref = np.zeros(model.nu) if u_ref is None else np.asarray(u_ref, float)
-        self.config = config or CostConfig()
-        sigma = np.asarray(sigma, dtype=float)
-        if sigma.shape != (model.nu,) or np.any(sigma <= 0):
-            raise ValueError(
-                f"sigma must be {model.nu} positive variances, got {sigma.tolist()}"
-            )
-        self.sigma_inv = 1.0 / sigma
-        self.temperature = float(temperature)
-
-    def stage_cost(self, sd: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """State part of the cost: sensor data ``(..., nsd)``, goals ``(..., >=2)``."""
-        return stage_cost(self.layout, sd, goals, self.config)
-
-    def control_cost(self, controls, noise, nominal) -> np.ndarray:
-        """``(K, H)`` control cost for noise ``(K, H, nu)`` and nominal ``(H, nu)``."""
-        cfg = self.config
-        if cfg.control_cost == "none" or cfg.control_weight == 0:
-            return np.zeros(noise.shape[:2])
-        if cfg.control_cost == "perturbation":
-            cu = np.einsum("khu,u,khu->kh", noise, self.sigma_inv, noise)
-        else:
-            cu = self.temperature * np.einsum(
-                "hu,u,khu->kh", nominal - self.u_ref, self.sigma_inv, noise
-            )
-        return cfg.control_weight * cu
-
-    def __call__(self, batch) -> np.ndarray:
-        """Running cost ``(K, H)`` of an MPPI ``RolloutBatch``."""
-        H = batch.controls.shape[1]
-        c = self.stage_cost(batch.sensordata[:, :H], batch.goals[None, :H])
-        return c + self.control_cost(batch.controls, batch.noise, batch.nominal)
-
-    def fallen(self, sd: np.ndarray) -> np.ndarray:
-        """Tip-over test on sensor data (see :func:`fallen`)."""
-        return fallen(self.layout, sd, self.config)

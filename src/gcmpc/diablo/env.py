@@ -22,16 +22,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from gcmpc.diablo.cost import (
-    OBS_DIM,
-    CostConfig,
-    fallen,
-    observation,
-    stage_cost,
-)
-
-GOAL_LOW = {"flat": (0.0, -1.2), "slope": (0.0, -1.2, -25.0)}
-GOAL_HIGH = {"flat": (1.0, 1.2), "slope": (1.0, 1.2, 25.0)}
+from gcmpc.diablo.cost import OBS_DIM, CostConfig
+from gcmpc.diablo.task import DiabloTask
 
 
 class DiabloEnv(gym.Env):
@@ -49,10 +41,8 @@ class DiabloEnv(gym.Env):
         render_mode: str | None = None,
     ) -> None:
         from gcmpc.diablo.model import load_surrogate
-        from gcmpc.sim import Plant
+        from gcmpc.diablo.plant import DiabloPlant
 
-        if task not in GOAL_LOW:
-            raise ValueError(f"task must be 'flat' or 'slope', got {task!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError("render_mode must be None or 'rgb_array'")
         self.task = task
@@ -63,9 +53,10 @@ class DiabloEnv(gym.Env):
         self.cost = cost or CostConfig()
         self.render_mode = render_mode
         self._substeps = int(round(control_period / plant_dt))
-        self._Plant = Plant
-        self.plant = Plant(None, plant_dt=plant_dt) if task == "flat" else None
-        gdim = len(GOAL_LOW[task])
+        self._Plant = DiabloPlant
+        self.plant = DiabloPlant(None, plant_dt=plant_dt) if task == "flat" else None
+        self._task = DiabloTask(kind=task, cost=self.cost)
+        gdim = self._task.goal_space.dim
         lo = np.full(OBS_DIM + gdim, -np.inf)
         hi = np.full(OBS_DIM + gdim, np.inf)
         self.observation_space = gym.spaces.Box(lo, hi, dtype=np.float64)
@@ -83,7 +74,8 @@ class DiabloEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        lo, hi = np.array(GOAL_LOW[self.task]), np.array(GOAL_HIGH[self.task])
+        space = self._task.goal_space
+        lo, hi = np.array(space.low), np.array(space.high)
         if "goal" in options:
             goal = np.asarray(options["goal"], dtype=float)
             if goal.shape != lo.shape:
@@ -113,8 +105,8 @@ class DiabloEnv(gym.Env):
         self.plant.step(self._substeps)
         self._steps += 1
         sd = self.plant.sensors()
-        reward = -float(stage_cost(self.plant.layout, sd, self.goal, self.cost))
-        terminated = bool(fallen(self.plant.layout, sd, self.cost))
+        reward = -float(self._task.stage_cost(sd, self.goal))
+        terminated = bool(self._task.fallen(sd))
         truncated = self._steps * self.control_period >= self.time_limit_s - 1e-9
         return self._obs(sd), reward, terminated, truncated, {}
 
@@ -137,7 +129,7 @@ class DiabloEnv(gym.Env):
     def _obs(self, sd=None) -> np.ndarray:
         if sd is None:
             sd = self.plant.sensors()
-        o = observation(self.plant.layout, sd)
+        o = self._task.observation(sd)
         return np.concatenate([o, self.goal]).astype(np.float64)
 
 

@@ -128,8 +128,8 @@ def load_surrogate(terrain=None, *, timestep: float = 0.005) -> mujoco.MjModel:
     """The prismatic-leg surrogate (nq 13, nv 12, nu 6), the MPC's internal model.
 
     Args:
-        terrain: a ``gcmpc.diablo.terrain.Terrain`` (the surrogate sees its nominal, smooth
-            form), or None for flat ground at z = 0.
+        terrain: a ``gcmpc.diablo.terrain.Terrain`` (the surrogate sees its nominal,
+            smooth form), or None for flat ground at z = 0.
         timestep: physics timestep (s), > 0 (5 ms and 2.5 ms are the tested ones).
 
     Raises:

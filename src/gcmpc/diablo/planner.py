@@ -48,7 +48,6 @@ __all__ = [
     "Planner",
     "GoalPlan",
     "GoalPlanner",
-    "ConstantGoal",
     "UnicycleRollout",
     "simulate_unicycle",
     "wrap_angle",
@@ -358,8 +357,8 @@ class StraightLine(_ReferenceMixin):
     """Drive straight at speed ``v`` from ``(x0, y0)`` along ``psi0``.
 
     The default drives along +x from the origin, the direction of
-    ``gcmpc.diablo.terrain.RampCourse``. With ``start_s > 0`` the reference starts at rest
-    and reaches ``v`` at constant acceleration ``v / start_s`` (distance
+    ``gcmpc.diablo.terrain.RampCourse``. With ``start_s > 0`` the reference starts at
+    rest and reaches ``v`` at constant acceleration ``v / start_s`` (distance
     ``v t^2 / (2 start_s)``, then ``v (t - start_s / 2)``), so that a robot standing
     still at t = 0 is not asked for full speed at once: an inverted pendulum must
     first roll back to lean forward, and a step in the goal speed makes that
@@ -700,62 +699,6 @@ class GoalPlanner:
             "w_range": None if self.w_range is None else list(self.w_range),
         }
 
-
-class ConstantGoal:
-    """The same goal at every knot: training episodes and the ramp climb (E4).
-
-    Args:
-        goal: ``[v, w]`` or ``[v, w, alpha_deg]`` (a fixed slope, e.g. the training
-            slope). With a ``slope_fn`` give ``[v, w]``: the ``alpha`` column is then
-            the slope (degrees) at the poses predicted along the arc of constant
-            ``(v, w)`` from the current pose, so a ramp ahead shows up within the
-            horizon.
-        slope_fn: ``slope_fn(x, y, yaw) -> radians``, e.g. ``terrain.slope_ahead``.
-    """
-
-    def __init__(self, goal: Sequence[float], *, slope_fn: SlopeFn | None = None):
-        g = np.asarray(goal, dtype=float).reshape(-1)
-        if g.shape[0] not in (2, 3):
-            raise ValueError(
-                f"goal must be [v, w] or [v, w, alpha_deg], got {len(g)} values."
-            )
-        if not np.all(np.isfinite(g)):
-            raise ValueError(f"goal must be finite, got {g.tolist()}.")
-        if slope_fn is not None and g.shape[0] != 2:
-            raise ValueError(
-                "with slope_fn the goal is [v, w]; alpha comes from the terrain."
-            )
-        self.goal = g
-        self.slope_fn = slope_fn
-        self._goal_dim = 3 if slope_fn is not None else int(g.shape[0])
-
-    @property
-    def goal_dim(self) -> int:
-        return self._goal_dim
-
-    def goals(self, t: float, pose: Any, *, H: int, dt: float) -> np.ndarray:
-        """``(H + 1, goal_dim)``: the goal repeated, with the slope column if any.
-
-        ``pose`` is only read (and checked) when a ``slope_fn`` is set.
-        """
-        H, dt = _check_horizon(H, dt)
-        if self.slope_fn is None:
-            return np.tile(self.goal, (H + 1, 1))
-        x, y, p = _check_pose(pose)
-        v, w = float(self.goal[0]), float(self.goal[1])
-        xs, ys, ps, _, _ = _arc(np.arange(H + 1) * dt, v, w, x, y, p)
-        out = np.empty((H + 1, 3))
-        out[:, 0], out[:, 1] = v, w
-        out[:, 2] = _slope_deg(self.slope_fn, xs, ys, ps)
-        return out
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "kind": "constant",
-            "goal": self.goal.tolist(),
-            "goal_dim": self._goal_dim,
-            "slope": self.slope_fn is not None,
-        }
 
 
 # --- simulation

@@ -27,7 +27,10 @@ import numpy as np
 
 from gcmpc.config import atomic_write_text
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.evaluate import EvalSpec, baseline_controller, evaluate
+from gcmpc.diablo.training import baseline_controller
+from gcmpc.diablo.values import eval_spec
+from gcmpc.evaluate import evaluate
+from gcmpc.rundir import EVAL_LOG_FILE, LOG_FILE, VALUE_FILE, rolling_mean
 
 
 @dataclass(frozen=True)
@@ -65,7 +68,6 @@ def read_jsonl(path: Path) -> list[dict]:
 
 def load_run(run_dir: str | os.PathLike) -> dict[str, Any]:
     """``train_log``, ``eval_log`` and the checkpoint metadata of a training run."""
-    from gcmpc.train import EVAL_LOG_FILE, LOG_FILE, VALUE_FILE
     from gcmpc.value import load_checkpoint
 
     run_dir = Path(run_dir)
@@ -123,9 +125,9 @@ def baselines(
             None,
         )
         if hit is None:
-            spec = EvalSpec(
-                task=exp.task,
-                controller=replace(base, horizon=h),
+            spec = eval_spec(
+                exp.task,
+                replace(base, horizon=h),
                 episode_s=episode_s,
                 seed=seed,
             )
@@ -143,7 +145,6 @@ def summarise(
 ) -> dict[str, Any]:
     """The figure's numbers: the proposed curve, its last rolling mean and grid
     evaluations, and each baseline's grid mean and falls."""
-    from gcmpc.train import rolling_mean
 
     log = run["train_log"]
     rew = np.array([r["reward"] for r in log])

@@ -29,9 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gcmpc.commands.track import ReferenceConfig
+from gcmpc.diablo.scenarios import ReferenceConfig
+from gcmpc.diablo.values import load_value
 from gcmpc.experiments.trials import Trial, compute_summary
-from gcmpc.sim import SimConfig
+from gcmpc.loop import SimConfig
 
 #: task -> (value name, horizon in control steps)
 METHODS: dict[str, tuple[str, int]] = {"flat": ("flat", 40), "slope": ("slope", 46)}
@@ -61,8 +62,6 @@ def plan(
     Returns:
         (trials, {task: reason}) for the tasks without a checkpoint.
     """
-    from gcmpc.evaluate import spec_from_checkpoint
-
     ref = ReferenceConfig()
     dur = float(duration_s or ref.T)
     trials, missing = [], {}
@@ -71,8 +70,9 @@ def plan(
         if path is None:
             missing[task] = f"no {task} value checkpoint"
             continue
-        ccfg = spec_from_checkpoint(path, task=task, horizon=horizon).controller
-        ccfg = replace(ccfg, model_dt=0.005)
+        ccfg = replace(
+            load_value(path, kind=task).controller, horizon=horizon, model_dt=0.005
+        )
         sim = SimConfig(duration_s=dur, control_period=ccfg.control_period)
         trials += [
             Trial(

@@ -40,11 +40,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gcmpc.commands.track import ReferenceConfig
 from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.scenarios import ReferenceConfig
 from gcmpc.diablo.terrain import RampCourse
+from gcmpc.diablo.values import load_value
 from gcmpc.experiments.trials import Trial, compute_summary
-from gcmpc.sim import Push, SimConfig
+from gcmpc.loop import Push, SimConfig
 
 MODEL_DT = 0.0025
 SPEED = 1.0
@@ -95,9 +96,7 @@ def controller(
     with this horizon, rollout count and the 2.5 ms internal timestep."""
     base = ControllerConfig()
     if value_path is not None:
-        from gcmpc.evaluate import spec_from_checkpoint
-
-        base = spec_from_checkpoint(value_path, task="slope").controller
+        base = load_value(value_path, kind="slope").controller
     return replace(base, horizon=horizon, num_samples=samples, model_dt=MODEL_DT)
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from gcmpc.experiments import e4
 from gcmpc.experiments.trials import Trial
-from gcmpc.sim import Push
+from gcmpc.loop import Push
 
 PUSH_S = 2.0
 RECOVER_WINDOW_S = 1.0

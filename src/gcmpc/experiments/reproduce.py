@@ -41,13 +41,15 @@ from typing import Any
 
 import numpy as np
 
+from gcmpc.diablo.scenarios import VALUE_TASK
+from gcmpc.diablo.values import SHIPPED, shipped_value
 from gcmpc.executor import Executor, LocalExecutor
 from gcmpc.experiments.cache import EpisodeCache
 
 SECTIONS: tuple[str, ...] = ("e1", "e2", "e3", "e4", "e5")
 #: finished episodes under ``out`` (reused by a rerun with the same settings)
 EPISODES_DIR = "episodes"
-VALUE_NAMES: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
+VALUE_NAMES: tuple[str, ...] = SHIPPED
 #: how each value is made (for the report of a missing one)
 MAKE_VALUE = {
     "flat": "gcmpc train --task flat --out runs/train-flat",
@@ -132,14 +134,6 @@ class ReproduceConfig:
     terminal_alpha: str = "goal"
 
 
-def shipped_value(name: str) -> Path | None:
-    """``gcmpc/diablo/checkpoints/<name>.npz`` if the package ships it."""
-    from importlib.resources import files
-
-    p = files("gcmpc.diablo") / "checkpoints" / f"{name}.npz"
-    return Path(str(p)) if p.is_file() else None
-
-
 def resolve_values(given: dict[str, str | os.PathLike | None]) -> dict[str, str | None]:
     """The checkpoint of each value name: the given path (which must exist) or the
     shipped one or None."""
@@ -164,7 +158,8 @@ def missing_note(name: str, *, alt: str | None = None) -> str:
     what = f"`{name}` (or `{alt}`)" if alt else f"`{name}`"
     return (
         f"no {what} value checkpoint (none shipped as "
-        f"`gcmpc/diablo/checkpoints/{name}.npz`, none passed with `{VALUE_FLAG[name]}`). "
+        f"`gcmpc/diablo/checkpoints/{name}.npz`, none passed with "
+        f"`{VALUE_FLAG[name]}`). "
         f"Make it with `{MAKE_VALUE[name]}` and pass "
         f"`{VALUE_FLAG[name]} runs/.../value.npz`."
     )
@@ -212,17 +207,13 @@ def _grid_section(
     seed: int,
     run_dir: Path | None,
 ) -> _Section:
-    from gcmpc.evaluate import (
-        EvalSpec,
-        baseline_controller,
-        grid,
-        grid_subset,
-        spec_from_checkpoint,
-    )
+    from gcmpc.diablo.training import baseline_controller
+    from gcmpc.diablo.values import eval_spec, spec_from_checkpoint
+    from gcmpc.evaluate import grid_subset
     from gcmpc.experiments.e1_e2 import EXPERIMENTS
 
     exp = EXPERIMENTS[name]
-    pts = grid(exp.task)
+    pts = baseline_controller().task(exp.task).eval_goals()
     if budget.grid_points is not None:
         pts = grid_subset(pts, budget.grid_points)
     sec = _Section(name, context={"exp": exp, "points": pts, "run_dir": run_dir})
@@ -242,7 +233,7 @@ def _grid_section(
     # with, so that the methods on a grid differ only in horizon and terminal value
     for h in exp.baseline_horizons:
         ccfg = replace(baseline_controller(), horizon=h)
-        specs.append(EvalSpec(task=exp.task, controller=ccfg, **common))
+        specs.append(eval_spec(exp.task, ccfg, **common))
     sec.context["specs"] = specs
     sec.items = [(s, p) for s in specs for p in pts]
     return sec
@@ -334,27 +325,32 @@ def _grid_report(res: dict) -> list[str]:
 
 
 def _retrain(task: str, horizon: int, budget: Budget, out: Path, seed: int) -> Path:
-    from gcmpc.train import STATE_FILE, VALUE_FILE, TrainConfig, train
+    from gcmpc.diablo.training import DiabloTrainConfig
+    from gcmpc.rundir import STATE_FILE, VALUE_FILE
+    from gcmpc.train import train
 
     run_dir = out / f"train-{task}"
-    cfg = TrainConfig(
+    cfg = DiabloTrainConfig(
         task=task,
         episodes=budget.train_episodes,
         episode_s=budget.train_episode_s,
         seed=seed,
-        controller=replace(TrainConfig().controller, horizon=horizon),
+        controller=replace(DiabloTrainConfig().controller, horizon=horizon),
     )
-    train(cfg, run_dir, resume=(run_dir / STATE_FILE).exists())
+    train(cfg.make_task(), cfg, run_dir, resume=(run_dir / STATE_FILE).exists())
     return run_dir / VALUE_FILE
 
 
 def _with_terminal_alpha(item: Any, mode: str) -> Any:
     """``item`` with ``terminal_alpha = mode`` if it runs a slope value."""
     spec = item[0] if isinstance(item, tuple) else item
-    if spec.value_path is None or spec.task == "flat":
+    kind = spec.task.name if isinstance(item, tuple) else VALUE_TASK[spec.task]
+    if spec.value_path is None or kind == "flat":
         return item
-    spec = replace(spec, controller=replace(spec.controller, terminal_alpha=mode))
-    return (spec, *item[1:]) if isinstance(item, tuple) else spec
+    ccfg = replace(spec.controller, terminal_alpha=mode)
+    if isinstance(item, tuple):  # (EvalSpec, point): the task follows the controller
+        return (replace(spec, controller=ccfg, task=ccfg.task(kind)), *item[1:])
+    return replace(spec, controller=ccfg)
 
 
 def reproduce(
@@ -384,7 +380,7 @@ def reproduce(
         executor: where the episodes run (default: local processes, all cores).
         progress: ``progress(done, total)`` after each episode.
         terminal_alpha: for every episode with a slope value (E2, E3 slope, E4
-            Proposed, E5): :attr:`gcmpc.diablo.controller.ControllerConfig.terminal_alpha`
+            Proposed, E5): ``ControllerConfig.terminal_alpha``
             ("goal": the planned goal slope, as the paper; "state": the slope
             under each rollout's final position).
 

@@ -15,7 +15,6 @@ and ``trace`` (per-cycle arrays of the motion for the figures: identical too).
 
 from __future__ import annotations
 
-import os
 import time
 import zlib
 from dataclasses import dataclass, field, replace
@@ -23,10 +22,16 @@ from typing import Any
 
 import numpy as np
 
-from gcmpc.commands.track import VALUE_TASK, ReferenceConfig, TrackConfig, build
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.diablo.cost import max_stage_cost
-from gcmpc.sim import Plant, SimConfig, run_episode
+from gcmpc.diablo.scenarios import (
+    VALUE_TASK,
+    ReferenceConfig,
+    TrackConfig,
+    build,
+    planar_tracking,
+)
+from gcmpc.diablo.values import load_value
+from gcmpc.loop import SimConfig, run_episode
 
 
 def trial_seed(seed: int, experiment: str, method: str, index: int) -> int:
@@ -73,32 +78,16 @@ class Trial:
         return trial_seed(self.seed, self.experiment, self.method, self.index)
 
 
-_VALUES: dict[tuple, tuple[Any, dict]] = {}
-
-
-def _value(path: str, task: str, max_batch: int):
-    from gcmpc.value import load_checkpoint
-
-    key = (os.path.abspath(path), os.path.getmtime(path), task, max_batch)
-    if key not in _VALUES:
-        _VALUES.clear()
-        _VALUES[key] = load_checkpoint(
-            path,
-            numpy=True,
-            max_batch=max_batch,
-            expect={"robot": "diablo", "task": VALUE_TASK[task]},
-        )
-    return _VALUES[key]
-
-
 def run_trial(trial: Trial) -> dict[str, Any]:
     """Run ``trial``; returns ``{"experiment", "method", "index", "seed", "metrics",
     "timing", "trace"}`` (see the module docstring)."""
     t0 = time.perf_counter()
     ccfg = replace(trial.controller, seed=trial.mppi_seed, nthread=1)
-    value, meta = None, None
+    trained = None
     if trial.value_path is not None:
-        value, meta = _value(trial.value_path, trial.task, ccfg.num_samples)
+        trained = load_value(
+            trial.value_path, kind=VALUE_TASK[trial.task], max_batch=ccfg.num_samples
+        )
     cfg = TrackConfig(
         task=trial.task,
         value=trial.value_path or "none",
@@ -107,17 +96,24 @@ def run_trial(trial: Trial) -> dict[str, Any]:
         controller=ccfg,
         sim=trial.sim,
     )
-    terrain, reference, planner, controller = build(
-        cfg, value, meta, terrain=trial.terrain
+    task, terrain, reference, planner, controller = build(
+        cfg, trained, terrain=trial.terrain
     )
-    plant = Plant(terrain, plant_dt=cfg.sim.plant_dt)
+    plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
     try:
-        ep = run_episode(plant, controller, planner, sim=cfg.sim, reference=reference)
+        ep = run_episode(
+            plant,
+            controller,
+            planner,
+            task=task,
+            sim=cfg.sim,
+            tracking=planar_tracking(reference),
+        )
     finally:
         controller.close()
     m = ep.metrics
     n_cycles = int(round(cfg.sim.duration_s / cfg.sim.control_period))
-    worst = max_stage_cost(ccfg.cost) * n_cycles
+    worst = task.max_stage_cost * n_cycles
     return {
         "experiment": trial.experiment,
         "method": trial.method,

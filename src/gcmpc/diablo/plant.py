@@ -1,0 +1,113 @@
+"""The Diablo plant: the closed-chain robot in MuJoCo, seen through the surrogate.
+
+Each control cycle the loop (:func:`gcmpc.loop.run_episode`) reads the plant's state
+converted to the surrogate's (FK, dFK), and the surrogate command it gets back goes
+through IK to the plant's joint commands; the plant runs its own, finer timestep.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from gcmpc.diablo import kinematics
+from gcmpc.diablo.cost import SensorLayout
+from gcmpc.diablo.model import load_plant, load_surrogate
+
+
+class DiabloPlant:
+    """The plant model and data, with the surrogate view of its state.
+
+    Args:
+        terrain: a :class:`gcmpc.diablo.terrain.Terrain` (None: flat ground).
+        plant_dt: the plant's timestep (s).
+    """
+
+    def __init__(self, terrain=None, *, plant_dt: float = 0.001) -> None:
+        self.terrain = terrain
+        self.model = load_plant(terrain, timestep=plant_dt)
+        self.data = mujoco.MjData(self.model)
+        # the surrogate (nominal terrain, same dt as the plant) only evaluates
+        # sensors of the converted state
+        self.view_model = load_surrogate(terrain, timestep=plant_dt)
+        self.view_data = mujoco.MjData(self.view_model)
+        self.layout = SensorLayout.from_model(self.view_model)
+        self._base = self.model.body("base").id
+        self._state = np.empty(
+            mujoco.mj_stateSize(self.view_model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        )
+        self.reset()
+
+    def reset(self, pose: tuple[float, float, float] | None = None) -> None:
+        """Stand the robot at ``pose`` = (x, y, yaw) on the ground, at rest (None:
+        the origin, facing +x)."""
+        m, d = self.model, self.data
+        if pose is None:
+            pose = (0.0, 0.0, 0.0)
+        key = m.key("stand").id
+        mujoco.mj_resetDataKeyframe(m, d, key)
+        x, y, yaw = pose
+        z0 = float(d.qpos[2])
+        ground = 0.0
+        if self.terrain is not None:
+            ground = float(np.max(self._ground_under(x, y, yaw, plant=True)))
+        d.qpos[0:3] = (x, y, z0 + ground + 0.002)
+        d.qpos[3:7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        mujoco.mj_forward(m, d)
+
+    def _ground_under(self, x, y, yaw, *, plant: bool) -> np.ndarray:
+        # height under both wheels, the highest decides the spawn height
+        dy = 0.246
+        xs = np.array([x - dy * math.sin(yaw), x + dy * math.sin(yaw), x])
+        ys = np.array([y + dy * math.cos(yaw), y - dy * math.cos(yaw), y])
+        h = self.terrain.height(xs, ys)
+        if plant and hasattr(self.terrain, "plant_height"):
+            h = self.terrain.plant_height(xs, ys)
+        return np.asarray(h)
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def mpc_state(self) -> np.ndarray:
+        """The plant's state as the surrogate's full physics state (a view buffer)."""
+        self._state[:] = kinematics.plant_to_surrogate(
+            self.model, self.data, self.view_model
+        )
+        return self._state
+
+    def sensors(self, state: np.ndarray | None = None) -> np.ndarray:
+        """Surrogate sensors of the converted plant state (nsensordata,).
+
+        Args:
+            state: the converted state if the caller has it (saves a conversion).
+        """
+        mujoco.mj_setState(
+            self.view_model,
+            self.view_data,
+            self.mpc_state() if state is None else state,
+            mujoco.mjtState.mjSTATE_FULLPHYSICS,
+        )
+        mujoco.mj_forward(self.view_model, self.view_data)
+        return self.view_data.sensordata
+
+    def pose(self) -> tuple[float, float, float]:
+        q = self.data.qpos
+        w, x, y, z = q[3:7]
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return float(q[0]), float(q[1]), yaw
+
+    def set_command(self, u_surrogate: np.ndarray) -> None:
+        self.data.ctrl[:] = kinematics.surrogate_to_plant_ctrl(u_surrogate)
+
+    def apply_force(self, force: np.ndarray | None) -> None:
+        self.data.xfrc_applied[self._base, :3] = 0.0 if force is None else force
+
+    def step(self, n: int) -> None:
+        mujoco.mj_step(self.model, self.data, nstep=n)
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError(
+                f"plant state became non-finite at t = {self.data.time:.3f} s"
+            )

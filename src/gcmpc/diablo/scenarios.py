@@ -1,0 +1,201 @@
+"""The Diablo's tracking scenarios: the figure eight on flat and sloped ground and
+the ramp climb, each a terrain, a reference, the Kanayama goal planner and the value
+MPC, as ``gcmpc track`` and the experiments E3-E5 run them.
+
+Tasks:
+
+- ``flat``: the figure eight (lemniscate, r = 2 m, T = 40 s: speeds 0.22-0.70 m/s)
+  on flat ground;
+- ``slope``: the same figure eight on the rolling
+  :class:`gcmpc.diablo.terrain.SlopedField`;
+- ``ramps``: straight along +x at 1 m/s over the 15 deg :class:`RampCourse` (up,
+  plateau, down).
+
+The upper layer (Kanayama over the horizon) turns the reference into goals; goals
+carry the slope column (``[v, w, alpha]``) only when the value was trained with it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.task import GOAL_RANGES, PLAIN_GOAL_RANGES, DiabloTask
+from gcmpc.diablo.values import TrainedValue, first_shipped, load_value
+from gcmpc.loop import SimConfig
+from gcmpc.value_mpc import ValueMPC
+
+TASKS = ("flat", "slope", "ramps")
+#: the value task each tracking task uses (the ramps climb uses a slope value)
+VALUE_TASK = {"flat": "flat", "slope": "slope", "ramps": "slope"}
+#: the shipped checkpoints a task uses by default, first found wins: on sloped
+#: ground the value trained with domain randomisation (the robust one, E4)
+SHIPPED_VALUES = {
+    "flat": ("flat",),
+    "slope": ("slope_dr", "slope_nodr"),
+    "ramps": ("slope_dr", "slope_nodr"),
+}
+#: plain MPC without a value: long enough a horizon not to fall (docs/tuning.md)
+PLAIN_HORIZON = 60
+PLAIN_SAMPLES = 35
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """The reference: lemniscate size and period; ramp-course speed and the time
+    the ramp-course reference takes to reach it from rest (``start_s``, 0: full
+    speed at t = 0; see :class:`gcmpc.diablo.planner.StraightLine`)."""
+
+    r: float = 2.0
+    T: float = 40.0
+    v: float = 1.0
+    start_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("r", "T", "v"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"reference.{name} must be > 0, got {v}")
+        if not (math.isfinite(self.start_s) and self.start_s >= 0):
+            raise ValueError(
+                f"reference.start_s must be >= 0 (0: full speed at once), "
+                f"got {self.start_s}"
+            )
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Everything ``gcmpc track`` needs (written as ``config.toml``).
+
+    ``value``: "auto" (a shipped checkpoint for the task, else plain MPC), "none",
+    or a checkpoint path. ``out_dir`` "" means ``runs/track-<timestamp>``.
+    """
+
+    task: Literal["flat", "slope", "ramps"] = "flat"
+    value: str = "auto"
+    video: bool = True
+    video_fps: int = 30
+    video_size: tuple[int, ...] = (320, 240)
+    out_dir: str = ""
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(
+                f"unknown task {self.task!r}; choose one of {', '.join(TASKS)}"
+            )
+        if len(self.video_size) != 2 or min(self.video_size) <= 0:
+            raise ValueError("video_size must be [width, height], both > 0")
+        if self.video_fps <= 0:
+            raise ValueError("video_fps must be > 0")
+
+
+def scenario_value(task: str, spec: str) -> TrainedValue | None:
+    """The value ``--value`` names for tracking task ``task``: "none" (plain MPC),
+    "auto" (the first shipped value for the task, if any) or a checkpoint path
+    (refused if it was trained for another task)."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+    if spec == "none":
+        return None
+    if spec == "auto":
+        path = first_shipped(SHIPPED_VALUES[task])
+        if path is None:
+            return None
+    else:
+        path = Path(spec)
+    return load_value(path, kind=VALUE_TASK[task])
+
+
+def planar_tracking(reference):
+    """The loop's tracking error for a reference ``at(t) -> (x, y, psi, v, w)``:
+    the reference pose (x, y, psi) and the position error (m) of the pose (x, y,
+    yaw) per cycle."""
+
+    def tracking(t: np.ndarray, pose: np.ndarray):
+        rx, ry, rpsi, _, _ = reference.at(t)
+        ref = np.stack([rx, ry, rpsi], axis=-1)
+        return ref, np.hypot(pose[:, 0] - rx, pose[:, 1] - ry)
+
+    return tracking
+
+
+def task_terrain(task: str):
+    """The terrain of tracking task ``task``."""
+    from gcmpc.diablo.terrain import Flat, RampCourse, SlopedField
+
+    if task == "flat":
+        return Flat()
+    if task == "slope":
+        return SlopedField()
+    return RampCourse(alpha_deg=15.0)
+
+
+def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None):
+    """(task, terrain, reference, planner, controller) for a resolved config.
+
+    ``terrain`` replaces the task's own terrain (e.g. a shorter ramp course).
+    """
+    from gcmpc.diablo.planner import GoalPlanner, Lemniscate, StraightLine
+
+    goal_dim = trained.goal_dim if trained is not None else 2
+    kind = "slope" if goal_dim == 3 else "flat"
+    if trained is not None and trained.meta.get("goal_ranges"):
+        v_range, w_range = (tuple(r) for r in trained.meta["goal_ranges"][:2])
+    else:
+        v_range, w_range = PLAIN_GOAL_RANGES["v"], PLAIN_GOAL_RANGES["w"]
+    rc = cfg.reference
+    if cfg.task == "ramps":
+        reference = StraightLine(
+            v=rc.v, length_s=cfg.sim.duration_s, start_s=rc.start_s
+        )
+    else:
+        reference = Lemniscate(r=rc.r, T=rc.T)
+    if terrain is None:
+        terrain = task_terrain(cfg.task)
+    planner = GoalPlanner(
+        reference,
+        slope_fn=terrain.slope_ahead if goal_dim == 3 else None,
+        goal_dim=goal_dim,
+        v_range=v_range,
+        w_range=w_range,
+    )
+    task = DiabloTask.for_controller(kind, cfg.controller)
+    controller = ValueMPC(
+        task,
+        cfg.controller,
+        scene=terrain,
+        value=trained.value if trained is not None else None,
+    )
+    return task, terrain, reference, planner, controller
+
+
+def ramp_duration(cfg: TrackConfig) -> float:
+    """How long the ramp climb lasts: the course at the reference speed, + 2 s."""
+    from gcmpc.diablo.terrain import RampCourse
+
+    return RampCourse(alpha_deg=15.0).course_length / cfg.reference.v + 2.0
+
+
+__all__ = [
+    "GOAL_RANGES",
+    "PLAIN_HORIZON",
+    "PLAIN_SAMPLES",
+    "SHIPPED_VALUES",
+    "TASKS",
+    "VALUE_TASK",
+    "ReferenceConfig",
+    "TrackConfig",
+    "build",
+    "planar_tracking",
+    "ramp_duration",
+    "scenario_value",
+    "task_terrain",
+]

@@ -1,0 +1,261 @@
+"""The Diablo's goal-conditioned locomotion as a :class:`gcmpc.task.Task`.
+
+Two tasks (paper Table "Goal Variables"): ``"flat"``, goal ``[v, w]`` on flat
+ground, and ``"slope"``, goal ``[v, w, alpha_deg]`` on the inclined plane
+``Slope(alpha)``. The MPC's internal model is the prismatic-leg surrogate on the
+scene's smooth terrain; the plant is the closed-chain robot
+(:class:`gcmpc.diablo.plant.DiabloPlant`), on bumpy ground when training with domain
+randomisation. Cost, observation and tip-over test are those of
+:mod:`gcmpc.diablo.cost`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cache
+from typing import Any, Literal
+
+import mujoco
+import numpy as np
+
+from gcmpc.diablo.cost import (
+    OBS_NAMES,
+    CostConfig,
+    SensorLayout,
+    fallen,
+    forward_speed,
+    max_stage_cost,
+    observation,
+    stage_cost,
+    yaw_rate,
+)
+from gcmpc.diablo.kinematics import nominal_surrogate_ctrl
+from gcmpc.diablo.model import load_surrogate
+from gcmpc.mppi import DIABLO_SIGMA, RolloutBatch, noise_cost
+from gcmpc.task import EpisodeDraw, GoalSpace, Task, episode_rng, int_seed
+
+#: The goal entries of each task.
+GOAL_LAYOUTS: dict[str, tuple[str, ...]] = {
+    "flat": ("v", "w"),
+    "slope": ("v", "w", "alpha_deg"),
+}
+#: Training ranges of the goal entries (paper Table "Goal Variables"); a value is
+#: asked only about goals inside them.
+GOAL_RANGES: dict[str, tuple[float, float]] = {
+    "v": (0.0, 1.0),
+    "w": (-1.2, 1.2),
+    "alpha_deg": (-25.0, 25.0),
+}
+#: What the upper layer may ask of plain MPC (no value, so no training range): the
+#: robot's own speed limit
+PLAIN_GOAL_RANGES: dict[str, tuple[float, float]] = {
+    "v": (0.0, 1.2),
+    "w": (-1.2, 1.2),
+}
+KINDS = tuple(GOAL_LAYOUTS)
+
+#: The paper's evaluation grids (E1 flat, E2 slope).
+E1_V: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
+E1_W: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
+E2_ALPHA: tuple[float, ...] = (-20.0, -10.0, 0.0, 10.0, 20.0)
+
+
+def goal_space(kind: str) -> GoalSpace:
+    """The goal layout and training ranges of task ``kind``."""
+    if kind not in GOAL_LAYOUTS:
+        raise ValueError(f"the Diablo task must be 'flat' or 'slope', got {kind!r}")
+    names = GOAL_LAYOUTS[kind]
+    lo, hi = zip(*(GOAL_RANGES[n] for n in names), strict=True)
+    return GoalSpace(names, tuple(lo), tuple(hi))
+
+
+@cache
+def surrogate_layout() -> SensorLayout:
+    """Where the task's sensors sit in the surrogate's sensordata (the same on every
+    terrain: terrains add geoms, not sensors)."""
+    return SensorLayout.from_model(load_surrogate(None))
+
+
+def nominal_terrain(kind: str, alpha_deg: float):
+    """The smooth terrain of a goal: ``Flat()`` or ``Slope(alpha_deg)``."""
+    from gcmpc.diablo.terrain import Flat, Slope
+
+    return Slope(alpha_deg) if kind == "slope" else Flat()
+
+
+@dataclass(frozen=True)
+class DiabloTask(Task):
+    """The Diablo task ``kind`` ("flat" or "slope").
+
+    Attributes:
+        kind: the goal layout: ``[v, w]`` or ``[v, w, alpha_deg]``.
+        cost: weights of the running cost and the tip-over test.
+        sigma: MPPI's noise variances (the ``Sigma^-1`` of a control cost term).
+        temperature: MPPI's beta (the ``"cross"`` control cost term).
+        terminal_alpha: the slope V is asked about (slope task): "goal" as planned,
+            "state" the ground's slope along the heading under each rollout's end.
+        bump_height: bump heights ~ U(0, bump_height) m under the plant when
+            training episodes are drawn with domain randomisation.
+    """
+
+    kind: Literal["flat", "slope"] = "flat"
+    cost: CostConfig = field(default_factory=CostConfig)
+    sigma: tuple[float, ...] = DIABLO_SIGMA
+    temperature: float = 10.0
+    terminal_alpha: Literal["goal", "state"] = "goal"
+    bump_height: float = 0.05
+
+    robot = "diablo"
+    obs_names = OBS_NAMES
+
+    def __post_init__(self) -> None:
+        goal_space(self.kind)  # validates kind
+        if self.terminal_alpha not in ("goal", "state"):
+            raise ValueError(
+                f"controller.terminal_alpha must be 'goal' or 'state', "
+                f"got {self.terminal_alpha!r}"
+            )
+        if self.bump_height < 0:
+            raise ValueError("train.bump_height must be >= 0")
+        object.__setattr__(self, "_sigma_inv", 1.0 / np.asarray(self.sigma, float))
+        object.__setattr__(self, "_precision", np.diag(self._sigma_inv))
+        object.__setattr__(self, "_goal_rows", None)
+
+    @classmethod
+    def for_controller(cls, kind: str, controller, **kwargs: Any) -> DiabloTask:
+        """The task as a :class:`gcmpc.diablo.controller.ControllerConfig` sets it."""
+        return cls(
+            kind=kind,
+            cost=controller.cost,
+            sigma=tuple(controller.sigma),
+            temperature=controller.temperature,
+            terminal_alpha=controller.terminal_alpha,
+            **kwargs,
+        )
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return self.kind
+
+    @property
+    def goal_space(self) -> GoalSpace:  # type: ignore[override]
+        return goal_space(self.kind)
+
+    @property
+    def layout(self) -> SensorLayout:
+        return surrogate_layout()
+
+    # ------------------------------------------------------------------ models
+    def mpc_model(self, scene: Any = None, *, timestep: float) -> mujoco.MjModel:
+        if scene is not None and not callable(getattr(scene, "slope_ahead", None)):
+            raise ValueError(
+                "the Diablo's scene must be a gcmpc.diablo.terrain.Terrain (it needs "
+                f"slope_ahead), got {type(scene).__name__}"
+            )
+        return load_surrogate(scene, timestep=timestep)
+
+    def make_plant(self, scene: Any = None, *, plant_dt: float):
+        from gcmpc.diablo.plant import DiabloPlant
+
+        return DiabloPlant(scene, plant_dt=plant_dt)
+
+    def nominal_control(self, model: mujoco.MjModel) -> np.ndarray:
+        """The stance: wheels still, legs at the nominal (r, theta)."""
+        return nominal_surrogate_ctrl()
+
+    # -------------------------------------------------------------------- cost
+    def stage_cost(self, sensordata: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        return stage_cost(self.layout, sensordata, goals, self.cost)
+
+    @property
+    def max_stage_cost(self) -> float:
+        return max_stage_cost(self.cost)
+
+    def control_cost(self, batch: RolloutBatch) -> np.ndarray | None:
+        """The MPPI control term ``(K, H)`` (``CostConfig.control_cost``), or None."""
+        cfg = self.cost
+        if cfg.control_cost == "none" or cfg.control_weight == 0:
+            return None
+        if cfg.control_cost == "perturbation":
+            cu = noise_cost(batch.noise, self._precision)
+        else:  # "cross", around the passive command u_ref = 0 (wheels still)
+            cu = self.temperature * np.einsum(
+                "hu,u,khu->kh", batch.nominal, self._sigma_inv, batch.noise
+            )
+        return cfg.control_weight * cu
+
+    def running_cost(self, batch: RolloutBatch) -> np.ndarray:
+        H = batch.controls.shape[1]
+        c = self.stage_cost(batch.sensordata[:, :H], batch.goals[None, :H])
+        cu = self.control_cost(batch)
+        return c if cu is None else c + cu
+
+    def fallen(self, sensordata: np.ndarray) -> np.ndarray:
+        return fallen(self.layout, sensordata, self.cost)
+
+    # ------------------------------------------------------------- observation
+    def observation(
+        self, sensordata: np.ndarray, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        return observation(self.layout, sensordata, out=out)
+
+    def value_goals(
+        self, sensordata: np.ndarray, obs: np.ndarray, goal: np.ndarray, scene: Any
+    ) -> np.ndarray:
+        """With ``terminal_alpha = "state"`` on the slope task: per rollout, the goal
+        with alpha replaced by the ground's slope along the heading under the
+        rollout's final base position (V then sees a goal slope that matches the
+        ground its state stands on, as in training)."""
+        if self.terminal_alpha != "state" or self.kind != "slope":
+            return goal
+        K = sensordata.shape[0]
+        g = self._goal_rows
+        if g is None or g.shape[0] < K:
+            g = np.empty((K, 3))
+            object.__setattr__(self, "_goal_rows", g)
+        g = g[:K]
+        g[:] = goal
+        if scene is None:  # the flat plane
+            g[:, 2] = 0.0
+        else:
+            pos = self.layout.get(sensordata, "base_pos")
+            alpha = scene.slope_ahead(pos[:, 0], pos[:, 1], obs[:, 6])
+            np.degrees(alpha, out=g[:, 2])
+        return g
+
+    def achieved(self, sensordata: np.ndarray) -> np.ndarray:
+        """Forward speed (m/s) and yaw rate (rad/s)."""
+        return np.stack(
+            [forward_speed(self.layout, sensordata), yaw_rate(self.layout, sensordata)],
+            axis=-1,
+        )
+
+    # ---------------------------------------------------------------- training
+    def mpc_scene(self, goal: np.ndarray):
+        alpha = float(goal[2]) if self.kind == "slope" else 0.0
+        return nominal_terrain(self.kind, alpha)
+
+    def draw_episode(self, seed: int, episode: int, *, dr: bool = False) -> EpisodeDraw:
+        """The goal uniform in the ranges (stream 0); the plant on the goal's smooth
+        terrain, or with ``dr`` on ``Bumpy(base, max_height=bump_height)`` seeded
+        from stream 2."""
+        from gcmpc.diablo.terrain import Bumpy
+
+        goal = self.goal_space.sample(episode_rng(seed, episode, 0))
+        base = self.mpc_scene(goal)
+        plant = base
+        if dr:
+            bump_seed = int_seed(episode_rng(seed, episode, 2))
+            plant = Bumpy(base, max_height=self.bump_height, seed=bump_seed)
+        return EpisodeDraw(goal=goal, mpc_scene=base, plant_scene=plant)
+
+    # -------------------------------------------------------------- evaluation
+    point_names = ("v", "w", "alpha_deg")
+
+    def eval_goals(self) -> list[tuple[float, ...]]:
+        """The paper's grid: E1 (flat, 20 points) or E2 (slope, 100 points), as
+        ``(v, w, alpha_deg)`` with alpha 0 on flat ground."""
+        if self.kind == "flat":
+            return [(v, w, 0.0) for v in E1_V for w in E1_W]
+        return [(v, w, a) for a in E2_ALPHA for v in E1_V for w in E1_W]
+

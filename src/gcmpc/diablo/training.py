@@ -1,0 +1,49 @@
+"""The Diablo's training runs: :class:`gcmpc.train.TrainConfig` with the task and
+its domain randomisation, and the internal step values are trained at."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.task import DiabloTask
+from gcmpc.train import TrainConfig
+
+#: the MPC's internal timestep while training (the shipped values use it)
+TRAIN_MODEL_DT = 0.01
+
+
+@dataclass(frozen=True)
+class DiabloTrainConfig(TrainConfig):
+    """One training run of a Diablo value (``gcmpc train``; ``config.toml``).
+
+    Attributes:
+        task: "flat" (goal [v, w]) or "slope" (goal [v, w, alpha_deg]).
+        bump_height: with ``dr``, bump heights ~ U(0, bump_height) m under the
+            plant (the MPC keeps the smooth terrain).
+        controller: the Diablo MPC; its internal timestep defaults to
+            :data:`TRAIN_MODEL_DT` (10 ms), which halves the cost of every training
+            cycle against the 5 ms of the tracking tasks.
+    """
+
+    task: Literal["flat", "slope"] = "flat"
+    bump_height: float = 0.05
+    controller: ControllerConfig = field(
+        default_factory=lambda: ControllerConfig(model_dt=TRAIN_MODEL_DT)
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.make_task()  # validates task and bump_height
+
+    def make_task(self) -> DiabloTask:
+        """The task this run trains on."""
+        return self.controller.task(self.task, bump_height=self.bump_height)
+
+
+def baseline_controller() -> ControllerConfig:
+    """The MPC settings of a plain-MPC grid baseline: those the values are trained
+    with (internal dt 10 ms), so that plain MPC and a value on one grid differ only
+    in horizon and terminal value."""
+    return ControllerConfig(model_dt=TRAIN_MODEL_DT)

@@ -1,0 +1,136 @@
+"""The Diablo's value checkpoints: the shipped ones, and the one resolver from a
+checkpoint to the controller it was trained with.
+
+``gcmpc track``, ``gcmpc evaluate``, ``gcmpc reproduce`` and the experiments all go
+through :func:`load_value` and :func:`trained_controller`, so one checkpoint runs
+the same controller everywhere: the whole MPC configuration of its training run
+(samples, temperature, noise, internal step, cost weights, ...) with its horizon,
+except for what the caller sets explicitly.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+from gcmpc.config import from_dict
+from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.task import DiabloTask
+from gcmpc.value import NumpyValue, load_checkpoint
+
+#: the values shipped in ``gcmpc/diablo/checkpoints/``
+SHIPPED: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
+#: settings of a training run that belong to the run, not to the controller
+RUN_KEYS = ("seed", "nthread")
+
+
+def shipped_value(name: str) -> Path | None:
+    """``gcmpc/diablo/checkpoints/<name>.npz`` if the package ships it."""
+    p = files("gcmpc.diablo") / "checkpoints" / f"{name}.npz"
+    return Path(str(p)) if p.is_file() else None
+
+
+def first_shipped(names: tuple[str, ...]) -> Path | None:
+    """The first of ``names`` that the package ships, or None."""
+    for name in names:
+        p = shipped_value(name)
+        if p is not None:
+            return p
+    return None
+
+
+def trained_controller(meta: dict[str, Any], **overrides: Any) -> ControllerConfig:
+    """The controller a checkpoint was trained with: its training run's MPC
+    settings, at the checkpoint's horizon, with ``overrides`` on top (the run's
+    seed and thread count are left at their defaults)."""
+    tc = dict(meta.get("train_config", {}).get("controller") or {})
+    for key in RUN_KEYS:
+        tc.pop(key, None)
+    cfg = from_dict(ControllerConfig, tc, where="checkpoint controller")
+    if meta.get("horizon"):
+        cfg = replace(cfg, horizon=int(meta["horizon"]))
+    return replace(cfg, **overrides) if overrides else cfg
+
+
+@dataclass(frozen=True)
+class TrainedValue:
+    """A loaded Diablo value: the NumPy forward, its metadata, the controller it
+    was trained with and the task it is for."""
+
+    path: Path
+    value: NumpyValue
+    meta: dict[str, Any]
+    controller: ControllerConfig
+
+    @property
+    def kind(self) -> str:
+        """The task it was trained on: "flat" or "slope"."""
+        return str(self.meta["task"])
+
+    @property
+    def goal_dim(self) -> int:
+        return len(self.meta["goal_layout"])
+
+
+def load_value(
+    path: str | os.PathLike, *, kind: str | None = None, max_batch: int = 64
+) -> TrainedValue:
+    """Load a Diablo value checkpoint (torch is not imported).
+
+    Args:
+        path: the ``.npz`` of ``gcmpc train`` (``<run>/value.npz``).
+        kind: the task it must be for ("flat" or "slope"); a checkpoint of another
+            task is refused with an error that says which task it is for.
+        max_batch: the most rollouts the forward pass evaluates at once.
+    """
+    expect = {"robot": "diablo"}
+    if kind is not None:
+        expect["task"] = kind
+    value, meta = load_checkpoint(path, numpy=True, max_batch=max_batch, expect=expect)
+    return TrainedValue(
+        path=Path(path), value=value, meta=meta, controller=trained_controller(meta)
+    )
+
+
+def task_for(trained: TrainedValue | None, controller: ControllerConfig, **kw: Any):
+    """The Diablo task a controller runs: the value's kind, or flat without one."""
+    kind = trained.kind if trained is not None else "flat"
+    return DiabloTask.for_controller(kind, controller, **kw)
+
+
+def eval_spec(kind: str, controller: ControllerConfig, **kwargs: Any):
+    """A grid evaluation (:class:`gcmpc.evaluate.EvalSpec`) of the Diablo task
+    ``kind`` under ``controller`` (whose cost and terminal-goal settings make the
+    task)."""
+    from gcmpc.evaluate import EvalSpec
+
+    return EvalSpec(task=controller.task(kind), controller=controller, **kwargs)
+
+
+def spec_from_checkpoint(
+    path: str | os.PathLike,
+    *,
+    task: str | None = None,
+    horizon: int | None = None,
+    num_samples: int | None = None,
+    **kwargs: Any,
+):
+    """The grid evaluation of a value checkpoint: its task and the controller it was
+    trained with (:func:`trained_controller`), at ``horizon`` and ``num_samples``
+    when given."""
+    trained = load_value(path, kind=None)
+    if task is not None and task != trained.kind:
+        raise ValueError(
+            f"checkpoint {path} was trained for task {trained.kind!r}; evaluate it "
+            f"with --task {trained.kind} or pass a {task} checkpoint"
+        )
+    overrides: dict[str, Any] = {}
+    if horizon is not None:
+        overrides["horizon"] = int(horizon)
+    if num_samples is not None:
+        overrides["num_samples"] = int(num_samples)
+    ccfg = replace(trained.controller, **overrides) if overrides else trained.controller
+    return eval_spec(trained.kind, ccfg, value_path=str(path), **kwargs)

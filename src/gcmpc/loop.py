@@ -1,0 +1,403 @@
+"""The plant loop: any :class:`gcmpc.task.Task`'s plant, driven every control period.
+
+Each control cycle: the plant reports its state in the MPC model's terms, the upper
+layer (a planner) emits the goal sequence over the MPC horizon, the controller
+returns a command, and the plant runs its own (finer) timestep until the next
+cycle. Optional: a force on a body over a time window (pushes), a real-time mode in
+which the controller's compute time delays its command (a late command misses the
+deadline and the previous one holds, as on a robot), a per-cycle callback (video
+frames, progress bars).
+
+Metrics per episode (:class:`EpisodeMetrics`): fall and its time, tracking error to
+a reference when the caller gives one (RMS and max), the cumulative cost (the
+task's stage cost summed over control cycles; after a fall every remaining cycle of
+the episode is charged the maximum stage cost, so that falling early never pays),
+and per-cycle compute time against the control period.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
+
+import mujoco
+import numpy as np
+
+if TYPE_CHECKING:
+    from gcmpc.task import Task
+
+_FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+#: ``tracking(t (N,), pose (N, p)) -> (reference (N, r), error (N,))``
+Tracking = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class Push:
+    """A constant world-frame force on the plant's base (``Plant.apply_force``).
+
+    It starts at ``start_s`` seconds, or, if ``start_x`` is set, when the pose's
+    first entry (the base's x) first passes that value (e.g. the top of a descent);
+    it lasts ``duration_s``.
+    """
+
+    force: tuple[float, float, float] = (0.0, 20.0, 0.0)
+    start_s: float = 0.0
+    duration_s: float = 2.0
+    start_x: float | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.force) != 3 or not all(math.isfinite(f) for f in self.force):
+            raise ValueError(f"push.force must be 3 finite numbers, got {self.force}")
+        if self.duration_s <= 0:
+            raise ValueError("push.duration_s must be > 0")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """How the plant is run."""
+
+    duration_s: float = 20.0
+    control_period: float = 0.01
+    plant_dt: float = 0.001
+    #: True: the controller's measured compute time delays its command
+    realtime: bool = False
+    #: the Diablo's start (x, y, yaw), which `gcmpc track` passes to the plant
+    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    push: Push | None = None
+
+    def __post_init__(self) -> None:
+        if self.duration_s <= 0:
+            raise ValueError(f"sim.duration_s must be > 0, got {self.duration_s}")
+        if self.plant_dt <= 0 or self.control_period <= 0:
+            raise ValueError("sim.plant_dt and sim.control_period must be > 0")
+        ratio = self.control_period / self.plant_dt
+        if abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise ValueError(
+                f"sim.control_period {self.control_period} s is not a whole multiple "
+                f"of sim.plant_dt {self.plant_dt} s; pick a plant_dt that divides it"
+            )
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_period / self.plant_dt))
+
+
+class Plant(Protocol):
+    """What the loop drives: a simulated (or real) robot.
+
+    ``mpc_state()`` gives the state in the MPC model's terms (its full physics
+    state, ``mj_stateSize(model, mjSTATE_FULLPHYSICS)``); ``sensors(state)`` the MPC
+    model's sensor data of that state, which the task's cost, fallen test and
+    observation read. ``pose()`` is what planners and logs see (e.g. x, y, yaw).
+    ``apply_force`` is only needed for pushes.
+    """
+
+    @property
+    def time(self) -> float: ...
+
+    def reset(self, start: Any = None) -> None: ...
+
+    def mpc_state(self) -> np.ndarray: ...
+
+    def sensors(self, state: np.ndarray | None = None) -> np.ndarray: ...
+
+    def pose(self) -> np.ndarray | tuple[float, ...]: ...
+
+    def set_command(self, u: np.ndarray) -> None: ...
+
+    def step(self, n: int) -> None: ...
+
+    def apply_force(self, force: np.ndarray | None) -> None: ...
+
+
+class ModelPlant:
+    """A plant that is the MPC's own model (at the plant's timestep).
+
+    Args:
+        model: the MjModel to simulate.
+        body: the body pushes act on (default: the first body after the world).
+        pose_qpos: the ``qpos`` entries ``pose()`` reports (default: all of them).
+
+    ``reset(start)``: ``start`` None resets to keyframe 0 if the model has one, else
+    to ``qpos0``; a dict may set ``qpos`` and ``qvel`` (arrays or index -> value).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        *,
+        body: int | str = 1,
+        pose_qpos: slice | None = None,
+    ) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self._view = mujoco.MjData(model)
+        self._body = model.body(body).id
+        self._pose = slice(None) if pose_qpos is None else pose_qpos
+        self._state = np.empty(mujoco.mj_stateSize(model, _FULLPHYSICS))
+        self.reset()
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def reset(self, start: Any = None) -> None:
+        m, d = self.model, self.data
+        if m.nkey:
+            mujoco.mj_resetDataKeyframe(m, d, 0)
+        else:
+            mujoco.mj_resetData(m, d)
+        for name in ("qpos", "qvel"):
+            value = (start or {}).get(name) if isinstance(start, dict) else None
+            if value is None:
+                continue
+            arr = getattr(d, name)
+            if isinstance(value, dict):
+                for i, x in value.items():
+                    arr[int(i)] = x
+            else:
+                arr[:] = value
+        if start is not None and not isinstance(start, dict):
+            raise ValueError(
+                f"ModelPlant.reset takes None or a dict of qpos/qvel, got {start!r}"
+            )
+        mujoco.mj_forward(m, d)
+
+    def mpc_state(self) -> np.ndarray:
+        mujoco.mj_getState(self.model, self.data, self._state, _FULLPHYSICS)
+        return self._state
+
+    def sensors(self, state: np.ndarray | None = None) -> np.ndarray:
+        if state is None:
+            return self.data.sensordata
+        mujoco.mj_setState(self.model, self._view, state, _FULLPHYSICS)
+        mujoco.mj_forward(self.model, self._view)
+        return self._view.sensordata
+
+    def pose(self) -> np.ndarray:
+        return self.data.qpos[self._pose].copy()
+
+    def set_command(self, u: np.ndarray) -> None:
+        self.data.ctrl[:] = u
+
+    def apply_force(self, force: np.ndarray | None) -> None:
+        self.data.xfrc_applied[self._body, :3] = 0.0 if force is None else force
+
+    def step(self, n: int) -> None:
+        mujoco.mj_step(self.model, self.data, nstep=n)
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError(
+                f"plant state became non-finite at t = {self.data.time:.3f} s"
+            )
+
+
+class ConstantGoal:
+    """The same goal at every knot (training episodes, grid evaluation).
+
+    Args:
+        goal: the goal vector.
+    """
+
+    def __init__(self, goal: Sequence[float]) -> None:
+        g = np.asarray(goal, dtype=float)
+        if g.ndim != 1 or g.size < 1 or not np.all(np.isfinite(g)):
+            raise ValueError(f"goal must be a vector of finite numbers, got {goal!r}")
+        self.goal = g
+
+    @property
+    def goal_dim(self) -> int:
+        return int(self.goal.size)
+
+    def goals(self, t: float, pose: Any, *, H: int, dt: float) -> np.ndarray:
+        if int(H) < 1:
+            raise ValueError(f"the horizon H must be >= 1 knot, got {H}")
+        return np.tile(self.goal, (int(H) + 1, 1))
+
+
+@dataclass
+class EpisodeMetrics:
+    """What one episode measured (the JSON of ``gcmpc track``)."""
+
+    fell: bool
+    fall_time_s: float | None
+    duration_s: float
+    rms_error_m: float
+    max_error_m: float
+    cumulative_cost: float
+    compute_ms: dict[str, float]
+    deadline_misses: int
+    cycles: int
+    #: the episode was stopped (``stop``) before ``duration_s``
+    interrupted: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Episode:
+    """Metrics plus per-cycle traces (for plots)."""
+
+    metrics: EpisodeMetrics
+    t: np.ndarray
+    pose: np.ndarray  # (N, p) the plant's pose (the Diablo: x, y, yaw)
+    ref: np.ndarray  # (N, r) the reference, when tracking was given (x, y, psi)
+    goals: np.ndarray  # (N, goal_dim) goal g_0 of each cycle
+    actual: np.ndarray  # (N, n) what was achieved (task.achieved; v, w)
+    stage_cost: np.ndarray  # (N,)
+    compute_ms: np.ndarray  # (N,)
+    extra: dict = field(default_factory=dict)
+
+
+def run_episode(
+    plant: Plant,
+    controller,
+    planner,
+    *,
+    task: Task,
+    sim: SimConfig,
+    tracking: Tracking | None = None,
+    on_cycle: Callable[[int, Plant], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+    start: Any = None,
+) -> Episode:
+    """Run one closed-loop episode.
+
+    Args:
+        plant: the plant (reset here to ``start``).
+        controller: has ``horizon`` (knots), ``reset()`` and ``act(state, goals) ->
+            (u, info)``; it owns its internal model.
+        planner: ``goals(t, pose, *, H, dt) -> (H + 1, goal_dim)``.
+        task: the stage cost, fallen test and achieved quantities of the metrics.
+        sim: timing, duration, pushes, real-time mode.
+        tracking: optional ``tracking(t, pose) -> (reference, error)`` for the
+            tracking error (e.g. :func:`gcmpc.diablo.scenarios.planar_tracking`).
+        on_cycle: called after each control cycle (progress bars, video frames).
+        stop: checked before each cycle; True ends the episode early (e.g. on
+            Ctrl-C) with the cycles done so far and ``metrics.interrupted`` set.
+        start: the plant's start (``Plant.reset``; None: the plant's default).
+    """
+    plant.reset(start)
+    controller.reset()
+    n_cycles = int(round(sim.duration_s / sim.control_period))
+    sub = sim.substeps
+    H = controller.horizon
+    dt = sim.control_period
+    c_max = task.max_stage_cost
+
+    t_log = np.zeros(n_cycles)
+    pose_log = None
+    goal_log = None
+    actual = None
+    stage = np.zeros(n_cycles)
+    comp = np.zeros(n_cycles)
+    fell, fall_time = False, None
+    misses = 0
+    push = sim.push
+    push_t0 = None if (push is None or push.start_x is not None) else push.start_s
+    k = 0
+    interrupted = False
+    for k in range(n_cycles):
+        if stop is not None and stop():
+            interrupted = True
+            break
+        t = k * dt
+        pose = plant.pose()
+        tic = time.perf_counter()
+        state = plant.mpc_state()
+        goals = planner.goals(t, pose, H=H, dt=dt)
+        upper_s = time.perf_counter() - tic
+        sd = plant.sensors(state)  # metrics and the fall test, not timed
+        g0 = goals[0]
+        got = task.achieved(sd)
+        if goal_log is None:
+            goal_log = np.zeros((n_cycles, goals.shape[1]))
+            pose_log = np.zeros((n_cycles, len(pose)))
+            actual = np.zeros((n_cycles, got.shape[-1]))
+        t_log[k] = t
+        pose_log[k] = pose
+        goal_log[k] = g0
+        actual[k] = got
+        stage[k] = task.stage_cost(sd, g0)
+        if task.fallen(sd):
+            fell, fall_time = True, t
+            stage[k:] = c_max
+            t_log[k:] = np.arange(k, n_cycles) * dt
+            break
+
+        tic = time.perf_counter()
+        u, info = controller.act(state, goals)
+        # the whole control framework: state conversion, upper layer, MPPI
+        comp[k] = (upper_s + time.perf_counter() - tic) * 1e3
+
+        # pushes
+        if push is not None:
+            if push_t0 is None and push.start_x is not None and pose[0] >= push.start_x:
+                push_t0 = t
+            on = push_t0 is not None and push_t0 <= t < push_t0 + push.duration_s
+            plant.apply_force(np.asarray(push.force) if on else None)
+
+        if sim.realtime:
+            # the command computed from this cycle's state arrives after the compute
+            # time; a command later than the period misses the deadline, and the
+            # previous command holds until it arrives
+            delay = int(math.ceil(comp[k] * 1e-3 / sim.plant_dt))
+            if delay >= sub:
+                misses += 1
+            d0 = min(delay, sub)
+            if d0:
+                plant.step(d0)
+            plant.set_command(u)
+            if sub - d0:
+                plant.step(sub - d0)
+            # a very late command also delays the next cycle's start
+            extra = delay - sub
+            if extra > 0:
+                plant.step(extra)
+        else:
+            plant.set_command(u)
+            plant.step(sub)
+        if on_cycle is not None:
+            on_cycle(k, plant)
+    n_done = k if (fell or interrupted) else k + 1
+    n_log = max(n_done, 1)
+    if pose_log is None:  # stopped before the first cycle
+        pose_log = np.zeros((1, len(plant.pose())))
+        goal_log = np.zeros((1, 0))
+        actual = np.zeros((1, 0))
+    pose_log = pose_log[:n_log]
+    ref = np.zeros((n_log, 0))
+    err = np.zeros(n_log)
+    if tracking is not None:
+        ref, err = tracking(t_log[:n_log], pose_log)
+    cm = comp[:n_log]
+    metrics = EpisodeMetrics(
+        fell=fell,
+        fall_time_s=fall_time,
+        duration_s=sim.duration_s,
+        rms_error_m=float(np.sqrt(np.mean(err**2))),
+        max_error_m=float(np.max(err)),
+        cumulative_cost=float(np.sum(stage[: n_done if interrupted else None])),
+        compute_ms={
+            "p50": float(np.percentile(cm, 50)),
+            "p99": float(np.percentile(cm, 99)),
+            "max": float(np.max(cm)),
+        },
+        deadline_misses=int(misses if sim.realtime else np.sum(cm > dt * 1e3)),
+        cycles=n_done,
+        interrupted=interrupted,
+    )
+    return Episode(
+        metrics=metrics,
+        t=t_log[:n_log],
+        pose=pose_log,
+        ref=ref,
+        goals=goal_log[:n_log],
+        actual=actual[:n_log],
+        stage_cost=stage,
+        compute_ms=cm,
+    )

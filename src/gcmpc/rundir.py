@@ -1,0 +1,167 @@
+"""A training run's directory: its files, the lock, saving, resuming, the curve.
+
+One run lives in one directory::
+
+    config.toml          the resolved settings (written on every start)
+    training_state.pt    everything a resumed run needs (the source of truth)
+    value.npz            the current value checkpoint
+    train_log.jsonl      one row per finished episode
+    eval_log.jsonl       periodic grid evaluations, if any
+    learning_curve.png   reward per episode (and the evaluations)
+
+Each file is written atomically, the training state first; Ctrl-C and SIGTERM are
+held back while they are written, so an interrupted run loses at most the episode
+in flight.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from gcmpc.config import atomic_write_text
+from gcmpc.value import save_checkpoint, save_training_state
+
+if TYPE_CHECKING:
+    from gcmpc.train import Trainer
+
+#: Files of a run directory.
+CONFIG_FILE = "config.toml"
+STATE_FILE = "training_state.pt"
+VALUE_FILE = "value.npz"
+LOG_FILE = "train_log.jsonl"
+EVAL_LOG_FILE = "eval_log.jsonl"
+CURVE_FILE = "learning_curve.png"
+LOCK_FILE = ".lock"
+
+#: Config keys that may differ when a run is resumed (everything else must match).
+RESUMABLE_KEYS = frozenset(
+    {"episodes", "eval_every", "eval_points", "eval_episode_s", "eval_workers"}
+)
+
+
+class ConfigConflictError(ValueError):
+    """A run is resumed with settings that differ from the saved ones."""
+
+
+def config_conflicts(saved: dict, current: dict, *, prefix: str = "") -> list[str]:
+    """``key: saved -> current`` for every differing key outside RESUMABLE_KEYS."""
+    out = []
+    for k in sorted(set(saved) | set(current)):
+        if not prefix and k in RESUMABLE_KEYS:
+            continue
+        a, b = saved.get(k), current.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_conflicts(a, b, prefix=f"{prefix}{k}.")
+        elif a != b and not (isinstance(a, list) and list(a) == list(b or [])):
+            out.append(f"{prefix}{k}: {a!r} (saved) vs {b!r} (now)")
+    return out
+
+
+@contextlib.contextmanager
+def defer_sigint() -> Iterator[None]:
+    """Hold Ctrl-C (and SIGTERM) back while the block runs (main thread only), then
+    raise KeyboardInterrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hit: list[bool] = []
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.signal(s, lambda *_: hit.append(True)) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if hit:
+        raise KeyboardInterrupt
+
+
+def save_run(trainer: Trainer, out: Path) -> None:
+    """Training state, value checkpoint, logs and the learning curve, each atomic.
+
+    The training state is written first and is the source of truth on resume.
+    """
+    with defer_sigint():
+        save_training_state(out / STATE_FILE, trainer.state_dict())
+        save_checkpoint(out / VALUE_FILE, trainer.net, trainer.metadata())
+        atomic_write_text(
+            out / LOG_FILE, "".join(json.dumps(r) + "\n" for r in trainer.log)
+        )
+        if trainer.eval_log:
+            atomic_write_text(
+                out / EVAL_LOG_FILE,
+                "".join(json.dumps(r) + "\n" for r in trainer.eval_log),
+            )
+    plot_learning_curve(trainer.log, out / CURVE_FILE, eval_log=trainer.eval_log)
+
+
+def rolling_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` entries: (n,)."""
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return x
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    n = np.arange(1, x.size + 1)
+    lo = np.maximum(0, n - window)
+    return (c[n] - c[lo]) / (n - lo)
+
+
+def plot_learning_curve(
+    log: list[dict], path: Path, *, eval_log: list[dict] | None = None, window: int = 10
+) -> None:
+    """Reward per episode with a rolling mean (and grid evaluations), as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = np.array([r["episode"] for r in log])
+    rew = np.array([r["reward"] for r in log])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    if ep.size:
+        ax.plot(ep, rew, lw=0.8, alpha=0.5, label="episode")
+        ax.plot(ep, rolling_mean(rew, window), lw=2, label=f"rolling mean ({window})")
+    if eval_log:
+        ax.plot(
+            [r["episode"] for r in eval_log],
+            [r["mean_reward"] for r in eval_log],
+            "o-",
+            label="grid evaluation",
+        )
+    ax.set_xlabel("episode")
+    ax.set_ylabel("cumulative reward")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """An exclusive lock on the run directory (one training process at a time)."""
+    import fcntl
+
+    with open(out / LOCK_FILE, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ValueError(
+                f"another process is training in {out}; wait for it or stop it first"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)

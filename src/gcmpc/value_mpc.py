@@ -1,0 +1,185 @@
+"""MPPI with a goal-conditioned terminal value ``V(o_H, g_H)``, on any Task.
+
+:class:`ValueMPC` ties the generic :class:`gcmpc.mppi.MPPI` to a
+:class:`gcmpc.task.Task`: the task's internal model for the scene, its running cost,
+its nominal control, and the value as the terminal cost. Two rules of the terminal
+value hold for every task:
+
+- V is clipped into ``[0, c_max / (1 - gamma)]``, the range any discounted
+  cost-to-go of stage costs in ``[0, c_max]`` lies in: an MLP extrapolates freely to
+  states it never saw, and an optimistic value there draws the plan into them;
+- a rollout that ends in a fallen state gets the largest value: training episodes end
+  at a fall, so V never sees fallen states and must not be trusted there (without
+  this rule the Diablo's V learned that falling is cheap and training diverged).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gcmpc.mppi import MPPI, MPPIConfig, MPPIInfo, RolloutBatch
+from gcmpc.task import Task, check_goals
+from gcmpc.value import NumpyValue
+
+
+@dataclass(frozen=True)
+class ValueMPCConfig:
+    """MPPI settings of a value MPC. ``horizon`` is in control knots of
+    ``control_period`` (40 knots of 10 ms = 0.4 s).
+
+    The defaults are the ones measured best across the tasks we ship (see
+    ``docs/tuning.md``): temperature 10 with the cost scales of our tasks (0.1, the
+    paper's, makes the weights one-hot), 3 interpolated noise knots (white noise per
+    knot explores no sustained change), the noise-free nominal as sample 0.
+    """
+
+    horizon: int = 40
+    num_samples: int = 30
+    model_dt: float = 0.005
+    control_period: float = 0.01
+    temperature: float = 10.0
+    gamma: float = 0.99
+    #: the noise covariance's diagonal, one variance per actuator
+    sigma: tuple[float, ...] = (1.0,)
+    seed: int = 0
+    nthread: int | None = None
+    #: add the unperturbed nominal as sample 0 (its cost is reported every cycle)
+    include_nominal: bool = True
+    #: None: the paper's white noise per knot; n: n interpolated noise knots
+    noise_knots: int | None = 3
+    #: scale of the terminal value (1 = the paper's ``gamma^H V``)
+    value_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(
+                f"controller.horizon must be >= 1 step, got {self.horizon}"
+            )
+        if self.num_samples < 2:
+            raise ValueError(
+                f"controller.num_samples must be >= 2, got {self.num_samples}"
+            )
+        if len(self.sigma) < 1 or any(not s > 0 for s in self.sigma):
+            raise ValueError(
+                f"controller.sigma must be positive variances, got {self.sigma}"
+            )
+        if self.value_weight < 0:
+            raise ValueError("controller.value_weight must be >= 0")
+
+    @property
+    def horizon_s(self) -> float:
+        return self.horizon * self.control_period
+
+    def mppi_config(self) -> MPPIConfig:
+        """The MPPI settings these stand for."""
+        return MPPIConfig(
+            num_samples=self.num_samples,
+            horizon=self.horizon,
+            control_period=self.control_period,
+            model_dt=self.model_dt,
+            noise_sigma=tuple(self.sigma),
+            temperature=self.temperature,
+            gamma=self.gamma,
+            seed=self.seed,
+            nthread=self.nthread,
+            include_nominal=self.include_nominal,
+            noise_knots=self.noise_knots,
+        )
+
+
+class ValueMPC:
+    """MPPI on a task's internal model with an optional terminal value.
+
+    Args:
+        task: the task (model, cost, observation, fallen test, nominal control).
+        config: MPPI settings.
+        scene: the scene the internal model is built for (the Diablo's terrain).
+        value: optional terminal value ``value(obs (K, obs_dim), goal) -> (K,)``,
+            ``goal`` (goal_dim,) or (K, goal_dim); a
+            :class:`gcmpc.value.NumpyValue` writes into a buffer of this MPC's.
+    """
+
+    def __init__(
+        self,
+        task: Task,
+        config: ValueMPCConfig | None = None,
+        *,
+        scene: Any = None,
+        value=None,
+    ) -> None:
+        cfg = config or ValueMPCConfig()
+        self.task = task
+        self.config = cfg
+        self.scene = scene
+        self.model = task.mpc_model(scene, timestep=cfg.model_dt)
+        if len(cfg.sigma) not in (1, self.model.nu):
+            raise ValueError(
+                f"controller.sigma has {len(cfg.sigma)} variances; the task "
+                f"{task.name!r} has {self.model.nu} actuators"
+            )
+        self.value = value
+        self.goal_dim = task.goal_space.dim
+        self._nominal = np.asarray(task.nominal_control(self.model), dtype=float)
+        K = cfg.num_samples
+        self._obs = np.empty((K, task.obs_dim))
+        self._value_out = np.empty(K) if isinstance(value, NumpyValue) else None
+        #: the largest discounted cost-to-go: c_max / (1 - gamma)
+        self.value_max = task.max_stage_cost / max(1.0 - cfg.gamma, 1e-3)
+        self.mppi = MPPI(
+            self.model,
+            task.running_cost,
+            config=cfg.mppi_config(),
+            terminal_cost=self._terminal if value is not None else None,
+        )
+        self.reset()
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    def _terminal(self, batch: RolloutBatch) -> np.ndarray:
+        """``V(o_H, g_H)`` clipped into ``[0, value_max]``; ``value_max`` where the
+        rollout ends fallen."""
+        sd = batch.sensordata[:, -1]
+        o = self.task.observation(sd, out=self._obs[: sd.shape[0]])
+        goal = self.task.value_goals(sd, o, batch.goals[-1], self.scene)
+        if self._value_out is not None:
+            v = self.value(o, goal, out=self._value_out[: sd.shape[0]])
+        else:
+            v = np.array(self.value(o, goal), dtype=float)
+        np.clip(v, 0.0, self.value_max, out=v)
+        v[self.task.fallen(sd)] = self.value_max
+        if self.config.value_weight != 1.0:
+            v *= self.config.value_weight
+        return v
+
+    def reset(self, *, seed: int | None = None) -> None:
+        """Nominal back to the task's nominal control; optionally reseed.
+
+        The warm start repeats the last knot (no ``u_nominal``): appending the
+        nominal control every cycle biases the plan towards it (measured on the
+        Diablo: a steady 0.3 m/s lag behind a 0.95 m/s goal).
+        """
+        self.mppi.reset(np.tile(self._nominal, (self.config.horizon, 1)), seed=seed)
+
+    def act(self, state: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, MPPIInfo]:
+        """One control cycle from ``state`` (the internal model's full physics state)
+        towards ``goals`` (H + 1, goal_dim). Returns the command (nu,) and MPPI's
+        diagnostics with ``info.compute_ms`` added."""
+        goals = check_goals(goals, self.goal_dim)
+        u, info = self.mppi.step(state, goals)
+        info.compute_ms = info.compute_time * 1e3
+        return u, info
+
+    def close(self) -> None:
+        self.mppi.close()
+
+    def __enter__(self) -> ValueMPC:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
