@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import mujoco
@@ -16,8 +15,6 @@ from gcmpc.diablo.terrain import (
     Slope,
     SlopedField,
     Terrain,
-    make_terrain,
-    terrain_from_dict,
 )
 
 RAY_TOP = 30.0
@@ -278,35 +275,6 @@ def test_bumpy_ramp_course_default_extent() -> None:
     assert b.extent == (-1.25, 2.25, -0.5, 0.5)
 
 
-ROUND_TRIP = [
-    Flat(),
-    Slope(-12.5),
-    RampCourse(alpha_deg=10, flat_before=1.0, ramp_length=3.0, plateau=0.0),
-    SlopedField(amplitude_x=0.1, core=(-3, 3, -5, 1)),
-    Bumpy(Slope(20.0), tile=0.2, max_height=0.03, seed=11, cell=0.04),
-    Bumpy(RampCourse(), extent=(0, 10, -1, 1)),
-]
-
-
-@pytest.mark.parametrize("terrain", ROUND_TRIP, ids=lambda t: t.kind)
-def test_dict_round_trip(terrain: Terrain) -> None:
-    d = terrain.to_dict()
-    back = terrain_from_dict(json.loads(json.dumps(d)))
-    assert back == terrain
-    assert type(back) is type(terrain)
-    assert back.to_dict() == d
-
-
-def test_make_terrain() -> None:
-    assert make_terrain("flat") == Flat()
-    assert make_terrain("slope", alpha_deg=10) == Slope(10.0)
-    assert make_terrain("ramps") == RampCourse()
-    assert make_terrain("field", cell=0.1) == SlopedField(cell=0.1)
-    b = make_terrain("slope", alpha_deg=5, bumps={"seed": 3, "max_height": 0.02})
-    assert b == Bumpy(Slope(5.0), seed=3, max_height=0.02)
-    assert make_terrain("flat", bumps=True) == Bumpy(Flat())
-    assert make_terrain("flat", bumps=False) == Flat()
-
 
 @pytest.mark.parametrize(
     ("build_it", "message"),
@@ -328,13 +296,6 @@ def test_make_terrain() -> None:
         (lambda: Bumpy(Flat(), seed=1.5), "seed"),
         (lambda: Bumpy(Flat(), max_height=-0.01), "max_height"),
         (lambda: Bumpy(Flat(), tile=0.1, cell=0.2), "must not exceed"),
-        (lambda: make_terrain("moon"), "choose one of flat, slope, ramps, field"),
-        (lambda: make_terrain("slope", beta=3), "unknown parameter"),
-        (lambda: make_terrain("flat", bumps={"height": 1}), "unknown option"),
-        (lambda: terrain_from_dict({"kind": "moon"}), "unknown terrain kind"),
-        (lambda: terrain_from_dict({"alpha_deg": 3}), "'kind'"),
-        (lambda: terrain_from_dict({"kind": "bumpy"}), "'base'"),
-        (lambda: terrain_from_dict({"kind": "slope", "alpha": 3}), "alpha_deg"),
     ],
 )
 def test_bad_parameters_raise(build_it, message: str) -> None:

@@ -31,10 +31,8 @@ Conventions shared by all terrains:
 from __future__ import annotations
 
 import abc
-import dataclasses
 import math
 import operator
-from collections.abc import Mapping
 from dataclasses import KW_ONLY, dataclass
 from functools import cached_property
 from typing import Any, ClassVar
@@ -326,18 +324,6 @@ class Terrain(abc.ABC):
             spec: the model being built; it must not hold another terrain.
             nominal: True for the MPC's internal model, False for the plant.
         """
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-data description (TOML/JSON friendly); see terrain_from_dict."""
-        out: dict[str, Any] = {"kind": self.kind}
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            v = getattr(self, f.name)
-            if isinstance(v, Terrain):
-                v = v.to_dict()
-            elif isinstance(v, tuple):
-                v = list(v)
-            out[f.name] = v
-        return out
 
 
 @dataclass(frozen=True)
@@ -759,91 +745,6 @@ class Bumpy(Terrain):
 # ----------------------------------------------------------------------------------
 # Construction from data and names
 
-_KINDS: dict[str, type[Terrain]] = {
-    cls.kind: cls for cls in (Flat, Slope, RampCourse, SlopedField, Bumpy)
-}
-
-_NAMES: dict[str, type[Terrain]] = {
-    "flat": Flat,
-    "slope": Slope,
-    "ramps": RampCourse,
-    "field": SlopedField,
-}
-
-
-def _construct(cls: type[Terrain], kwargs: Mapping[str, Any], what: str) -> Terrain:
-    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
-    unknown = sorted(set(kwargs) - set(names))
-    if unknown:
-        accepted = ", ".join(names) if names else "none"
-        raise ValueError(
-            f"{what}: unknown parameter(s) {', '.join(unknown)}; accepted: {accepted}."
-        )
-    return cls(**kwargs)
-
-
-def terrain_from_dict(d: Mapping[str, Any]) -> Terrain:
-    """Rebuild a terrain from ``Terrain.to_dict()`` output.
-
-    Raises:
-        ValueError: missing or unknown ``kind``, unknown or bad parameters.
-    """
-    if not isinstance(d, Mapping) or "kind" not in d:
-        raise ValueError(f"a terrain dict needs a 'kind' entry, got {d!r}.")
-    params = dict(d)
-    kind = params.pop("kind")
-    cls = _KINDS.get(kind)
-    if cls is None:
-        raise ValueError(
-            f"unknown terrain kind {kind!r}; known kinds: {', '.join(_KINDS)}."
-        )
-    if cls is Bumpy:
-        if "base" not in params:
-            raise ValueError("a 'bumpy' terrain dict needs a 'base' entry.")
-        params["base"] = terrain_from_dict(params["base"])
-        if params.get("extent") is not None:
-            params["extent"] = tuple(params["extent"])
-    if cls is SlopedField and "core" in params:
-        params["core"] = tuple(params["core"])
-    return _construct(cls, params, f"terrain kind {kind!r}")
-
-
-def make_terrain(
-    name: str, *, bumps: bool | Mapping[str, Any] | None = None, **kwargs: Any
-) -> Terrain:
-    """Build a terrain by CLI name.
-
-    Args:
-        name: ``"flat"``, ``"slope"``, ``"ramps"`` (RampCourse) or ``"field"``
-            (SlopedField).
-        bumps: None/False for the smooth terrain; True for :class:`Bumpy` with its
-            defaults on top; a mapping of Bumpy options (``tile``, ``max_height``,
-            ``extent``, ``seed``, ``cell``).
-        **kwargs: parameters of the terrain class, e.g. ``alpha_deg=10``.
-
-    Raises:
-        ValueError: unknown name or parameter, or a bad value.
-    """
-    cls = _NAMES.get(name)
-    if cls is None:
-        raise ValueError(
-            f"unknown terrain {name!r}; choose one of {', '.join(_NAMES)}."
-        )
-    terrain = _construct(cls, kwargs, f"terrain {name!r}")
-    if bumps is None or bumps is False:
-        return terrain
-    opts = {} if bumps is True else dict(bumps)
-    opts.pop("base", None)
-    fields_ = {f.name for f in dataclasses.fields(Bumpy)} - {"base", "_"}
-    unknown = sorted(set(opts) - fields_)
-    if unknown:
-        raise ValueError(
-            f"bumps: unknown option(s) {', '.join(unknown)}; "
-            f"accepted: {', '.join(sorted(fields_))}."
-        )
-    return Bumpy(terrain, **opts)
-
-
 __all__ = [
     "CONAFFINITY",
     "CONTYPE",
@@ -854,6 +755,4 @@ __all__ = [
     "Slope",
     "SlopedField",
     "Terrain",
-    "make_terrain",
-    "terrain_from_dict",
 ]

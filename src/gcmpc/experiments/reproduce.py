@@ -353,6 +353,186 @@ def _with_terminal_alpha(item: Any, mode: str) -> Any:
     return replace(spec, controller=ccfg)
 
 
+# ------------------------------------------------------------ the sections
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What every section's planning and finishing reads."""
+
+    vals: dict[str, str | None]
+    budget: Budget
+    seed: int
+    out: Path
+    retrain: bool
+
+    @property
+    def slope(self) -> str | None:
+        """The sloped-ground value: ``slope_dr``, else ``slope_nodr``."""
+        return self.vals["slope_dr"] or self.vals["slope_nodr"]
+
+    @property
+    def slope_note(self) -> str:
+        if self.vals["slope_dr"] is None and self.vals["slope_nodr"] is not None:
+            return (
+                "`slope_dr` is missing: the value trained without randomisation "
+                "(`slope_nodr`) is used instead."
+            )
+        return (
+            "The sloped-ground value here is `slope_dr` (trained with bumpy-ground "
+            "randomisation), the one `gcmpc track` uses by default."
+        )
+
+
+def _plan_grid(name: str, ctx: _Context) -> _Section:
+    from gcmpc.experiments.e1_e2 import EXPERIMENTS
+
+    exp = EXPERIMENTS[name]
+    value = ctx.vals["flat"] if name == "e1" else ctx.slope
+    run_dir = None
+    budget = ctx.budget
+    if ctx.retrain:
+        value = str(
+            _retrain(exp.task, exp.proposed_horizon, budget, ctx.out, ctx.seed)
+        )
+        run_dir = ctx.out / f"train-{exp.task}"
+    sec = _grid_section(name, value, budget, seed=ctx.seed, run_dir=run_dir)
+    if ctx.retrain:
+        sec.notes.append(
+            f"Value retrained here: `{run_dir}` ({budget.train_episodes} episodes "
+            f"of {budget.train_episode_s:g} s)."
+        )
+    elif value is None:
+        sec.missing["proposed"] = (
+            missing_note("flat")
+            if name == "e1"
+            else missing_note("slope_dr", alt="slope_nodr")
+        )
+    elif name == "e2":
+        sec.notes.append(ctx.slope_note)
+    return sec
+
+
+def _plan_e3(name: str, ctx: _Context) -> _Section:
+    from gcmpc.experiments import e3
+
+    trials, miss = e3.plan(
+        {"flat": ctx.vals["flat"], "slope": ctx.slope},
+        runs=ctx.budget.trials,
+        duration_s=ctx.budget.lemniscate_s,
+        seed=ctx.seed,
+    )
+    sec = _Section(name, items=trials)
+    if "flat" in miss:
+        sec.missing["flat"] = missing_note("flat")
+    if "slope" in miss:
+        sec.missing["slope"] = missing_note("slope_dr", alt="slope_nodr")
+    else:
+        sec.notes.append(ctx.slope_note)
+    return sec
+
+
+def _plan_e4(name: str, ctx: _Context) -> _Section:
+    from gcmpc.experiments import e4
+
+    b = ctx.budget
+    trials, miss = e4.plan(
+        ctx.vals,
+        trials=b.trials,
+        short=b.short_course,
+        duration_s=b.ramp_s,
+        seed=ctx.seed,
+    )
+    sec = _Section(name, items=trials)
+    for m in e4.METHODS:
+        if m.name in miss:
+            sec.missing[m.name] = missing_note(m.value)
+    return sec
+
+
+def _plan_e5(name: str, ctx: _Context) -> _Section:
+    from gcmpc.experiments import e5
+
+    b = ctx.budget
+    trials, miss = e5.plan(
+        ctx.vals,
+        trials=b.e5_trials,
+        short=b.short_course,
+        duration_s=b.ramp_s,
+        conditions=e5.PAPER_CONDITIONS if b.e5_paper_only else e5.CONDITIONS,
+        seed=ctx.seed,
+    )
+    sec = _Section(name, items=trials)
+    if miss:
+        sec.missing["all"] = missing_note("slope_dr")
+    return sec
+
+
+def _finish_grid_section(sec: _Section, rs: list, ctx: _Context) -> dict:
+    return _finish_grid(sec, rs, ctx.out)
+
+
+def _finish_e3(sec: _Section, rs: list, ctx: _Context) -> dict:
+    from gcmpc.experiments import e3
+    from gcmpc.experiments.trials import strip_traces
+
+    doc: dict[str, Any] = {"paper": e3.PAPER, "summary": e3.summarise(rs)}
+    if rs:
+        doc["figure"] = e3.draw(rs, ctx.out / "e3.png").name
+    doc["trials"] = strip_traces(rs)
+    return doc
+
+
+def _finish_e4(sec: _Section, rs: list, ctx: _Context) -> dict:
+    from gcmpc.experiments import e4
+    from gcmpc.experiments.trials import strip_traces
+
+    course = e4.course(short=ctx.budget.short_course)
+    doc: dict[str, Any] = {
+        "paper": e4.PAPER,
+        "summary": e4.summarise(rs),
+        "course_m": course.course_length,
+    }
+    if rs:
+        doc["figure"] = e4.draw(doc["summary"], ctx.out / "e4.png").name
+    doc["trials"] = strip_traces(rs)
+    return doc
+
+
+def _finish_e5(sec: _Section, rs: list, ctx: _Context) -> dict:
+    from gcmpc.experiments import e4, e5
+    from gcmpc.experiments.trials import strip_traces
+
+    start_x = e4.course(short=ctx.budget.short_course).segment_starts["ramp_down"]
+    doc: dict[str, Any] = {
+        "paper": e5.PAPER,
+        "summary": e5.summarise(rs, start_x=start_x),
+        "push_start_x_m": start_x,
+    }
+    if rs:
+        doc["figure"] = e5.draw(rs, ctx.out / "e5.png", start_x=start_x).name
+    doc["trials"] = strip_traces(rs)
+    return doc
+
+
+@dataclass(frozen=True)
+class _SectionKind:
+    """How a section plans its jobs and turns their results into its report."""
+
+    plan: Callable[[str, _Context], _Section]
+    finish: Callable[[_Section, list, _Context], dict]
+
+
+#: The sections of the report, in order: E1/E2 grids, E3-E5 trials.
+SECTION_KINDS: dict[str, _SectionKind] = {
+    "e1": _SectionKind(_plan_grid, _finish_grid_section),
+    "e2": _SectionKind(_plan_grid, _finish_grid_section),
+    "e3": _SectionKind(_plan_e3, _finish_e3),
+    "e4": _SectionKind(_plan_e4, _finish_e4),
+    "e5": _SectionKind(_plan_e5, _finish_e5),
+}
+
+
 def reproduce(
     out: str | os.PathLike,
     *,
@@ -388,9 +568,7 @@ def reproduce(
         The report as a dict (what ``report.json`` holds).
     """
     from gcmpc.config import atomic_write_text, to_dict, write_config
-    from gcmpc.experiments import e3, e4, e5
-    from gcmpc.experiments.e1_e2 import EXPERIMENTS
-    from gcmpc.experiments.trials import Trial, strip_traces
+    from gcmpc.experiments.trials import Trial
 
     bad = [s for s in sections if s not in SECTIONS]
     if bad or not sections:
@@ -419,84 +597,14 @@ def reproduce(
     write_config(out / "reproduce.toml", cfg)
     t0 = time.perf_counter()
 
-    slope = vals["slope_dr"] or vals["slope_nodr"]
-    slope_note = (
-        "The sloped-ground value here is `slope_dr` (trained with bumpy-ground "
-        "randomisation), the one `gcmpc track` uses by default."
+    ctx = _Context(
+        vals=vals, budget=budget, seed=seed, out=out, retrain=retrain
     )
-    if vals["slope_dr"] is None and vals["slope_nodr"] is not None:
-        slope_note = (
-            "`slope_dr` is missing: the value trained without randomisation "
-            "(`slope_nodr`) is used instead."
-        )
-    secs: dict[str, _Section] = {}
-    for name in ("e1", "e2"):
-        if name not in sections:
-            continue
-        exp = EXPERIMENTS[name]
-        vname = "flat" if name == "e1" else "slope_dr"
-        value = vals["flat"] if name == "e1" else slope
-        run_dir = None
-        if retrain:
-            value = str(_retrain(exp.task, exp.proposed_horizon, budget, out, seed))
-            run_dir = out / f"train-{exp.task}"
-        sec = _grid_section(name, value, budget, seed=seed, run_dir=run_dir)
-        if retrain:
-            sec.notes.append(
-                f"Value retrained here: `{run_dir}` ({budget.train_episodes} episodes "
-                f"of {budget.train_episode_s:g} s)."
-            )
-        elif value is None:
-            sec.missing["proposed"] = (
-                missing_note("flat")
-                if name == "e1"
-                else missing_note(vname, alt="slope_nodr")
-            )
-        elif name == "e2" and slope_note:
-            sec.notes.append(slope_note)
-        secs[name] = sec
-    if "e3" in sections:
-        trials, miss = e3.plan(
-            {"flat": vals["flat"], "slope": slope},
-            runs=budget.trials,
-            duration_s=budget.lemniscate_s,
-            seed=seed,
-        )
-        sec = _Section("e3", items=trials)
-        if "flat" in miss:
-            sec.missing["flat"] = missing_note("flat")
-        if "slope" in miss:
-            sec.missing["slope"] = missing_note("slope_dr", alt="slope_nodr")
-        elif slope_note:
-            sec.notes.append(slope_note)
-        secs["e3"] = sec
-    if "e4" in sections:
-        trials, miss = e4.plan(
-            vals,
-            trials=budget.trials,
-            short=budget.short_course,
-            duration_s=budget.ramp_s,
-            seed=seed,
-        )
-        sec = _Section("e4", items=trials)
-        for m in e4.METHODS:
-            if m.name in miss:
-                sec.missing[m.name] = missing_note(m.value)
-        secs["e4"] = sec
-    if "e5" in sections:
-        conds = e5.PAPER_CONDITIONS if budget.e5_paper_only else e5.CONDITIONS
-        trials, miss = e5.plan(
-            vals,
-            trials=budget.e5_trials,
-            short=budget.short_course,
-            duration_s=budget.ramp_s,
-            conditions=conds,
-            seed=seed,
-        )
-        sec = _Section("e5", items=trials)
-        if miss:
-            sec.missing["all"] = missing_note("slope_dr")
-        secs["e5"] = sec
+    secs: dict[str, _Section] = {
+        name: SECTION_KINDS[name].plan(name, ctx)
+        for name in SECTIONS
+        if name in sections
+    }
 
     if terminal_alpha != "goal":
         for sec in secs.values():
@@ -544,33 +652,11 @@ def reproduce(
         "episodes_reused": len(items) - len(todo),
     }
     k = 0
-    course = e4.course(short=budget.short_course)
-    start_x = course.segment_starts["ramp_down"]
     for name, sec in secs.items():
         rs = results[k : k + len(sec.items)]
         k += len(sec.items)
         doc: dict[str, Any] = {"missing": sec.missing, "notes": sec.notes}
-        if name in ("e1", "e2"):
-            doc.update(_finish_grid(sec, rs, out))
-        elif name == "e3":
-            doc["paper"] = e3.PAPER
-            doc["summary"] = e3.summarise(rs)
-            if rs:
-                doc["figure"] = e3.draw(rs, out / "e3.png").name
-        elif name == "e4":
-            doc["paper"] = e4.PAPER
-            doc["summary"] = e4.summarise(rs)
-            doc["course_m"] = course.course_length
-            if rs:
-                doc["figure"] = e4.draw(doc["summary"], out / "e4.png").name
-        else:
-            doc["paper"] = e5.PAPER
-            doc["summary"] = e5.summarise(rs, start_x=start_x)
-            doc["push_start_x_m"] = start_x
-            if rs:
-                doc["figure"] = e5.draw(rs, out / "e5.png", start_x=start_x).name
-        if name not in ("e1", "e2"):
-            doc["trials"] = strip_traces(rs)
+        doc.update(SECTION_KINDS[name].finish(sec, rs, ctx))
         doc["episodes"] = len(rs)
         report["sections"][name] = doc
     report["wall_s"] = time.perf_counter() - t0
