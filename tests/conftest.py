@@ -3,6 +3,21 @@
 import pytest
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    """One torch thread in every test process, as ``gcmpc.train.train`` sets: with
+    parallel workers, torch's default of one thread per core oversubscribes the
+    machine (and a test's speed would depend on whether a training test ran
+    before it in the same process)."""
+    try:
+        import torch
+    except ImportError:
+        yield
+        return
+    torch.set_num_threads(1)
+    yield
+
+
 @pytest.fixture
 def make_value():
     """``make_value(path, task, horizon, *, model_dt, train_config) -> str``: a

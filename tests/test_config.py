@@ -7,7 +7,7 @@ import pytest
 
 from gcmpc.config import atomic_write_text, load_config, write_config
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.sim import Push, SimConfig
+from gcmpc.loop import Push, SimConfig
 
 
 @dataclass(frozen=True)

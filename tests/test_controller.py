@@ -59,7 +59,7 @@ def test_terminal_alpha_from_the_state_reads_the_ground_under_each_rollout():
         mpc = DiabloMPC(cfg, terrain=terrain, value=value, goal_dim=3)
         try:
             b = _batch(mpc, K, tipped=[])
-            sl = mpc.cost.layout.slots["base_pos"]
+            sl = mpc.task.layout.slots["base_pos"]
             x_up = terrain.segment_starts["ramp_up"] + 0.5
             b.sensordata[:, -1, sl[0]] = [0.5, 0.5, x_up, x_up]  # base x
             b.goals = np.tile([1.0, 0.0, -7.0], (3, 1))

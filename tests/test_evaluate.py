@@ -4,22 +4,20 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from gcmpc.cli import main
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.evaluate import (
-    EvalSpec,
-    evaluate,
-    grid,
-    grid_subset,
-    point_seed,
-    spec_from_checkpoint,
-)
+from gcmpc.diablo.task import DiabloTask
+from gcmpc.diablo.values import eval_spec, spec_from_checkpoint
+from gcmpc.evaluate import EvalSpec, evaluate, grid_subset, point_seed
 
 TINY = ControllerConfig(horizon=10, num_samples=8, nthread=1)
 
 
 def test_grids_match_the_paper():
-    flat, slope = grid("flat"), grid("slope")
+    flat = DiabloTask(kind="flat").eval_goals()
+    slope = DiabloTask(kind="slope").eval_goals()
     assert len(flat) == 20 and len(slope) == 100
     assert {p[0] for p in flat} == {0.2, 0.4, 0.6, 0.8}
     assert {p[1] for p in flat} == {-1.0, -0.5, 0.0, 0.5, 1.0}
@@ -36,8 +34,10 @@ def test_point_seed_depends_on_the_point_not_its_position():
     assert point_seed(0, p) != point_seed(0, (0.4, 0.5, 10.0))
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_worker_count():
-    spec = EvalSpec(task="slope", controller=TINY, episode_s=0.3)
+    spec = eval_spec("slope", TINY, episode_s=0.3)
+    assert isinstance(spec, EvalSpec) and spec.task == TINY.task("slope")
     pts = [(0.4, 0.5, 10.0), (0.8, -1.0, -20.0)]
     one = evaluate(spec, pts, workers=1)
     two = evaluate(spec, pts, workers=2)
@@ -49,13 +49,14 @@ def test_results_do_not_depend_on_the_worker_count():
     assert one["n"] == 2 and one["label"] == "MPC H=10"
 
 
+@pytest.mark.slow
 def test_checkpoint_evaluation_and_e1_figure(tmp_path, capsys):
     run = tmp_path / "run"
     args = ["train", "--task", "flat", "--horizon", "10", "--samples", "8"]
     args += ["--episodes", "2", "--episode-s", "0.2", "--out", str(run)]
     assert main([*args, "--no-progress"]) == 0
     spec = spec_from_checkpoint(run / "value.npz", episode_s=0.2)
-    assert spec.task == "flat" and spec.controller.horizon == 10
+    assert spec.task.name == "flat" and spec.controller.horizon == 10
     assert spec.controller.num_samples == 8
     res = evaluate(spec, [(0.2, 0.0, 0.0)], workers=1)
     assert res["label"] == "proposed H=10" and res["n"] == 1

@@ -10,7 +10,7 @@ from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.executor import LocalExecutor, make_executor
 from gcmpc.experiments import e4
 from gcmpc.experiments.trials import Trial, run_trial
-from gcmpc.sim import SimConfig
+from gcmpc.loop import SimConfig
 
 
 def _tiny_trials(value_path=None):
@@ -53,6 +53,7 @@ def test_local_executor_keeps_input_order_and_reports_each_result():
         LocalExecutor(0)
 
 
+@pytest.mark.slow
 def test_local_processes_give_the_results_of_this_process(slope_value):
     trials = _tiny_trials(slope_value)
     inline = LocalExecutor(1).map(run_trial, trials)
@@ -62,6 +63,7 @@ def test_local_processes_give_the_results_of_this_process(slope_value):
     assert inline[0]["seed"] != inline[1]["seed"]
 
 
+@pytest.mark.slow
 def test_ray_local_gives_the_results_of_local_processes(slope_value):
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'gcmpc[ray]')")
     trials = _tiny_trials(slope_value)

@@ -427,11 +427,30 @@ def test_goals_vary_over_horizon_and_full_covariance():
             mppi.step(_state(m, mujoco.MjData(m)), np.zeros((10, 1)))
 
 
-def test_diablo_defaults():
-    cfg = MPPIConfig()
-    assert cfg.noise_sigma == DIABLO_SIGMA == (16, 16, 1e-5, 1e-5, 1e-5, 1e-5)
-    assert cfg.temperature == 0.1 and cfg.gamma == 0.99
-    assert (cfg.num_samples, cfg.horizon, cfg.control_period) == (30, 40, 0.01)
+def test_the_diablo_controller_builds_its_mppi_from_its_defaults():
+    """``DiabloMPC(ControllerConfig())`` is the controller that train, track and
+    reproduce run: every MPPI setting of its config must reach the MPPI it builds
+    (the paper's K = 30, H = 40 knots of 10 ms, Sigma, gamma = 0.99)."""
+    from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
+
+    cc = ControllerConfig(nthread=0)
+    mpc = DiabloMPC(cc)
+    try:
+        m = mpc.mppi
+        assert (m.K, m.H, m.nu) == (30, 40, 6)
+        assert m.model_dt == 0.005 and m.hold == 2
+        np.testing.assert_array_equal(
+            m.noise_covariance, np.diag((16.0, 16.0, 1e-5, 1e-5, 1e-5, 1e-5))
+        )
+        np.testing.assert_allclose(m.discount, 0.99 ** np.arange(40), rtol=1e-12)
+        assert m.terminal_discount == pytest.approx(0.99**40, rel=1e-12)
+        assert m.terminal_cost is None  # no value given
+        c = m.config
+        assert (c.temperature, c.seed) == (cc.temperature, cc.seed) == (10.0, 0)
+        assert c.include_nominal is True and c.noise_knots == 3
+        assert tuple(cc.sigma) == DIABLO_SIGMA
+    finally:
+        mpc.close()
 
 
 # ------------------------------------------------------------------- bad input

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from gcmpc.diablo.planner import (
-    ConstantGoal,
     ConstantVelocity,
     GoalPlanner,
     Kanayama,
@@ -393,37 +392,3 @@ def test_goal_planner_to_dict():
         "w_range": None,
     }
     assert d["goal_dim"] == 2 and d["w_range"] == [-1.2, 1.2]
-
-
-# --- ConstantGoal
-
-
-def test_constant_goal_repeats():
-    g = ConstantGoal([0.4, -0.5]).goals(0.0, None, H=5, dt=DT)
-    assert g.shape == (6, 2)
-    np.testing.assert_array_equal(g, [[0.4, -0.5]] * 6)
-    g3 = ConstantGoal((0.4, -0.5, 10.0))
-    assert g3.goal_dim == 3
-    np.testing.assert_array_equal(g3.goals(0.0, None, H=3, dt=DT)[:, 2], 10.0)
-    with pytest.raises(ValueError, match="goal must be"):
-        ConstantGoal([1.0])
-    with pytest.raises(ValueError, match="horizon H"):
-        ConstantGoal([1.0, 0.0]).goals(0.0, None, H=0, dt=DT)
-
-
-def test_constant_goal_slope_along_predicted_arc():
-    # A ramp of 15 deg starting at x = 1 along +x.
-    def slope_fn(x, y, yaw):
-        return np.where(x >= 1.0, np.radians(15.0), 0.0) * np.cos(yaw)
-
-    planner = ConstantGoal([1.0, 0.0], slope_fn=slope_fn)
-    assert planner.goal_dim == 3
-    g = planner.goals(0.0, (0.5, 0.0, 0.0), H=100, dt=DT)  # 1 m of lookahead
-    assert g.shape == (101, 3)
-    np.testing.assert_array_equal(g[:, :2], [[1.0, 0.0]] * 101)
-    x = 0.5 + np.arange(101) * DT
-    np.testing.assert_allclose(g[:, 2], np.where(x >= 1.0, 15.0, 0.0), atol=1e-9)
-    with pytest.raises(ValueError, match="pose"):
-        planner.goals(0.0, (np.nan, 0.0, 0.0), H=10, dt=DT)
-    with pytest.raises(ValueError, match="with slope_fn"):
-        ConstantGoal([1.0, 0.0, 5.0], slope_fn=slope_fn)

@@ -7,6 +7,7 @@ from dataclasses import replace
 import pytest
 
 from gcmpc.cli import main
+from gcmpc.diablo.cost import CostConfig, max_stage_cost
 from gcmpc.executor import LocalExecutor
 from gcmpc.experiments import reproduce as rp
 
@@ -32,6 +33,7 @@ def values(tmp_path, make_value):
     }
 
 
+@pytest.mark.slow
 def test_tiny_run_writes_a_report_with_every_section(tmp_path, values):
     out = tmp_path / "rep"
     report = rp.reproduce(
@@ -60,8 +62,21 @@ def test_tiny_run_writes_a_report_with_every_section(tmp_path, values):
     ]
     e4 = doc["sections"]["e4"]["summary"]
     assert set(e4) == {"Proposed (SHDR)", "Proposed (SH)", "MPC (SH)", "MPC (LH)"}
+    # normalised cost = cumulative cost / (max stage cost x cycles): 0.1 s = 10
+    # cycles; a fall at t charges the maximum for the rest, so >= 1 - t / 0.1
+    worst = max_stage_cost(CostConfig()) * 10
+    for t in doc["sections"]["e4"]["trials"]:
+        m = t["metrics"]
+        assert m["max_possible_cost"] == pytest.approx(worst), t["method"]
+        assert m["normalised_cost"] == pytest.approx(m["cumulative_cost"] / worst)
+        assert m["cumulative_cost"] > 0, t["method"]
+        if m["fell"]:
+            assert m["normalised_cost"] >= 1 - m["fall_time_s"] / 0.1 - 1e-9
     for s in e4.values():
-        assert 0.0 <= s["normalised_cost_mean"] <= 1.0
+        assert s["trials"] == 1 and s["max_possible_cost"] == pytest.approx(worst)
+        assert s["normalised_cost_mean"] == pytest.approx(
+            s["cumulative_cost_mean"] / worst
+        )
     assert doc["sections"]["e3"]["summary"]["slope"]["horizon"] == 46
     assert len(doc["sections"]["e5"]["summary"]) == 3
     assert report["files"]["report"] == str(out / "report.md")
@@ -91,6 +106,7 @@ def test_bad_inputs_are_one_line(tmp_path, capsys):
     assert rc == 2 and "no such file" in err and "gcmpc train --task flat" in err
 
 
+@pytest.mark.slow
 def test_retrain_trains_the_value_and_draws_the_learning_curve(tmp_path):
     out = tmp_path / "rep"
     budget = rp.Budget(
@@ -108,10 +124,21 @@ def test_retrain_trains_the_value_and_draws_the_learning_curve(tmp_path):
     assert e1["learning_curve"]["episodes"] == 1
     assert e1["entries"][0]["value"] == str(out / "train-flat" / "value.npz")
     assert "Value retrained here" in (out / "report.md").read_text()
-    # a second call resumes the finished run instead of refusing the folder
-    rp.reproduce(
-        out, budget=budget, sections=("e1",), retrain=True, executor=LocalExecutor(1)
+    # a second call resumes the finished run instead of refusing the folder: it
+    # trains no further episode and leaves the value as it was, so every
+    # evaluation episode (keyed by the checkpoint's bytes) comes from the cache
+    log = out / "train-flat" / "train_log.jsonl"
+    assert len(log.read_text().splitlines()) == 1
+    again = _Counting()
+    doc2 = rp.reproduce(
+        out, budget=budget, sections=("e1",), retrain=True, executor=again
     )
+    assert len(log.read_text().splitlines()) == 1
+    n_kept = len(list((out / rp.EPISODES_DIR).glob("*.json")))
+    assert doc["episodes_reused"] == 0 and n_kept > 0
+    assert again.ran == 0 and doc2["episodes_reused"] == n_kept
+    assert doc2["sections"]["e1"]["entries"] == e1["entries"]
+    assert doc2["sections"]["e1"]["learning_curve"] == e1["learning_curve"]
 
 
 class _Counting(LocalExecutor):
@@ -133,6 +160,7 @@ class _Counting(LocalExecutor):
         return super().map(counted, items, on_result=on_result)
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_resumes_with_only_the_missing_episodes(tmp_path, values):
     out = tmp_path / "rep"
     kw = dict(budget=TINY, values=values, sections=("e3", "e4"))

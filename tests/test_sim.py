@@ -1,10 +1,11 @@
-"""Closed-loop plant episodes: balance, bit-for-bit repeatability, early stop."""
+"""The plant loop: balance, bit-for-bit repeatability, early stop, constant goals."""
 
 import numpy as np
+import pytest
 
 from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
-from gcmpc.diablo.planner import ConstantGoal
-from gcmpc.sim import Plant, SimConfig, run_episode
+from gcmpc.diablo.plant import DiabloPlant
+from gcmpc.loop import ConstantGoal, SimConfig, run_episode
 
 # short horizon and few samples: still balances at 0.3 m/s on flat ground
 SMALL = dict(horizon=30, num_samples=16, seed=0)
@@ -14,9 +15,10 @@ def _episode(duration_s: float, **kw):
     controller = DiabloMPC(ControllerConfig(**{**SMALL, **kw}))
     try:
         return run_episode(
-            Plant(None),
+            DiabloPlant(None),
             controller,
             ConstantGoal([0.3, 0.0]),
+            task=controller.task,
             sim=SimConfig(duration_s=duration_s),
         )
     finally:
@@ -48,9 +50,10 @@ def test_stop_ends_the_episode_with_partial_results():
     controller = DiabloMPC(ControllerConfig(horizon=10, num_samples=8))
     try:
         ep = run_episode(
-            Plant(None),
+            DiabloPlant(None),
             controller,
             ConstantGoal([0.0, 0.0]),
+            task=controller.task,
             sim=SimConfig(duration_s=1.0),
             stop=stop,
         )
@@ -60,3 +63,18 @@ def test_stop_ends_the_episode_with_partial_results():
     assert ep.metrics.cycles == 5
     assert len(ep.pose) == 5 and len(ep.compute_ms) == 5
     assert np.isfinite(ep.metrics.cumulative_cost)
+
+
+def test_constant_goal_repeats():
+    dt = 0.01
+    g = ConstantGoal([0.4, -0.5]).goals(0.0, None, H=5, dt=dt)
+    assert g.shape == (6, 2)
+    np.testing.assert_array_equal(g, [[0.4, -0.5]] * 6)
+    g3 = ConstantGoal((0.4, -0.5, 10.0))
+    assert g3.goal_dim == 3
+    np.testing.assert_array_equal(g3.goals(0.0, None, H=3, dt=dt)[:, 2], 10.0)
+    for bad in ([], [np.nan, 0.0], [[1.0, 0.0]]):
+        with pytest.raises(ValueError, match="goal must be"):
+            ConstantGoal(bad)
+    with pytest.raises(ValueError, match="horizon H"):
+        ConstantGoal([1.0, 0.0]).goals(0.0, None, H=0, dt=dt)

@@ -162,3 +162,58 @@ def test_cost_config_validation():
         CostConfig(w_v=-1.0)
     with pytest.raises(ValueError, match="z_fall"):
         CostConfig(z_fall=0.3, z_th=0.1)
+
+
+def test_running_cost_is_the_stage_cost_plus_the_chosen_control_term():
+    """``DiabloTask.running_cost`` (MPPI's cost, K x H): the stage cost of
+    x_0..x_{H-1} against g_0..g_{H-1}, plus the control term of the cost config."""
+    from gcmpc.diablo.task import DiabloTask
+    from gcmpc.mppi import RolloutBatch, noise_cost
+
+    rng = np.random.default_rng(0)
+    K, H, nu = 3, 4, 6
+    task = DiabloTask(kind="flat")
+    L = task.layout
+    sd = np.zeros((K, H + 1, L.nsensordata))
+    sd[..., L.slots["base_quat"][0]] = 1.0
+    z_base = L.slots["base_pos"][0] + 2
+    sd[..., L.slots["base_linvel"][0]] = rng.uniform(0, 1, (K, H + 1))
+    sd[..., z_base] = 0.4
+    goals = np.column_stack([rng.uniform(0, 1, H + 1), np.zeros(H + 1)])
+    # the last knot's state and goal are the terminal value's, not the running cost's
+    sd[:, -1, z_base] = 0.0
+    goals[-1] = 1e3
+    noise = rng.normal(size=(K, H, nu))
+    nominal = rng.normal(size=(H, nu))
+    batch = RolloutBatch(
+        states=np.zeros((K, H + 1, 1)),
+        sensordata=sd,
+        controls=nominal + noise,
+        noise=noise,
+        nominal=nominal,
+        goals=goals,
+    )
+    stage = task.stage_cost(sd[:, :H], goals[None, :H])
+    assert stage.shape == (K, H) and np.all(stage > 0)
+    np.testing.assert_array_equal(task.running_cost(batch), stage)
+
+    sigma = np.array(task.sigma)
+    pert = DiabloTask(kind="flat", cost=CostConfig(control_cost="perturbation"))
+    np.testing.assert_allclose(
+        pert.running_cost(batch),
+        stage + noise_cost(noise, np.diag(1 / sigma)),
+        rtol=1e-12,
+    )
+    cross = DiabloTask(
+        kind="flat",
+        cost=CostConfig(control_cost="cross", control_weight=0.5),
+        temperature=2.0,
+    )
+    by_hand = 2.0 * np.sum(nominal[None] / sigma * noise, axis=-1)
+    np.testing.assert_allclose(
+        cross.running_cost(batch), stage + 0.5 * by_hand, rtol=1e-12
+    )
+    off = DiabloTask(
+        kind="flat", cost=CostConfig(control_cost="cross", control_weight=0)
+    )
+    np.testing.assert_array_equal(off.running_cost(batch), stage)

@@ -51,19 +51,17 @@ def test_tiny_run_writes_config_metrics_plot(tmp_path, capsys):
     assert cfg["controller"]["num_samples"] == 8
     assert cfg["sim"]["duration_s"] == 0.3
     # the written config reproduces the run's settings
-    again, _, _ = resolve(_args("--config", str(out / "config.toml")))
-    first, _, _ = resolve(
-        _args(*TINY, "--value", "none", "--no-video", "--out", str(out))
-    )
+    again, _ = resolve(_args("--config", str(out / "config.toml")))
+    first, _ = resolve(_args(*TINY, "--value", "none", "--no-video", "--out", str(out)))
     assert again == first
 
 
 def test_defaults_and_precedence(tmp_path):
-    cfg, value, _ = resolve(_args("--value", "none"))
+    cfg, value = resolve(_args("--value", "none"))
     assert value is None
     assert (cfg.controller.horizon, cfg.controller.num_samples) == (60, 35)
     assert cfg.sim.duration_s == 20.0 and cfg.out_dir.startswith("runs")
-    ramps, _, _ = resolve(_args("--task", "ramps"))
+    ramps, _ = resolve(_args("--task", "ramps"))
     # the course (14 m) at 1 m/s, plus 2 s
     assert ramps.sim.duration_s == pytest.approx(16.0)
     toml = tmp_path / "c.toml"
@@ -71,12 +69,12 @@ def test_defaults_and_precedence(tmp_path):
         'task = "slope"\n[controller]\nhorizon = 25\n[sim]\nduration_s = 3.0\n'
     )
     args = ("--config", str(toml), "--duration", "1.5")
-    cfg, _, _ = resolve(_args(*args, "--value", "none"))
+    cfg, _ = resolve(_args(*args, "--value", "none"))
     assert cfg.task == "slope" and cfg.controller.horizon == 25
     assert cfg.controller.num_samples == 35
     assert cfg.sim.duration_s == 1.5
     # with the shipped slope value: its trained MPC settings, the config's horizon
-    cfg, value, _ = resolve(_args(*args))
+    cfg, value = resolve(_args(*args))
     assert value is not None and cfg.value.endswith("slope_dr.npz")
     assert cfg.controller.horizon == 25 and cfg.controller.num_samples == 30
 
@@ -115,14 +113,12 @@ def test_checkpoint_for_another_task_is_refused(tmp_path, capsys, make_value):
     err = capsys.readouterr().err
     assert rc == 2 and "task 'slope'" in err and "'flat'" in err
     # on its own task it is accepted and sets the horizon
-    cfg, value, _ = resolve(_args("--task", "slope", "--value", str(path)))
+    cfg, value = resolve(_args("--task", "slope", "--value", str(path)))
     assert value is not None and cfg.controller.horizon == 46
     assert cfg.value == str(path)
     # ... and the MPC settings it was trained under, unless a flag overrides them
     assert cfg.controller.model_dt == 0.0025 and cfg.controller.noise_knots is None
-    cfg, _, _ = resolve(
-        _args("--task", "slope", "--value", str(path), "--horizon", "30")
-    )
+    cfg, _ = resolve(_args("--task", "slope", "--value", str(path), "--horizon", "30"))
     assert cfg.controller.horizon == 30 and cfg.controller.model_dt == 0.0025
 
 
@@ -130,6 +126,7 @@ def _osmesa_missing() -> bool:
     return ctypes.util.find_library("OSMesa") is None
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(
     _osmesa_missing() and not os.environ.get("DISPLAY"),
     reason="no display and libOSMesa not installed (apt-get install libosmesa6)",
@@ -155,12 +152,14 @@ def test_video_run_writes_an_mp4(tmp_path):
 
 
 def test_shipped_values_are_the_defaults_per_task():
-    from gcmpc.commands.track import shipped_checkpoint
-    from gcmpc.value import load_checkpoint
+    from gcmpc.diablo.scenarios import scenario_value
 
-    assert shipped_checkpoint("flat").name == "flat.npz"
+    assert scenario_value("flat", "auto").path.name == "flat.npz"
     for task in ("slope", "ramps"):
-        path = shipped_checkpoint(task)
-        assert path.name == "slope_dr.npz", task
-        _, meta = load_checkpoint(path, numpy=True, expect={"task": "slope"})
+        trained = scenario_value(task, "auto")
+        assert trained.path.name == "slope_dr.npz", task
+        assert trained.kind == "slope" and trained.goal_dim == 3
+        meta = trained.meta
         assert meta["horizon"] == 46 and meta["train_config"]["dr"] is True
+        assert trained.controller.horizon == 46
+    assert scenario_value("flat", "none") is None

@@ -11,25 +11,21 @@ import pytest
 
 from gcmpc.cli import main
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.diablo.cost import OBS_NAMES
+from gcmpc.diablo.cost import OBS_NAMES, fallen, max_stage_cost, stage_cost
+from gcmpc.diablo.task import GOAL_RANGES
+from gcmpc.diablo.terrain import Bumpy, Slope
+from gcmpc.diablo.training import DiabloTrainConfig
 from gcmpc.mppi import MPPI, MPPIConfig
-from gcmpc.train import (
-    GOAL_RANGES,
-    STATE_FILE,
-    TerminalValue,
-    TrainConfig,
-    config_conflicts,
-    episode_setup,
-    solve_target,
-    train,
-)
+from gcmpc.rundir import STATE_FILE, config_conflicts
+from gcmpc.task import episode_rng, int_seed
+from gcmpc.train import TerminalValue, solve_target, train
 from gcmpc.value import ValueNet, ValueTrainConfig, load_checkpoint
 
 TINY_CTRL = ControllerConfig(horizon=10, num_samples=8, nthread=1)
 TINY_VALUE = ValueTrainConfig(batch_size=8, minibatches=4, fit_obs_norm_at=0)
 
 
-def tiny(**kw) -> TrainConfig:
+def tiny(**kw) -> DiabloTrainConfig:
     base = dict(
         episodes=3,
         episode_s=0.4,
@@ -39,7 +35,7 @@ def tiny(**kw) -> TrainConfig:
         value=TINY_VALUE,
     )
     base.update(kw)
-    return TrainConfig(**base)
+    return DiabloTrainConfig(**base)
 
 
 def _strip_wall(log):
@@ -48,7 +44,19 @@ def _strip_wall(log):
 
 def test_tiny_run_lowers_the_loss_and_writes_a_loadable_checkpoint(tmp_path):
     cfg = tiny(episodes=3)
-    tr = train(cfg, tmp_path)
+    # the plant's sensors at the start of every cycle, per episode (cycle 0: a
+    # fresh plant, as reset; cycle k + 1: after cycle k's step)
+    seen: list[list[np.ndarray]] = []
+    layouts = []
+
+    def on_cycle(k, plant):
+        if k == 0:
+            fresh = type(plant)(plant.terrain, plant_dt=cfg.plant_dt)
+            seen.append([fresh.sensors().copy()])
+            layouts.append(plant.layout)
+        seen[-1].append(plant.sensors().copy())
+
+    tr = train(cfg.make_task(), cfg, tmp_path, on_cycle=on_cycle)
     assert [r["episode"] for r in tr.log] == [0, 1, 2]
     losses = [r["loss"] for r in tr.log if r["loss"] is not None]
     assert len(losses) >= 2
@@ -68,7 +76,23 @@ def test_tiny_run_lowers_the_loss_and_writes_a_loadable_checkpoint(tmp_path):
     r = rows[0]
     for k in ("goal", "reward", "fell", "length_s", "loss", "updates", "wall_s"):
         assert k in r
-    assert r["reward"] <= 0
+    # reward = minus the episode's cumulative stage cost, recomputed here from
+    # the plant's sensors; a fall charges the maximum for every remaining cycle
+    ccfg = cfg.controller.cost
+    n = round(cfg.episode_s / cfg.controller.control_period)
+    assert len(seen) == 3
+    for row, sds, layout in zip(tr.log, seen, layouts, strict=True):
+        goal = np.asarray(row["goal"])
+        total, fell = 0.0, False
+        for k in range(n):
+            if fallen(layout, sds[k], ccfg):
+                total += max_stage_cost(ccfg) * (n - k)
+                fell = True
+                break
+            total += float(stage_cost(layout, sds[k], goal, ccfg))
+        assert row["fell"] == fell
+        assert row["reward"] == pytest.approx(-total, rel=1e-9, abs=1e-12)
+        assert total > 0
     net, meta = load_checkpoint(
         tmp_path / "value.npz", expect={"robot": "diablo", "task": "flat"}
     )
@@ -88,13 +112,15 @@ def test_tiny_run_lowers_the_loss_and_writes_a_loadable_checkpoint(tmp_path):
     np.testing.assert_allclose(v_ck, v_tr, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_resume_continues_exactly(tmp_path):
     """Kill after 2 episodes, resume to 4 == an uninterrupted 4-episode run."""
     cfg = tiny(task="slope", episodes=4, dr=True, targets="resolve")
-    full = train(cfg, tmp_path / "full")
-    part = train(cfg, tmp_path / "part", stop_after=2)
+    task = cfg.make_task()
+    full = train(task, cfg, tmp_path / "full")
+    part = train(task, cfg, tmp_path / "part", stop_after=2)
     assert part.episode == 2
-    resumed = train(cfg, tmp_path / "part", resume=True)
+    resumed = train(task, cfg, tmp_path / "part", resume=True)
     assert resumed.episode == 4
     assert _strip_wall(resumed.log) == _strip_wall(full.log)
     for name in ("obs", "goal", "state", "target"):
@@ -113,19 +139,33 @@ def test_resume_continues_exactly(tmp_path):
     # refusals
     other = replace(cfg, controller=replace(cfg.controller, horizon=12))
     with pytest.raises(ValueError, match="controller.horizon"):
-        train(other, tmp_path / "part", resume=True)
+        train(other.make_task(), other, tmp_path / "part", resume=True)
     with pytest.raises(ValueError, match="--resume"):
-        train(cfg, tmp_path / "part")
+        train(task, cfg, tmp_path / "part")
 
 
 def test_episodes_are_seeded_by_seed_and_index():
-    cfg = tiny(task="slope")
-    a, b = episode_setup(cfg, 3), episode_setup(cfg, 3)
+    cfg = tiny(task="slope", dr=True)
+    task = cfg.make_task()
+    a, b = (task.draw_episode(cfg.seed, 3, dr=True) for _ in range(2))
     np.testing.assert_array_equal(a.goal, b.goal)
-    assert a.mppi_seed == b.mppi_seed and a.bump_seed == b.bump_seed
-    assert not np.array_equal(a.goal, episode_setup(cfg, 4).goal)
-    goals = np.array([episode_setup(cfg, e).goal for e in range(200)])
-    lo, hi = np.array(cfg.goal_ranges).T
+    # the MPC keeps the goal's smooth slope; the plant gets bumps seeded by
+    # (seed, episode), the same terrain for the same episode
+    assert a.mpc_scene == Slope(float(a.goal[2]))
+    assert isinstance(a.plant_scene, Bumpy) and a.plant_scene == b.plant_scene
+    assert a.plant_scene.max_height == cfg.bump_height
+    c = task.draw_episode(cfg.seed, 4, dr=True)
+    assert not np.array_equal(a.goal, c.goal) and a.plant_scene != c.plant_scene
+    assert task.draw_episode(cfg.seed + 1, 3, dr=True).plant_scene != a.plant_scene
+    # without domain randomisation the plant stands on the MPC's terrain
+    plain = task.draw_episode(cfg.seed, 3, dr=False)
+    np.testing.assert_array_equal(plain.goal, a.goal)
+    assert plain.plant_scene == plain.mpc_scene == a.mpc_scene
+    # the MPPI seed of an episode (stream 1) is fixed by (seed, episode) too
+    seeds = [int_seed(episode_rng(cfg.seed, e, 1)) for e in (3, 3, 4)]
+    assert seeds[0] == seeds[1] != seeds[2]
+    goals = np.array([task.draw_episode(cfg.seed, e).goal for e in range(200)])
+    lo, hi = np.array(task.goal_space.ranges).T
     assert np.all(goals >= lo) and np.all(goals <= hi)
     assert goals.shape == (200, 3)
 
@@ -230,6 +270,7 @@ def test_cli_train_and_refused_resume(tmp_path, capsys):
     assert "refusing to resume" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sigterm_stops_like_ctrl_c_and_resume_goes_on(tmp_path):
     import json
     import signal

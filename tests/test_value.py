@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import copy
 import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 import gcmpc
+import gcmpc.value
 from gcmpc.value import (
     NumpyValue,
     ReplayBuffer,
@@ -32,6 +38,10 @@ SLOPE_RANGES = [*FLAT_RANGES, [-25.0, 25.0]]
 # NumpyValue (float64, normalisation folded into the weights) vs torch float32.
 FORWARD_RTOL = 1e-5
 FORWARD_ATOL = 1e-5
+# ... vs torch float64 on the same weights: only the folding's rounding differs.
+FORWARD64_RTOL = 1e-9
+
+SHIPPED = Path(gcmpc.__file__).parent / "diablo" / "checkpoints"
 
 
 def realistic_net(goal_dim: int = 2, seed: int = 0) -> ValueNet:
@@ -112,6 +122,56 @@ def test_numpy_forward_buffers_out_and_growth():
     big = fast(obs, goal)  # grows once
     assert fast.max_batch == 50
     np.testing.assert_allclose(big, torch_value(net, obs, goal), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("goal_dim", [2, 3])
+def test_from_arrays_matches_the_float64_torch_forward(goal_dim):
+    net = realistic_net(goal_dim)
+    fast = NumpyValue.from_arrays(net.to_arrays(), max_batch=30)
+    assert (fast.obs_dim, fast.goal_dim, fast.hidden) == (OBS_DIM, goal_dim, (100, 100))
+    obs, goal = realistic_inputs(30, goal_dim)
+    net64 = copy.deepcopy(net).double()  # the same float32 weights, float64 maths
+    with torch.no_grad():
+        ref = net64(torch.from_numpy(obs), torch.from_numpy(goal)).numpy()
+    got = fast(obs, goal)
+    np.testing.assert_allclose(
+        got, ref, rtol=FORWARD64_RTOL, atol=FORWARD64_RTOL * np.abs(ref).max()
+    )
+    # built from the arrays or from the net: the same numbers, bit for bit
+    np.testing.assert_array_equal(got, NumpyValue(net)(obs, goal))
+
+
+def test_numpy_value_update_from_net_or_arrays():
+    a, b = realistic_net(seed=0), realistic_net(seed=1)
+    obs, goal = realistic_inputs(10)
+    fast = NumpyValue.from_arrays(a.to_arrays(), max_batch=10)
+    fast.update_from(b)
+    np.testing.assert_array_equal(fast(obs, goal), NumpyValue(b)(obs, goal))
+    fast.update_from(a.to_arrays())
+    np.testing.assert_array_equal(fast(obs, goal), NumpyValue(a)(obs, goal))
+    with pytest.raises(ValueError, match="same shape"):
+        fast.update_from(realistic_net(goal_dim=3))
+    with pytest.raises(TypeError, match="needs a ValueNet or its arrays"):
+        NumpyValue(object())
+
+
+def test_from_arrays_refuses_broken_arrays_by_name():
+    good = realistic_net().to_arrays()
+    broken = {k: v for k, v in good.items() if k != "in_std"}
+    with pytest.raises(ValueError, match="lack 'in_std'"):
+        NumpyValue.from_arrays(broken)
+    broken = {**good, "layer1.bias": np.zeros(7, dtype=np.float32)}
+    with pytest.raises(ValueError, match="layer 1 has inconsistent shapes"):
+        NumpyValue.from_arrays(broken)
+    with pytest.raises(ValueError, match="layer 1 has inconsistent shapes"):
+        ValueNet.from_arrays(broken)  # one parser for both
+    broken = {**good, "layer0.weight": good["layer0.weight"].astype(str)}
+    with pytest.raises(ValueError, match="layer0.weight has dtype"):
+        NumpyValue.from_arrays(broken)
+    with pytest.raises(ValueError, match="goal_dim is 22"):
+        NumpyValue.from_arrays({**good, "goal_dim": np.array(22)})
+    with pytest.raises(ValueError, match="fewer than two"):
+        NumpyValue.from_arrays({})
 
 
 def test_torch_goal_broadcast_and_shape_errors():
@@ -196,11 +256,69 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))  # atomic write left no temp file
 
 
-def test_checkpoint_has_no_pickled_objects(tmp_path):
-    path = save_checkpoint(tmp_path / "v.npz", realistic_net(), meta())
-    with np.load(path, allow_pickle=False) as z:
-        for k in z.files:
-            assert z[k].dtype != object, k
+def rewrite_checkpoint(src: Path, dst: Path, edit) -> Path:
+    """Copy checkpoint ``src`` to ``dst`` after ``edit(arrays, metadata)``, which
+    changes them in place or returns the metadata to store instead."""
+    with np.load(src, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    m = json.loads(str(arrays["metadata_json"]))
+    new = edit(arrays, m)
+    arrays["metadata_json"] = np.array(json.dumps(m if new is None else new))
+    np.savez(dst, **arrays)
+    return dst
+
+
+@pytest.mark.parametrize("numpy", [False, True])
+def test_checkpoint_with_an_object_array_is_refused(tmp_path, numpy):
+    good = save_checkpoint(tmp_path / "good.npz", realistic_net(), meta())
+
+    def add_object(arrays, m):
+        arrays["extra"] = np.array([{"pickled": "object"}], dtype=object)
+
+    bad = rewrite_checkpoint(good, tmp_path / "pickled.npz", add_object)
+    with pytest.raises(ValueError, match="pickled.npz is corrupt or not a gcmpc") as e:
+        load_checkpoint(bad, numpy=numpy)
+    assert "allow_pickle=False" in str(e.value)
+
+
+def _drop_task(arrays, m):
+    del m["task"]
+
+
+def _short_obs_layout(arrays, m):
+    m["obs_layout"] = m["obs_layout"][:-1]
+
+
+def _wrong_goal_dim(arrays, m):
+    m["goal_dim"] = 3
+
+
+def _goal_layout_not_a_list(arrays, m):
+    m["goal_layout"] = "v, w"
+
+
+def _text_weights(arrays, m):
+    arrays["layer1.weight"] = arrays["layer1.weight"].astype(str)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (_drop_task, r"corrupt \(metadata lacks \['task'\]\)"),
+        (_short_obs_layout, "obs_layout .* has 19 names but the net's obs_dim is 20"),
+        (_wrong_goal_dim, "metadata dims do not match the stored weights"),
+        (_goal_layout_not_a_list, "goal_layout is 'v, w', not a list of names"),
+        (_text_weights, "layer1.weight has dtype <U"),
+    ],
+)
+@pytest.mark.parametrize("numpy", [False, True])
+def test_checkpoint_with_tampered_contents_is_refused(tmp_path, edit, message, numpy):
+    good = save_checkpoint(tmp_path / "good.npz", realistic_net(), meta())
+    bad = rewrite_checkpoint(good, tmp_path / "tampered.npz", edit)
+    with pytest.raises(ValueError, match=message) as e:
+        load_checkpoint(bad, numpy=numpy)
+    assert "tampered.npz is corrupt" in str(e.value)
+    assert "save_checkpoint" in str(e.value)  # says how to make a good one
 
 
 def test_mismatched_task_is_refused_with_a_sentence(tmp_path):
@@ -266,6 +384,60 @@ def test_missing_and_corrupt_checkpoints(tmp_path):
     np.savez(other, a=np.zeros(3))
     with pytest.raises(ValueError, match="other.npz is corrupt or not a gcmpc"):
         load_checkpoint(other)
+    listed = rewrite_checkpoint(good, tmp_path / "listed.npz", lambda a, m: [m])
+    with pytest.raises(ValueError, match="metadata is not a JSON object"):
+        load_checkpoint(listed, numpy=True)
+
+
+def test_numpy_inference_does_not_import_torch():
+    """The control loop's path, in a fresh interpreter: no torch anywhere."""
+    code = textwrap.dedent(
+        f"""
+        import json, sys
+        import numpy as np
+        import gcmpc.value
+        from gcmpc.value import NumpyValue, ValueTrainConfig, load_checkpoint
+
+        value, meta = load_checkpoint(
+            {str(SHIPPED / "flat.npz")!r}, numpy=True, expect={{"task": "flat"}}
+        )
+        obs = np.zeros((4, value.obs_dim))
+        out = np.empty(4)
+        value(obs, np.array([0.5, 0.0]), out=out)
+        again, _ = NumpyValue.from_checkpoint({str(SHIPPED / "slope_dr.npz")!r})
+        lazy_listed = "ValueNet" in dir(gcmpc.value)
+        print(json.dumps({{
+            "values": out.tolist(),
+            "slope": again(obs, np.zeros(3)).tolist(),
+            "torch": sorted(m for m in sys.modules if m.split(".")[0] == "torch"),
+            "lazy_listed": lazy_listed,
+            "config": ValueTrainConfig().minibatches,
+        }}))
+        """
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=False
+    )
+    assert res.returncode == 0, res.stderr
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    assert got["torch"] == []
+    assert np.isfinite(got["values"]).all() and np.isfinite(got["slope"]).all()
+    assert got["lazy_listed"] and got["config"] == 64
+    # the same numbers as through the torch net
+    net, _ = load_checkpoint(SHIPPED / "flat.npz")
+    ref = NumpyValue(net)(np.zeros((4, net.obs_dim)), np.array([0.5, 0.0]))
+    np.testing.assert_array_equal(got["values"], ref)
+
+
+def test_package_exports_and_lazy_names():
+    for name in gcmpc.value.__all__:
+        assert getattr(gcmpc.value, name) is not None, name
+    assert set(gcmpc.value.__all__) <= set(dir(gcmpc.value))
+    assert gcmpc.value.ValueNet is ValueNet
+    assert ValueNet.__module__ == "gcmpc.value.network"
+    assert ValueTrainer.__module__ == "gcmpc.value.trainer"
+    with pytest.raises(AttributeError, match="has no attribute 'NoSuchName'"):
+        _ = gcmpc.value.NoSuchName
 
 
 # ------------------------------------------------------------ replay buffer

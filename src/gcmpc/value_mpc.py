@@ -150,6 +150,7 @@ class ValueMPC:
             v = self.value(o, goal, out=self._value_out[: sd.shape[0]])
         else:
             v = np.array(self.value(o, goal), dtype=float)
+        np.nan_to_num(v, copy=False, nan=self.value_max)  # an undefined V: the worst
         np.clip(v, 0.0, self.value_max, out=v)
         v[self.task.fallen(sd)] = self.value_max
         if self.config.value_weight != 1.0:
