@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from gcmpc.diablo import kinematics as K
-from gcmpc.diablo.model import load_surrogate, plant_spec, sensor_slices
+from gcmpc.diablo.model import load_surrogate, plant_spec
+from gcmpc.mppi import sensor_slices
 
 #: FK against MuJoCo's solved chain (m)
 FK_TOL = 1e-4

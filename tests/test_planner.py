@@ -14,7 +14,6 @@ from gcmpc.diablo.planner import (
     Lemniscate,
     RefPoint,
     StraightLine,
-    reference_from_dict,
     simulate_unicycle,
     unicycle_step,
     wrap_angle,
@@ -152,9 +151,7 @@ def test_straight_line_starts_from_rest_at_constant_acceleration():
         StraightLine(v=0.8, length_s=5.0, start_s=1.5),
     ],
 )
-def test_reference_round_trip_and_sample(ref):
-    again = reference_from_dict(ref.to_dict())
-    assert again == ref
+def test_reference_sample_matches_at(ref):
     t = np.array([0.0, 1.3, 7.1])
     cols = ref.at(t)
     for i, ti in enumerate(t):
@@ -168,8 +165,6 @@ def test_reference_validation():
         Lemniscate(T=0.0)
     with pytest.raises(ValueError, match="Lemniscate r"):
         Lemniscate(r=-1.0)
-    with pytest.raises(ValueError, match="unknown reference kind"):
-        reference_from_dict({"kind": "spiral"})
 
 
 # --- Kanayama
@@ -378,17 +373,3 @@ def test_goal_planner_first_goal_drives_the_unicycle_onto_the_reference():
     )
     np.testing.assert_allclose(run.poses, direct.poses, atol=1e-9)
     assert run.position_error[-1] < 0.02
-
-
-def test_goal_planner_to_dict():
-    d = GoalPlanner(Lemniscate(r=1.0), w_range=(-1.2, 1.2)).to_dict()
-    assert d["reference"]["kind"] == "lemniscate"
-    assert d["reference"]["r"] == 1.0
-    assert d["kanayama"] == {
-        "Kx": 3.0,
-        "Ky": 3.0,
-        "Kpsi": 2.0,
-        "v_range": None,
-        "w_range": None,
-    }
-    assert d["goal_dim"] == 2 and d["w_range"] == [-1.2, 1.2]

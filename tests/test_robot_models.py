@@ -15,10 +15,9 @@ from gcmpc.diablo.model import (
     load_plant,
     load_surrogate,
     plant_spec,
-    sensor_slice,
-    sensor_slices,
     surrogate_spec,
 )
+from gcmpc.mppi import sensor_slice, sensor_slices
 
 SIDES = ("left", "right")
 MODELS = {

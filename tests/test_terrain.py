@@ -275,7 +275,6 @@ def test_bumpy_ramp_course_default_extent() -> None:
     assert b.extent == (-1.25, 2.25, -0.5, 0.5)
 
 
-
 @pytest.mark.parametrize(
     ("build_it", "message"),
     [

@@ -104,9 +104,21 @@ def sensor_slice(model: mujoco.MjModel, name: str) -> slice:
     """
     sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)
     if sid < 0:
-        raise ValueError(f"the model has no sensor named {name!r}")
+        raise ValueError(
+            f"the model has no sensor named {name!r}; it has "
+            f"{sorted(sensor_slices(model))}"
+        )
     adr = int(model.sensor_adr[sid])
     return slice(adr, adr + int(model.sensor_dim[sid]))
+
+
+def sensor_slices(model: mujoco.MjModel) -> dict[str, slice]:
+    """Every named sensor's entries in ``sensordata``: name -> slice."""
+    out = {}
+    for i in range(model.nsensor):
+        adr, dim = int(model.sensor_adr[i]), int(model.sensor_dim[i])
+        out[model.sensor(i).name] = slice(adr, adr + dim)
+    return out
 
 
 def noise_cost(noise: np.ndarray, precision: np.ndarray) -> np.ndarray:

@@ -249,4 +249,3 @@ def as_goal(goal: Sequence[float], space: GoalSpace) -> np.ndarray:
             f"a goal is {space.dim} finite numbers {list(space.names)}, got {goal!r}"
         )
     return g
-

@@ -183,4 +183,3 @@ class ValueMPC:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-

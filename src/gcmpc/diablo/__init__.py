@@ -13,8 +13,6 @@ from gcmpc.diablo.model import (
     load_plant,
     load_surrogate,
     plant_spec,
-    sensor_slice,
-    sensor_slices,
     surrogate_spec,
 )
 
@@ -27,8 +25,6 @@ __all__ = [
     "load_surrogate",
     "plant_spec",
     "plant_to_surrogate",
-    "sensor_slice",
-    "sensor_slices",
     "surrogate_ctrl_from_plant",
     "surrogate_spec",
     "surrogate_to_plant_ctrl",

@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from gcmpc.diablo.model import COMMON_SENSORS, SURROGATE_SENSORS
+from gcmpc.mppi import sensor_slices
 
 #: Sensors the task reads, and their sizes.
 TASK_SENSORS: dict[str, int] = {**COMMON_SENSORS, **SURROGATE_SENSORS}
@@ -71,10 +72,10 @@ class SensorLayout:
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel) -> SensorLayout:
-        slots = {}
-        for i in range(model.nsensor):
-            s = model.sensor(i)
-            slots[s.name] = (int(s.adr[0]), int(s.dim[0]))
+        slots = {
+            name: (sl.start, sl.stop - sl.start)
+            for name, sl in sensor_slices(model).items()
+        }
         missing = [n for n in TASK_SENSORS if n not in slots]
         if missing:
             raise ValueError(

@@ -138,32 +138,6 @@ def load_surrogate(terrain=None, *, timestep: float = 0.005) -> mujoco.MjModel:
     return surrogate_spec(terrain, timestep=timestep).compile()
 
 
-def sensor_slices(model: mujoco.MjModel) -> dict[str, slice]:
-    """Where each named sensor sits in ``sensordata``: name -> slice."""
-    out = {}
-    for i in range(model.nsensor):
-        s = model.sensor(i)
-        adr, dim = int(s.adr[0]), int(s.dim[0])
-        out[s.name] = slice(adr, adr + dim)
-    return out
-
-
-def sensor_slice(model: mujoco.MjModel, name: str) -> slice:
-    """The ``sensordata`` slice of one named sensor.
-
-    Raises:
-        ValueError: if the model has no sensor of that name.
-    """
-    try:
-        s = model.sensor(name)
-    except KeyError as exc:
-        raise ValueError(
-            f"model has no sensor '{name}'; known: {sorted(sensor_slices(model))}"
-        ) from exc
-    adr, dim = int(s.adr[0]), int(s.dim[0])
-    return slice(adr, adr + dim)
-
-
 def stand_key(model: mujoco.MjModel) -> int:
     """Id of the ``stand`` keyframe."""
     return int(model.key("stand").id)

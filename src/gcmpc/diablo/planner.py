@@ -29,7 +29,6 @@ pose error in the robot frame::
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -43,7 +42,6 @@ __all__ = [
     "Lemniscate",
     "ConstantVelocity",
     "StraightLine",
-    "reference_from_dict",
     "Kanayama",
     "Planner",
     "GoalPlan",
@@ -205,11 +203,9 @@ class Reference(Protocol):
     @property
     def duration(self) -> float | None: ...
 
-    def to_dict(self) -> dict[str, Any]: ...
-
 
 class _ReferenceMixin:
-    """``sample`` and ``to_dict`` on top of a vectorised ``at``."""
+    """``sample`` on top of a vectorised ``at``."""
 
     kind: str = ""
 
@@ -220,13 +216,6 @@ class _ReferenceMixin:
         """The reference at one time ``t`` (s)."""
         vals = self.at(np.asarray(float(t)))
         return RefPoint(*(float(a) for a in vals))
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict with a ``kind`` key; :func:`reference_from_dict` inverts it."""
-        d: dict[str, Any] = {"kind": self.kind}
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            d[f.name] = getattr(self, f.name)
-        return d
 
 
 @dataclass(frozen=True)
@@ -409,26 +398,6 @@ class StraightLine(_ReferenceMixin):
         return x, y, np.full_like(t, self.psi0), speed, np.zeros_like(t)
 
 
-_REFERENCES: dict[str, type] = {
-    "lemniscate": Lemniscate,
-    "constant_velocity": ConstantVelocity,
-    "straight_line": StraightLine,
-}
-
-
-def reference_from_dict(
-    d: dict[str, Any],
-) -> Lemniscate | ConstantVelocity | StraightLine:
-    """Rebuild a reference from its :meth:`to_dict` form."""
-    d = dict(d)
-    kind = d.pop("kind", None)
-    if kind not in _REFERENCES:
-        raise ValueError(
-            f"unknown reference kind {kind!r}; expected one of {sorted(_REFERENCES)}."
-        )
-    return _REFERENCES[kind](**d)
-
-
 # --- Kanayama
 
 
@@ -501,15 +470,6 @@ class Kanayama:
         if self.w_range is not None:
             w = np.clip(w, *self.w_range)
         return v, w
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "Kx": self.Kx,
-            "Ky": self.Ky,
-            "Kpsi": self.Kpsi,
-            "v_range": None if self.v_range is None else list(self.v_range),
-            "w_range": None if self.w_range is None else list(self.w_range),
-        }
 
 
 # --- planners
@@ -687,18 +647,6 @@ class GoalPlanner:
     def goals(self, t: float, pose: Any, *, H: int, dt: float) -> np.ndarray:
         """``(H + 1, goal_dim)`` goals for knots at ``t + k dt``; see :meth:`plan`."""
         return self.plan(t, pose, H=H, dt=dt).goals
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "kind": "kanayama",
-            "reference": self.reference.to_dict(),
-            "kanayama": self.kanayama.to_dict(),
-            "goal_dim": self._goal_dim,
-            "slope": self.slope_fn is not None,
-            "v_range": None if self.v_range is None else list(self.v_range),
-            "w_range": None if self.w_range is None else list(self.w_range),
-        }
-
 
 
 # --- simulation

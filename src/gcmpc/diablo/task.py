@@ -258,4 +258,3 @@ class DiabloTask(Task):
         if self.kind == "flat":
             return [(v, w, 0.0) for v in E1_V for w in E1_W]
         return [(v, w, a) for a in E2_ALPHA for v in E1_V for w in E1_W]
-

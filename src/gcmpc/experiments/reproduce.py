@@ -392,9 +392,7 @@ def _plan_grid(name: str, ctx: _Context) -> _Section:
     run_dir = None
     budget = ctx.budget
     if ctx.retrain:
-        value = str(
-            _retrain(exp.task, exp.proposed_horizon, budget, ctx.out, ctx.seed)
-        )
+        value = str(_retrain(exp.task, exp.proposed_horizon, budget, ctx.out, ctx.seed))
         run_dir = ctx.out / f"train-{exp.task}"
     sec = _grid_section(name, value, budget, seed=ctx.seed, run_dir=run_dir)
     if ctx.retrain:
@@ -597,9 +595,7 @@ def reproduce(
     write_config(out / "reproduce.toml", cfg)
     t0 = time.perf_counter()
 
-    ctx = _Context(
-        vals=vals, budget=budget, seed=seed, out=out, retrain=retrain
-    )
+    ctx = _Context(vals=vals, budget=budget, seed=seed, out=out, retrain=retrain)
     secs: dict[str, _Section] = {
         name: SECTION_KINDS[name].plan(name, ctx)
         for name in SECTIONS
