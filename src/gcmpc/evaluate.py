@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gcmpc.loop import ConstantGoal, SimConfig, run_episode
+from gcmpc.loop import ConstantGoal, SimConfig, outcome, run_episode
 from gcmpc.task import Task
 from gcmpc.value import NumpyValue
 from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
@@ -139,10 +139,8 @@ def run_point(spec: EvalSpec, point: Point, *, nthread: int | None = 1) -> dict:
     m = ep.metrics
     return {
         **dict(zip(task.point_names, point, strict=True)),
-        "reward": -float(m.cumulative_cost),
-        "fell": bool(m.fell),
+        **outcome(m, sim.control_period),
         "fall_time_s": m.fall_time_s,
-        "length_s": float(m.fall_time_s if m.fell else m.cycles * sim.control_period),
         "seed": seed,
         "compute_ms_p50": m.compute_ms["p50"],
         "wall_s": time.perf_counter() - t0,

@@ -238,6 +238,17 @@ class EpisodeMetrics:
         return asdict(self)
 
 
+def outcome(metrics: EpisodeMetrics, control_period: float) -> dict[str, Any]:
+    """An episode's result as training logs and evaluation rows report it: reward
+    (minus the cumulative cost), fell, and length (s) up to the fall or the end."""
+    done_s = metrics.cycles * control_period
+    return {
+        "reward": -float(metrics.cumulative_cost),
+        "fell": bool(metrics.fell),
+        "length_s": float(metrics.fall_time_s if metrics.fell else done_s),
+    }
+
+
 @dataclass
 class Episode:
     """Metrics plus per-cycle traces (for plots)."""

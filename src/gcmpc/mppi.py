@@ -43,6 +43,8 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from gcmpc.checks import is_positive
+
 #: Noise covariance of the paper's Diablo MPPI (wheel speeds, then leg commands).
 DIABLO_SIGMA: tuple[float, ...] = (16.0, 16.0, 1e-5, 1e-5, 1e-5, 1e-5)
 #: Temperature beta of the paper.
@@ -230,17 +232,17 @@ class MPPIConfig:
                     f"MPPIConfig.{name} must be an integer >= 1, got {v!r}; "
                     f"set it to a positive count"
                 )
-        if not _finite_positive(self.control_period):
+        if not is_positive(self.control_period):
             raise ValueError(
                 f"MPPIConfig.control_period must be a positive number of seconds, "
                 f"got {self.control_period!r}"
             )
-        if self.model_dt is not None and not _finite_positive(self.model_dt):
+        if self.model_dt is not None and not is_positive(self.model_dt):
             raise ValueError(
                 f"MPPIConfig.model_dt must be a positive number of seconds or None "
                 f"(use the model's timestep), got {self.model_dt!r}"
             )
-        if not _finite_positive(self.temperature):
+        if not is_positive(self.temperature):
             raise ValueError(
                 f"MPPIConfig.temperature (beta) must be > 0, got "
                 f"{self.temperature!r}; use a small positive value such as 0.1"
@@ -289,15 +291,6 @@ class MPPIConfig:
                 f"MPPIConfig.noise_sigma must be a scalar, a vector of nu variances "
                 f"or a square nu x nu covariance matrix, got shape {sigma.shape}"
             )
-
-
-def _finite_positive(v: object) -> bool:
-    return (
-        isinstance(v, (int, float, np.floating, np.integer))
-        and not isinstance(v, bool)
-        and math.isfinite(float(v))
-        and float(v) > 0.0
-    )
 
 
 @dataclass

@@ -67,7 +67,7 @@ import numpy as np
 
 from gcmpc.config import to_dict, write_config
 from gcmpc.evaluate import EvalSpec, evaluate, grid_subset
-from gcmpc.loop import ConstantGoal, Plant, SimConfig, run_episode
+from gcmpc.loop import ConstantGoal, Plant, SimConfig, outcome, run_episode
 from gcmpc.mppi import MPPI
 from gcmpc.rundir import (
     CONFIG_FILE,
@@ -479,11 +479,7 @@ class Trainer:
         row = {
             "episode": e,
             "goal": [float(x) for x in draw.goal],
-            "reward": -float(m.cumulative_cost),
-            "fell": bool(m.fell),
-            "length_s": float(
-                m.fall_time_s if m.fell else m.cycles * sim.control_period
-            ),
+            **outcome(m, sim.control_period),
             "loss": float(np.mean([u.loss for u in ups])) if ups else None,
             "updates": len(ups),
             "updates_total": self.trainer.updates,

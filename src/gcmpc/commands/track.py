@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 import time
@@ -33,6 +32,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from gcmpc.checks import positive
 from gcmpc.diablo.scenarios import (
     PLAIN_HORIZON,
     PLAIN_SAMPLES,
@@ -165,9 +165,7 @@ def resolve(args: argparse.Namespace):
             set_ctrl.add(key)
     sim = {}
     if args.duration is not None:
-        if not (math.isfinite(args.duration) and args.duration > 0):
-            raise ValueError(f"--duration must be > 0 s, got {args.duration}")
-        sim["duration_s"] = args.duration
+        sim["duration_s"] = positive("--duration", args.duration)
         set_sim.add("duration_s")
     if args.realtime:
         sim["realtime"] = True

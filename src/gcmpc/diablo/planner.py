@@ -36,6 +36,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from gcmpc.checks import positive, real
+
 __all__ = [
     "RefPoint",
     "Reference",
@@ -102,20 +104,6 @@ def _arc(
     x = x0 + d * np.cos(pm)
     y = y0 + d * np.sin(pm)
     return x, y, psi0 + dpsi, np.full_like(t, v), np.full_like(t, w)
-
-
-def _check_finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}.")
-    return value
-
-
-def _check_positive(name: str, value: float) -> float:
-    value = _check_finite(name, value)
-    if value <= 0.0:
-        raise ValueError(f"{name} must be positive, got {value}.")
-    return value
 
 
 def _check_range(name: str, rng: Sequence[float] | None) -> tuple[float, float] | None:
@@ -254,11 +242,11 @@ class Lemniscate(_ReferenceMixin):
     kind: str = field(default="lemniscate", init=False, repr=False)
 
     def __post_init__(self) -> None:
-        _check_positive("Lemniscate r", self.r)
-        _check_positive("Lemniscate T", self.T)
-        _check_finite("Lemniscate x0", self.x0)
-        _check_finite("Lemniscate y0", self.y0)
-        _check_positive("Lemniscate fd_dt", self.fd_dt)
+        positive("Lemniscate r", self.r)
+        positive("Lemniscate T", self.T)
+        real("Lemniscate x0", self.x0)
+        real("Lemniscate y0", self.y0)
+        positive("Lemniscate fd_dt", self.fd_dt)
 
     @property
     def duration(self) -> float:
@@ -327,9 +315,9 @@ class ConstantVelocity(_ReferenceMixin):
 
     def __post_init__(self) -> None:
         for name in ("v", "w", "x0", "y0", "psi0"):
-            _check_finite(f"ConstantVelocity {name}", getattr(self, name))
+            real(f"ConstantVelocity {name}", getattr(self, name))
         if self.length_s is not None:
-            _check_positive("ConstantVelocity length_s", self.length_s)
+            positive("ConstantVelocity length_s", self.length_s)
 
     @property
     def duration(self) -> float | None:
@@ -370,9 +358,9 @@ class StraightLine(_ReferenceMixin):
 
     def __post_init__(self) -> None:
         for name in ("v", "x0", "y0", "psi0", "start_s"):
-            _check_finite(f"StraightLine {name}", getattr(self, name))
+            real(f"StraightLine {name}", getattr(self, name))
         if self.length_s is not None:
-            _check_positive("StraightLine length_s", self.length_s)
+            positive("StraightLine length_s", self.length_s)
         if self.start_s < 0:
             raise ValueError(
                 f"StraightLine start_s must be >= 0 (0: full speed at once), "
@@ -421,7 +409,7 @@ class Kanayama:
 
     def __post_init__(self) -> None:
         for name in ("Kx", "Ky", "Kpsi"):
-            _check_positive(f"Kanayama gain {name}", getattr(self, name))
+            positive(f"Kanayama gain {name}", getattr(self, name))
         object.__setattr__(self, "v_range", _check_range("v_range", self.v_range))
         object.__setattr__(self, "w_range", _check_range("w_range", self.w_range))
 
@@ -589,7 +577,7 @@ class GoalPlanner:
             A :class:`GoalPlan`.
         """
         H, dt = _check_horizon(H, dt)
-        t = _check_finite("t", t)
+        t = real("t", t)
         x, y, p = _check_pose(pose)
         n = H + 1
         ref_cols = self.reference.at(t + np.arange(n) * dt)
@@ -710,8 +698,8 @@ def simulate_unicycle(
         if reference is None:
             raise ValueError("simulate_unicycle needs a reference for this controller.")
     pose = _check_pose(pose0)
-    dt = _check_positive("dt", dt)
-    duration = _check_positive("duration", duration)
+    dt = positive("dt", dt)
+    duration = positive("duration", duration)
     n = int(round(duration / dt))
     t = np.arange(n + 1) * dt
     refs = np.stack(reference.at(t), axis=-1)

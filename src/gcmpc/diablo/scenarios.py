@@ -17,13 +17,13 @@ carry the slope column (``[v, w, alpha]``) only when the value was trained with 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from gcmpc.checks import nonnegative, positive
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.task import GOAL_RANGES, PLAIN_GOAL_RANGES, DiabloTask
 from gcmpc.diablo.values import TrainedValue, first_shipped, load_value
@@ -58,14 +58,9 @@ class ReferenceConfig:
 
     def __post_init__(self) -> None:
         for name in ("r", "T", "v"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"reference.{name} must be > 0, got {v}")
-        if not (math.isfinite(self.start_s) and self.start_s >= 0):
-            raise ValueError(
-                f"reference.start_s must be >= 0 (0: full speed at once), "
-                f"got {self.start_s}"
-            )
+            positive(f"reference.{name}", getattr(self, name))
+        # 0: full speed at once
+        nonnegative("reference.start_s", self.start_s)
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,8 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gcmpc.checks import nonnegative, positive, real
+
 PREFIX = "terrain_"
 CONTYPE = 1
 CONAFFINITY = 1
@@ -59,34 +61,8 @@ FloatArray = NDArray[np.float64]
 # Validation helpers
 
 
-def _real(name: str, value: Any) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got {value!r}.")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}.") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}.")
-    return v
-
-
-def _positive(name: str, value: Any) -> float:
-    v = _real(name, value)
-    if v <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {v}.")
-    return v
-
-
-def _nonnegative(name: str, value: Any) -> float:
-    v = _real(name, value)
-    if v < 0.0:
-        raise ValueError(f"{name} must be >= 0 (a length), got {v}.")
-    return v
-
-
 def _slope_deg(name: str, value: Any) -> float:
-    v = _real(name, value)
+    v = real(name, value)
     if abs(v) >= MAX_ABS_SLOPE_DEG:
         raise ValueError(
             f"{name} must satisfy |{name}| < {MAX_ABS_SLOPE_DEG:g} deg, got {v} deg."
@@ -103,7 +79,7 @@ def _box(name: str, value: Any) -> tuple[float, float, float, float]:
         ) from None
     if len(vals) != 4:
         raise ValueError(f"{name} must be (xmin, xmax, ymin, ymax), got {value!r}.")
-    x0, x1, y0, y1 = (_real(name, v) for v in vals)
+    x0, x1, y0, y1 = (real(name, v) for v in vals)
     if not (x0 < x1 and y0 < y1):
         raise ValueError(
             f"{name} must be (xmin, xmax, ymin, ymax) with xmin < xmax and "
@@ -409,11 +385,11 @@ class RampCourse(Terrain):
                 f"RampCourse needs 0 < alpha_deg < 45 (it climbs first), got {a}."
             )
         _set(self, "alpha_deg", a)
-        _set(self, "flat_before", _nonnegative("flat_before", self.flat_before))
-        _set(self, "ramp_length", _positive("ramp_length", self.ramp_length))
-        _set(self, "plateau", _nonnegative("plateau", self.plateau))
-        _set(self, "flat_after", _nonnegative("flat_after", self.flat_after))
-        _set(self, "width", _positive("width", self.width))
+        _set(self, "flat_before", nonnegative("flat_before", self.flat_before))
+        _set(self, "ramp_length", positive("ramp_length", self.ramp_length))
+        _set(self, "plateau", nonnegative("plateau", self.plateau))
+        _set(self, "flat_after", nonnegative("flat_after", self.flat_after))
+        _set(self, "width", positive("width", self.width))
 
     @property
     def alpha(self) -> float:
@@ -555,13 +531,13 @@ class SlopedField(Terrain):
     kind: ClassVar[str] = "sloped_field"
 
     def __post_init__(self) -> None:
-        _set(self, "amplitude_x", _nonnegative("amplitude_x", self.amplitude_x))
-        _set(self, "amplitude_y", _nonnegative("amplitude_y", self.amplitude_y))
-        _set(self, "wavelength_x", _positive("wavelength_x", self.wavelength_x))
-        _set(self, "wavelength_y", _positive("wavelength_y", self.wavelength_y))
+        _set(self, "amplitude_x", nonnegative("amplitude_x", self.amplitude_x))
+        _set(self, "amplitude_y", nonnegative("amplitude_y", self.amplitude_y))
+        _set(self, "wavelength_x", positive("wavelength_x", self.wavelength_x))
+        _set(self, "wavelength_y", positive("wavelength_y", self.wavelength_y))
         _set(self, "core", _box("core", self.core))
-        _set(self, "margin", _positive("margin", self.margin))
-        cell = _positive("cell", self.cell)
+        _set(self, "margin", positive("margin", self.margin))
+        cell = positive("cell", self.cell)
         if cell > 0.5:
             raise ValueError(f"cell must be at most 0.5 m, got {cell}.")
         _set(self, "cell", cell)
@@ -658,10 +634,10 @@ class Bumpy(Terrain):
             raise ValueError(
                 f"Bumpy needs a non-bumpy Terrain as base, got {self.base!r}."
             )
-        tile = _positive("tile", self.tile)
+        tile = positive("tile", self.tile)
         _set(self, "tile", tile)
-        _set(self, "max_height", _nonnegative("max_height", self.max_height))
-        cell = _positive("cell", self.cell)
+        _set(self, "max_height", nonnegative("max_height", self.max_height))
+        cell = positive("cell", self.cell)
         if cell > tile:
             raise ValueError(f"cell ({cell}) must not exceed tile ({tile}).")
         _set(self, "cell", cell)
