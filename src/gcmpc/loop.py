@@ -114,7 +114,31 @@ class Plant(Protocol):
     def apply_force(self, force: np.ndarray | None) -> None: ...
 
 
-class ModelPlant:
+class MujocoPlant:
+    """What every plant simulated in MuJoCo shares: its clock, pushes on one body,
+    stepping with a finite-state check. Subclasses set ``model``, ``data`` and
+    ``_body`` (the body pushes act on)."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    _body: int
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def apply_force(self, force: np.ndarray | None) -> None:
+        self.data.xfrc_applied[self._body, :3] = 0.0 if force is None else force
+
+    def step(self, n: int) -> None:
+        mujoco.mj_step(self.model, self.data, nstep=n)
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError(
+                f"plant state became non-finite at t = {self.data.time:.3f} s"
+            )
+
+
+class ModelPlant(MujocoPlant):
     """A plant that is the MPC's own model (at the plant's timestep).
 
     Args:
@@ -140,10 +164,6 @@ class ModelPlant:
         self._pose = slice(None) if pose_qpos is None else pose_qpos
         self._state = np.empty(mujoco.mj_stateSize(model, _FULLPHYSICS))
         self.reset()
-
-    @property
-    def time(self) -> float:
-        return float(self.data.time)
 
     def reset(self, start: Any = None) -> None:
         m, d = self.model, self.data
@@ -183,16 +203,6 @@ class ModelPlant:
 
     def set_command(self, u: np.ndarray) -> None:
         self.data.ctrl[:] = u
-
-    def apply_force(self, force: np.ndarray | None) -> None:
-        self.data.xfrc_applied[self._body, :3] = 0.0 if force is None else force
-
-    def step(self, n: int) -> None:
-        mujoco.mj_step(self.model, self.data, nstep=n)
-        if not np.all(np.isfinite(self.data.qpos)):
-            raise FloatingPointError(
-                f"plant state became non-finite at t = {self.data.time:.3f} s"
-            )
 
 
 class ConstantGoal:

@@ -15,9 +15,10 @@ import numpy as np
 from gcmpc.diablo import kinematics
 from gcmpc.diablo.cost import SensorLayout
 from gcmpc.diablo.model import load_plant, load_surrogate
+from gcmpc.loop import MujocoPlant
 
 
-class DiabloPlant:
+class DiabloPlant(MujocoPlant):
     """The plant model and data, with the surrogate view of its state.
 
     Args:
@@ -34,7 +35,7 @@ class DiabloPlant:
         self.view_model = load_surrogate(terrain, timestep=plant_dt)
         self.view_data = mujoco.MjData(self.view_model)
         self.layout = SensorLayout.from_model(self.view_model)
-        self._base = self.model.body("base").id
+        self._body = self.model.body("base").id
         self._state = np.empty(
             mujoco.mj_stateSize(self.view_model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         )
@@ -67,10 +68,6 @@ class DiabloPlant:
             h = self.terrain.plant_height(xs, ys)
         return np.asarray(h)
 
-    @property
-    def time(self) -> float:
-        return float(self.data.time)
-
     def mpc_state(self) -> np.ndarray:
         """The plant's state as the surrogate's full physics state (a view buffer)."""
         self._state[:] = kinematics.plant_to_surrogate(
@@ -101,13 +98,3 @@ class DiabloPlant:
 
     def set_command(self, u_surrogate: np.ndarray) -> None:
         self.data.ctrl[:] = kinematics.surrogate_to_plant_ctrl(u_surrogate)
-
-    def apply_force(self, force: np.ndarray | None) -> None:
-        self.data.xfrc_applied[self._base, :3] = 0.0 if force is None else force
-
-    def step(self, n: int) -> None:
-        mujoco.mj_step(self.model, self.data, nstep=n)
-        if not np.all(np.isfinite(self.data.qpos)):
-            raise FloatingPointError(
-                f"plant state became non-finite at t = {self.data.time:.3f} s"
-            )
