@@ -259,13 +259,16 @@ def test_plant_to_surrogate_agrees(dt):
             np.testing.assert_allclose(
                 sd.sensordata[ss[name]], pd.sensordata[ps[name]], atol=1e-9
             )
-        legs = K.plant_leg_coordinates(pm, pd)
         for side in SIDES:
             got = [
                 sd.sensordata[ss[f"{side}_{q}"]][0]
                 for q in ("r", "theta", "r_vel", "theta_vel")
             ]
-            np.testing.assert_allclose(got, legs[side], atol=1e-12)
+            m0, m1 = pm.joint(f"{side}_motor0"), pm.joint(f"{side}_motor1")
+            q0, q1 = pd.qpos[m0.qposadr[0]], pd.qpos[m1.qposadr[0]]
+            dq0, dq1 = pd.qvel[m0.dofadr[0]], pd.qvel[m1.dofadr[0]]
+            want = [*K.fk(q0, q1), *K.dfk(q0, q1, dq0, dq1)]
+            np.testing.assert_allclose(got, want, atol=1e-12)
             # the wheel's rotation and spin relative to the base agree
             rp, wp = _wheel_rel_base(pm, pd, side)
             rs, ws = _wheel_rel_base(sm, sd, side)

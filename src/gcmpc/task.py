@@ -29,7 +29,6 @@ and the plant loop.
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -238,14 +237,4 @@ def check_goals(goals: np.ndarray, dim: int, H: int | None = None) -> np.ndarray
     want = f"(H + 1, {dim})" if H is None else f"({H + 1}, {dim})"
     if g.ndim != 2 or g.shape[1] != dim or (H is not None and g.shape[0] != H + 1):
         raise ValueError(f"goals must have shape {want}, got {g.shape}")
-    return g
-
-
-def as_goal(goal: Sequence[float], space: GoalSpace) -> np.ndarray:
-    """One goal (dim,) as floats, or a ValueError naming the layout."""
-    g = np.asarray(goal, dtype=float)
-    if g.shape != (space.dim,) or not np.all(np.isfinite(g)):
-        raise ValueError(
-            f"a goal is {space.dim} finite numbers {list(space.names)}, got {goal!r}"
-        )
     return g

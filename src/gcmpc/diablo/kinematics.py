@@ -181,23 +181,6 @@ def _cached(model: mujoco.MjModel, kind: str):
     return entry
 
 
-def plant_leg_coordinates(
-    plant_model: mujoco.MjModel, plant_data: mujoco.MjData
-) -> dict[str, np.ndarray]:
-    """Per side ``[r, theta, dr, dtheta]`` of the plant's current state by FK/dFK."""
-    lay, _ = _cached(plant_model, "plant")
-    out = {}
-    for s in SIDES:
-        q0 = plant_data.qpos[lay.qpos[f"{s}_motor0"]]
-        q1 = plant_data.qpos[lay.qpos[f"{s}_motor1"]]
-        dq0 = plant_data.qvel[lay.dof[f"{s}_motor0"]]
-        dq1 = plant_data.qvel[lay.dof[f"{s}_motor1"]]
-        r, th = fk(q0, q1)
-        dr, dth = dfk(q0, q1, dq0, dq1)
-        out[s] = np.array([r, th, dr, dth])
-    return out
-
-
 def plant_to_surrogate(
     plant_model: mujoco.MjModel,
     plant_data: mujoco.MjData,

@@ -136,8 +136,3 @@ def load_surrogate(terrain=None, *, timestep: float = 0.005) -> mujoco.MjModel:
         ValueError: if ``timestep`` is not a positive finite number.
     """
     return surrogate_spec(terrain, timestep=timestep).compile()
-
-
-def stand_key(model: mujoco.MjModel) -> int:
-    """Id of the ``stand`` keyframe."""
-    return int(model.key("stand").id)

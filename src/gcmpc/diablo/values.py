@@ -18,7 +18,6 @@ from typing import Any
 
 from gcmpc.config import from_dict
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.diablo.task import DiabloTask
 from gcmpc.value import NumpyValue, load_checkpoint
 
 #: the values shipped in ``gcmpc/diablo/checkpoints/``
@@ -93,12 +92,6 @@ def load_value(
     return TrainedValue(
         path=Path(path), value=value, meta=meta, controller=trained_controller(meta)
     )
-
-
-def task_for(trained: TrainedValue | None, controller: ControllerConfig, **kw: Any):
-    """The Diablo task a controller runs: the value's kind, or flat without one."""
-    kind = trained.kind if trained is not None else "flat"
-    return DiabloTask.for_controller(kind, controller, **kw)
 
 
 def eval_spec(kind: str, controller: ControllerConfig, **kwargs: Any):
