@@ -43,8 +43,8 @@ def test_tiny_run_writes_a_report_with_every_section(tmp_path, values):
     doc = json.loads((out / "report.json").read_text())
     assert (out / "reproduce.toml").is_file()
     assert list(doc["sections"]) == ["e1", "e2", "e3", "e4", "e5"]
-    for name, title in rp.TITLES.items():
-        assert f"## {title}" in md, name
+    for name, kind in rp.SECTION_KINDS.items():
+        assert f"## {kind.title}" in md, name
         sec = doc["sections"][name]
         assert sec["missing"] == {} and sec["episodes"] > 0, name
         assert (out / sec["figure"]).is_file() and f"]({sec['figure']})" in md

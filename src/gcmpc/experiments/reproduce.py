@@ -513,21 +513,76 @@ def _finish_e5(sec: _Section, rs: list, ctx: _Context) -> dict:
     return doc
 
 
+def _report_e3(doc: dict) -> list[str]:
+    from gcmpc.experiments import e3
+
+    return e3.report(doc["summary"], doc["missing"])
+
+
+def _report_e4(doc: dict) -> list[str]:
+    from gcmpc.experiments import e4
+
+    return [
+        f"Course {doc['course_m']:g} m; normalised cost = cumulative cost / "
+        "(maximum stage cost x cycles), 1 = a fall at t = 0.",
+        "",
+        *e4.report(doc["summary"], doc["missing"]),
+    ]
+
+
+def _report_e5(doc: dict) -> list[str]:
+    from gcmpc.experiments import e5
+
+    return [
+        f"Forward (+x) push on the base from x = {doc['push_start_x_m']:g} m "
+        "(top of the descent) for 2 s (a lateral push is held by the wheels' "
+        "friction: see `gcmpc.experiments.e5`); recovered = no fall and, over "
+        "the last "
+        f"{e5.RECOVER_WINDOW_S:g} s, forward speed within "
+        f"{e5.RECOVER_TOL:g} m/s of the goal.",
+        "",
+        *e5.report(doc["summary"], doc["missing"]),
+    ]
+
+
 @dataclass(frozen=True)
 class _SectionKind:
-    """How a section plans its jobs and turns their results into its report."""
+    """A section of the report: its title, how it plans its jobs, turns their
+    results into its part of ``report.json`` and writes that part as Markdown."""
 
+    title: str
     plan: Callable[[str, _Context], _Section]
     finish: Callable[[_Section, list, _Context], dict]
+    report: Callable[[dict], list[str]]
 
 
 #: The sections of the report, in order: E1/E2 grids, E3-E5 trials.
 SECTION_KINDS: dict[str, _SectionKind] = {
-    "e1": _SectionKind(_plan_grid, _finish_grid_section),
-    "e2": _SectionKind(_plan_grid, _finish_grid_section),
-    "e3": _SectionKind(_plan_e3, _finish_e3),
-    "e4": _SectionKind(_plan_e4, _finish_e4),
-    "e5": _SectionKind(_plan_e5, _finish_e5),
+    "e1": _SectionKind(
+        "E1: flat ground, proposed H = 40 against plain MPC",
+        _plan_grid,
+        _finish_grid_section,
+        _grid_report,
+    ),
+    "e2": _SectionKind(
+        "E2: sloped ground, proposed H = 46 against plain MPC",
+        _plan_grid,
+        _finish_grid_section,
+        _grid_report,
+    ),
+    "e3": _SectionKind(
+        "E3: lemniscate tracking with the learned values",
+        _plan_e3,
+        _finish_e3,
+        _report_e3,
+    ),
+    "e4": _SectionKind(
+        "E4: real-timeness and control performance on the 15 deg ramps",
+        _plan_e4,
+        _finish_e4,
+        _report_e4,
+    ),
+    "e5": _SectionKind("E5: pushes while descending", _plan_e5, _finish_e5, _report_e5),
 }
 
 
@@ -679,19 +734,10 @@ def _machine() -> dict:
 
 # ------------------------------------------------------------------- markdown
 
-TITLES = {
-    "e1": "E1: flat ground, proposed H = 40 against plain MPC",
-    "e2": "E2: sloped ground, proposed H = 46 against plain MPC",
-    "e3": "E3: lemniscate tracking with the learned values",
-    "e4": "E4: real-timeness and control performance on the 15 deg ramps",
-    "e5": "E5: pushes while descending",
-}
-
 
 def markdown(report: dict) -> str:
     """The report as Markdown (figures linked by file name)."""
     from gcmpc.config import to_dict
-    from gcmpc.experiments import e3, e4, e5
 
     cfg = report["config"]
     b = cfg["budget"]
@@ -737,33 +783,13 @@ def markdown(report: dict) -> str:
         "",
     ]
     for name, doc in report["sections"].items():
-        lines += [f"## {TITLES[name]}", "", f"**Paper:** {doc['paper']}.", ""]
+        kind = SECTION_KINDS[name]
+        lines += [f"## {kind.title}", "", f"**Paper:** {doc['paper']}.", ""]
         for why in doc["missing"].values():
             lines += [f"> **Not run:** {why}", ""]
         for note in doc["notes"]:
             lines += [f"> {note}", ""]
-        if name in ("e1", "e2"):
-            body = _grid_report(doc)
-        elif name == "e3":
-            body = e3.report(doc["summary"], doc["missing"])
-        elif name == "e4":
-            body = [
-                f"Course {doc['course_m']:g} m; normalised cost = cumulative cost / "
-                "(maximum stage cost x cycles), 1 = a fall at t = 0.",
-                "",
-                *e4.report(doc["summary"], doc["missing"]),
-            ]
-        else:
-            body = [
-                f"Forward (+x) push on the base from x = {doc['push_start_x_m']:g} m "
-                "(top of the descent) for 2 s (a lateral push is held by the wheels' "
-                "friction: see `gcmpc.experiments.e5`); recovered = no fall and, over "
-                "the last "
-                f"{e5.RECOVER_WINDOW_S:g} s, forward speed within "
-                f"{e5.RECOVER_TOL:g} m/s of the goal.",
-                "",
-                *e5.report(doc["summary"], doc["missing"]),
-            ]
+        body = kind.report(doc)
         lines += body + [""]
         if doc.get("figure"):
             lines += [f"![{name}]({doc['figure']})", ""]
