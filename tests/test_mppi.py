@@ -378,7 +378,8 @@ def test_warm_start_shift_and_nominal_sample():
     cost = _position_cost(m, 1.0, 0.01)
     base = dict(num_samples=8, horizon=6, control_period=0.01, noise_sigma=0.5)
     x = _state(m, mujoco.MjData(m))
-    with MPPI(m, cost, config=MPPIConfig(**base, nthread=0)) as mppi:
+    paper = MPPIConfig(**base, nthread=0, include_nominal=False)
+    with MPPI(m, cost, config=paper) as mppi:
         u, info = mppi.step(x)
         np.testing.assert_array_equal(u, info.plan[0])
         np.testing.assert_array_equal(mppi.U[:-1], info.plan[1:])
@@ -484,8 +485,8 @@ def _pendulum_mppi(**overrides) -> MPPI:
         ({"noise_sigma": np.ones((1, 2, 2))}, r"noise_sigma must be a scalar"),
         ({"u_min": (1.0,), "u_max": (0.0,)}, r"u_min > u_max"),
         ({"nthread": -1}, r"nthread must be an integer >= 0"),
-        ({"noise_knots": 1}, r"noise_knots must be None or an integer in \[2"),
-        ({"noise_knots": 4}, r"noise_knots must be None or an integer in \[2"),
+        ({"noise_knots": 1}, r"noise_knots must be None or an integer >= 2"),
+        ({"noise_knots": True}, r"noise_knots must be None or an integer >= 2"),
     ],
 )
 def test_bad_config_is_a_clear_value_error(overrides, match):
@@ -620,3 +621,23 @@ def test_interpolated_noise_knots():
     np.testing.assert_array_equal(again.batch.noise, mppi.batch.noise)
     mppi.close()
     again.close()
+
+
+def test_noise_knots_beyond_the_horizon_mean_noise_at_every_knot():
+    # the default of 3 knots also serves horizons of 1 and 2 knots: one knot each
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    cost = _position_cost(m, 1.0, 0.01)
+    x = _state(m, mujoco.MjData(m))
+    for H in (1, 2, 3):
+        cfg = MPPIConfig(
+            num_samples=64, horizon=H, control_period=0.01, noise_sigma=0.5, seed=2
+        )
+        with MPPI(m, cost, config=cfg) as mppi:
+            mppi.step(x)
+            eps = mppi.batch.noise[1:]  # sample 0 is the nominal (no noise)
+            assert eps.shape == (63, H, 1)
+            # independent per knot: no knot is a copy or a blend of another
+            if H > 1:
+                c = np.corrcoef(eps[:, 0, 0], eps[:, 1, 0])[0, 1]
+                assert abs(c) < 0.5
+            assert np.std(eps) == pytest.approx(np.sqrt(0.5), rel=0.25)

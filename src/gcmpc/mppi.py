@@ -199,10 +199,17 @@ class MPPIConfig:
         include_nominal: make sample 0 the nominal U itself (zero noise), so that
             :attr:`MPPIInfo.nominal_cost` is reported and the nominal is never lost.
         noise_knots: None (the paper's form): independent noise at every knot.
-            An integer n in [2, H]: noise drawn at n knots spread evenly over the
-            horizon and linearly interpolated between them, i.e. temporally
+            An integer n >= 2: noise drawn at min(n, H) knots spread evenly over
+            the horizon and linearly interpolated between them, i.e. temporally
             correlated perturbations (Sigma is the variance at the knots; between
-            them it is lower, down to Sigma / 2 halfway).
+            them it is lower, down to Sigma / 2 halfway); with n >= H that is noise
+            at every knot again.
+
+    The defaults of the warm start (repeat the last knot), the nominal sample (on)
+    and the noise form (3 interpolated knots) measured best on every system we
+    tried, the pendulum swing-up, the Diablo and the cart-pole of
+    ``examples/goal_conditioned_value.py`` (``benchmarks/mppi_defaults.py``, table
+    in ``docs/tuning.md``); the paper's forms stay selectable.
     """
 
     num_samples: int = 30
@@ -220,8 +227,8 @@ class MPPIConfig:
     u_min: tuple[float, ...] | None = None
     u_max: tuple[float, ...] | None = None
     u_nominal: tuple[float, ...] | None = None
-    include_nominal: bool = False
-    noise_knots: int | None = None
+    include_nominal: bool = True
+    noise_knots: int | None = 3
 
     def validate(self) -> None:
         """Check the fields that do not depend on the model; ValueError if bad."""
@@ -279,11 +286,10 @@ class MPPIConfig:
         if nk is not None and (
             isinstance(nk, bool)
             or not isinstance(nk, (int, np.integer))
-            or not 2 <= nk <= self.horizon
+            or nk < 2
         ):
             raise ValueError(
-                f"MPPIConfig.noise_knots must be None or an integer in [2, horizon = "
-                f"{self.horizon}], got {nk!r}"
+                f"MPPIConfig.noise_knots must be None or an integer >= 2, got {nk!r}"
             )
         sigma = np.asarray(self.noise_sigma, dtype=float)
         if sigma.ndim > 2 or (sigma.ndim == 2 and sigma.shape[0] != sigma.shape[1]):
@@ -411,8 +417,8 @@ class MPPI:
         self._noise = np.empty((K, H, nu), f)
         self._z = np.empty((K, H, nu), f) if self._sigma_diag is None else self._noise
         self._interp = None
-        if cfg.noise_knots is not None:
-            n = int(cfg.noise_knots)
+        if cfg.noise_knots is not None and H > 1:
+            n = min(int(cfg.noise_knots), H)
             self._interp = _interpolation_matrix(H, n)
             self._zk = np.empty((K, n, nu), f)
             self._zk2 = np.empty((K, n, nu), f)

@@ -158,6 +158,10 @@ def bench_mppi(
         seed=seed,
         nthread=nthread,
         chunk_size=chunk_size,
+        # the paper's SH MPPI (white noise, no nominal sample), as every earlier
+        # run of this bench timed it
+        include_nominal=False,
+        noise_knots=None,
     )
     cost = DiabloTask(sigma=DIABLO_SIGMA, temperature=cfg.temperature).running_cost
     rng = np.random.default_rng(seed + 1)
