@@ -24,3 +24,21 @@ def test_make_and_step():
     assert np.all(np.isfinite(obs)) and np.isfinite(reward)
     assert not truncated
     env.close()
+
+
+def test_make_with_the_id_alone_in_a_fresh_interpreter():
+    # the README's form: nothing of gcmpc imported before gymnasium.make
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, gymnasium as gym\n"
+        "assert 'gcmpc' not in sys.modules\n"
+        "env = gym.make('gcmpc.diablo.env:gcmpc/Diablo-v0', task='slope')\n"
+        "obs, _ = env.reset(seed=0)\n"
+        "print(obs.shape[0], type(env.unwrapped).__name__)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["23", "DiabloEnv"]

@@ -1,7 +1,9 @@
 """A Gymnasium environment for the Diablo goal-conditioned locomotion task.
 
-``gymnasium.make("gcmpc/Diablo-v0", task="flat")`` (registered when gymnasium loads
-the package's plugin entry point, or on ``import gcmpc.diablo.env``).
+``gymnasium.make("gcmpc.diablo.env:gcmpc/Diablo-v0", task="flat")`` in a fresh
+interpreter (Gymnasium imports the module before the id; since Gymnasium 1.0 it
+loads no plugins by itself), or ``gymnasium.make("gcmpc/Diablo-v0")`` after
+``import gcmpc.diablo.env``.
 
 - observation: the 20-number o of :mod:`gcmpc.diablo.cost` joined with the goal g
   (``[v, w]`` flat, ``[v, w, alpha_deg]`` slope), float64;
