@@ -284,9 +284,7 @@ class MPPIConfig:
             )
         nk = self.noise_knots
         if nk is not None and (
-            isinstance(nk, bool)
-            or not isinstance(nk, (int, np.integer))
-            or nk < 2
+            isinstance(nk, bool) or not isinstance(nk, (int, np.integer)) or nk < 2
         ):
             raise ValueError(
                 f"MPPIConfig.noise_knots must be None or an integer >= 2, got {nk!r}"

@@ -32,6 +32,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gcmpc.checks import positive
 from gcmpc.diablo.scenarios import (
     PLAIN_HORIZON,
@@ -41,6 +43,7 @@ from gcmpc.diablo.scenarios import (
     build,
     planar_tracking,
     ramp_duration,
+    reference_path,
     scenario_value,
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller
@@ -86,6 +89,13 @@ def register(subparsers) -> None:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="record the offscreen MP4 (default on; --no-video skips it)",
+    )
+    p.add_argument(
+        "--video-kind",
+        choices=("auto", "mujoco", "sketch"),
+        default=None,
+        help="auto (default): MuJoCo's offscreen rendering, or a matplotlib sketch "
+        "where no OpenGL context can be made; mujoco or sketch to insist on one",
     )
     p.add_argument(
         "--viewer",
@@ -138,6 +148,8 @@ def resolve(args: argparse.Namespace):
         top["value"] = args.value
     if args.video is not None:
         top["video"] = bool(args.video)
+    if args.video_kind is not None:
+        top["video_kind"] = args.video_kind
     if args.viewer:
         top["video"] = False
     if args.out is not None:
@@ -243,20 +255,11 @@ def run_track(
     task, terrain, reference, planner, controller = build(cfg, trained)
     plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
 
-    recorder = None
-    if cfg.video:
-        from gcmpc.video import VideoRecorder
-
-        w, h = cfg.video_size
-        try:
-            recorder = VideoRecorder(
-                plant.model, out / "track.mp4", fps=cfg.video_fps, width=w, height=h
-            )
-        except RuntimeError as exc:  # no GL context here: run on, without a video
-            print(f"gcmpc track: warning: no video: {exc}", file=sys.stderr)
-    view = None
+    path = reference_path(reference, terrain, cfg.sim.duration_s)
+    recorder = _recorder(cfg, plant, out / "track.mp4", path) if cfg.video else None
+    view = marks = None
     if viewer:
-        view = _open_viewer(plant)
+        view, marks = _open_viewer(plant, path)
 
     n = int(round(cfg.sim.duration_s / cfg.sim.control_period))
     bar = tqdm(
@@ -270,6 +273,11 @@ def run_track(
         if view is not None:
             if not view.is_running():
                 raise KeyboardInterrupt
+            with view.lock():
+                view.user_scn.ngeom = 0
+                rx, ry, *_ = reference.at(np.array([p.time]))
+                marker = [rx[0], ry[0], terrain.height(rx, ry)[0] + 0.05]
+                marks.draw(view.user_scn, marker=marker)
             view.sync()
 
     try:
@@ -309,10 +317,11 @@ def run_track(
     )
     files["plot"] = str(save_figure(fig, out / "track.png"))
     if recorder is not None:
-        path = recorder.write()
+        video = recorder.write()
         recorder.close()
-        if path is not None:
-            files["video"] = str(path)
+        if video is not None:
+            files["video"] = str(video)
+            files["video_kind"] = recorder.kind
     metrics = {
         "task": cfg.task,
         "value": cfg.value,
@@ -325,14 +334,50 @@ def run_track(
     return metrics, files
 
 
-def _open_viewer(plant):
+def _recorder(cfg: TrackConfig, plant, path: Path, ref_path: np.ndarray):
+    """The video of ``cfg.video_kind``: MuJoCo's offscreen rendering, or the
+    matplotlib sketch where no OpenGL context can be made (``auto``)."""
+    from gcmpc.video import SceneMarks, SketchVideo, VideoRecorder
+
+    w, h = cfg.video_size
+    if cfg.video_kind != "sketch":
+        try:
+            return VideoRecorder(
+                plant.model,
+                path,
+                fps=cfg.video_fps,
+                width=w,
+                height=h,
+                marks=SceneMarks(ref_path),
+            )
+        except RuntimeError as exc:
+            if cfg.video_kind == "mujoco":
+                raise ValueError(f"--video-kind mujoco: {exc}") from exc
+            print(
+                f"gcmpc track: no OpenGL context ({exc}); writing a matplotlib "
+                "sketch video of the logged poses instead",
+                file=sys.stderr,
+            )
+    return SketchVideo(
+        plant.model, path, fps=cfg.video_fps, width=2 * w, height=h, reference=ref_path
+    )
+
+
+def _open_viewer(plant, ref_path: np.ndarray):
+    """MuJoCo's viewer, its camera following the base (as the video's does), with
+    the reference path drawn in."""
     import os
 
     if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
         raise ValueError("--viewer needs a display (DISPLAY is not set)")
     import mujoco.viewer
 
-    return mujoco.viewer.launch_passive(plant.model, plant.data)
+    from gcmpc.video import SceneMarks, frame_camera
+
+    view = mujoco.viewer.launch_passive(plant.model, plant.data)
+    with view.lock():
+        frame_camera(view.cam, plant.model)
+    return view, SceneMarks(ref_path)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -74,6 +74,9 @@ class TrackConfig:
     task: Literal["flat", "slope", "ramps"] = "flat"
     value: str = "auto"
     video: bool = True
+    #: "auto": MuJoCo's offscreen rendering, else (no OpenGL context) a matplotlib
+    #: sketch of the logged poses; "mujoco" or "sketch" to insist on one
+    video_kind: Literal["auto", "mujoco", "sketch"] = "auto"
     video_fps: int = 30
     video_size: tuple[int, ...] = (320, 240)
     out_dir: str = ""
@@ -90,6 +93,11 @@ class TrackConfig:
             raise ValueError("video_size must be [width, height], both > 0")
         if self.video_fps <= 0:
             raise ValueError("video_fps must be > 0")
+        if self.video_kind not in ("auto", "mujoco", "sketch"):
+            raise ValueError(
+                f"video_kind must be 'auto', 'mujoco' or 'sketch', "
+                f"got {self.video_kind!r}"
+            )
 
 
 def scenario_value(task: str, spec: str) -> TrainedValue | None:
@@ -172,6 +180,14 @@ def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
     return task, terrain, reference, planner, controller
 
 
+def reference_path(reference, terrain, duration_s: float, *, lift: float = 0.02):
+    """(N, 3) points of the reference path over ``duration_s``, ``lift`` m above the
+    ground (for the viewer and the video)."""
+    t = np.linspace(0.0, duration_s, max(2, int(duration_s / 0.05)))
+    x, y, *_ = reference.at(t)
+    return np.c_[x, y, terrain.height(x, y) + lift]
+
+
 def ramp_duration(cfg: TrackConfig) -> float:
     """How long the ramp climb lasts: the course at the reference speed, + 2 s."""
     from gcmpc.diablo.terrain import RampCourse
@@ -191,6 +207,7 @@ __all__ = [
     "build",
     "planar_tracking",
     "ramp_duration",
+    "reference_path",
     "scenario_value",
     "task_terrain",
 ]
