@@ -84,8 +84,7 @@ def require_onnx():
         import onnx
     except ImportError as exc:
         raise ImportError(
-            f"exporting to ONNX needs the onnx package; install it with "
-            f"{INSTALL_HINT}"
+            f"exporting to ONNX needs the onnx package; install it with {INSTALL_HINT}"
         ) from exc
     return onnx
 
