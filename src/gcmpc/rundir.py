@@ -8,6 +8,8 @@ One run lives in one directory::
     train_log.jsonl      one row per finished episode
     eval_log.jsonl       periodic grid evaluations, if any
     learning_curve.png   reward per episode (and the evaluations)
+    tensorboard/         per-episode scalars for TensorBoard, if asked for
+                         (:class:`TensorBoardLog`)
 
 Each file is written atomically, the training state first; Ctrl-C and SIGTERM are
 held back while they are written, so an interrupted run loses at most the episode
@@ -21,9 +23,10 @@ import json
 import os
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,6 +44,7 @@ LOG_FILE = "train_log.jsonl"
 EVAL_LOG_FILE = "eval_log.jsonl"
 CURVE_FILE = "learning_curve.png"
 LOCK_FILE = ".lock"
+TENSORBOARD_DIR = "tensorboard"
 
 #: Config keys that may differ when a run is resumed (everything else must match).
 RESUMABLE_KEYS = frozenset(
@@ -165,3 +169,95 @@ def run_lock(out: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
+
+
+class TensorBoardLog:
+    """Per-episode scalars of a training run, for TensorBoard, in
+    ``<run dir>/tensorboard/`` (an ``on_episode`` callback of
+    :func:`gcmpc.train.train`; needs ``pip install "gcmpc[tensorboard]"``).
+
+    Each finished episode's log row becomes these scalars, step = the episode
+    index: ``train/reward``, ``train/loss`` (only episodes with an update),
+    ``train/falls`` (falls so far, this episode included), ``train/length_s``,
+    ``train/wall_s``, ``train/update_wall_s`` and ``train/buffer`` (entries in the
+    replay buffer), as float32 (TensorBoard's scalar type).
+
+    The writer is opened at the first row it gets, i.e. inside the run's lock, with
+    ``purge_step`` = that row's episode (the first episode this process runs), so
+    on ``--resume`` TensorBoard drops whatever an earlier process logged from that
+    episode on and the curves continue without duplicates; the falls count starts
+    from the run's ``train_log.jsonl``. Each process writes its own event file;
+    events are flushed after every episode.
+
+    Raises:
+        ImportError: tensorboardX is not installed (the message says how to).
+    """
+
+    TAGS = (
+        "train/reward",
+        "train/loss",
+        "train/falls",
+        "train/length_s",
+        "train/wall_s",
+        "train/update_wall_s",
+        "train/buffer",
+    )
+
+    def __init__(self, run_dir: str | os.PathLike) -> None:
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError as exc:
+            raise ImportError(
+                "--tensorboard needs the tensorboardX package; install it with "
+                'pip install "gcmpc[tensorboard]"'
+            ) from exc
+        self._writer_cls = SummaryWriter
+        self.run_dir = Path(run_dir)
+        self.logdir = self.run_dir / TENSORBOARD_DIR
+        self._writer: Any = None
+        self.first_step: int | None = None
+        self.falls = 0
+
+    def _open(self, first: int) -> None:
+        self.first_step = first
+        log = self.run_dir / LOG_FILE
+        rows = []
+        if first > 0 and log.is_file():
+            rows = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+        self.falls = sum(int(bool(r["fell"])) for r in rows if r["episode"] < first)
+        self._writer = self._writer_cls(
+            logdir=str(self.logdir),
+            purge_step=first,
+            flush_secs=10,
+            # tensorboardX names files by the second; two processes in one second
+            # would share (and truncate) a file without this
+            filename_suffix=f".{time.time_ns()}",
+        )
+
+    @staticmethod
+    def scalars(row: dict, falls: int) -> dict[str, float]:
+        """Tag -> value of one episode's log row (``falls``: the cumulative count)."""
+        out = {"train/reward": float(row["reward"])}
+        if row.get("loss") is not None:
+            out["train/loss"] = float(row["loss"])
+        out["train/falls"] = float(falls)
+        out["train/length_s"] = float(row["length_s"])
+        out["train/wall_s"] = float(row["wall_s"])
+        out["train/update_wall_s"] = float(row["update_wall_s"])
+        out["train/buffer"] = float(row["buffer"])
+        return out
+
+    def __call__(self, row: dict) -> None:
+        step = int(row["episode"])
+        if self._writer is None:
+            self._open(step)
+        self.falls += int(bool(row["fell"]))
+        for tag, value in self.scalars(row, self.falls).items():
+            self._writer.add_scalar(tag, value, step)
+        self._writer.flush()
+
+    def close(self) -> None:
+        """Write out what is pending and close the event file (idempotent)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None

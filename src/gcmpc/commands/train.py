@@ -11,7 +11,11 @@ Writes into ``--out`` (default ``runs/train-<task>-H<horizon>``):
 - ``value.npz``          the value checkpoint (``gcmpc.value.load_checkpoint``);
 - ``training_state.pt``  net, optimiser, replay buffer, episode count, generator
   states and the log: what ``--resume`` continues from;
-- ``eval_log.jsonl``     grid evaluations every ``--eval-every`` episodes.
+- ``eval_log.jsonl``     grid evaluations every ``--eval-every`` episodes;
+- ``tensorboard/``       with ``--tensorboard``: per-episode scalars (reward,
+  loss, falls so far, length, wall times, buffer size) under ``train/``, step = the
+  episode; a resumed run continues the same curves. View with ``tensorboard
+  --logdir runs/`` (needs ``pip install "gcmpc[tensorboard]"``).
 
 All of it is rewritten atomically after every episode, so a killed or interrupted
 run loses at most the episode in progress. Settings come from the defaults, then
@@ -82,6 +86,12 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None, help="run directory")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="log per-episode scalars to <out>/tensorboard/ (needs tensorboardX: "
+        'pip install "gcmpc[tensorboard]")',
+    )
     p.set_defaults(func=run)
 
 
@@ -130,6 +140,15 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = resolve_config(args)
     out = args.out or Path("runs") / f"train-{cfg.task}-H{cfg.controller.horizon}"
+    tb = None
+    if args.tensorboard:
+        from gcmpc.rundir import TensorBoardLog
+
+        try:
+            tb = TensorBoardLog(out)
+        except ImportError as exc:
+            print(f"gcmpc train: error: {exc}", file=sys.stderr)
+            return 2
     # a 2 x 100 MLP gains nothing from threads, which would only compete with the
     # rollout pool; one thread also keeps the updates reproducible across machines
     torch.set_num_threads(1)
@@ -166,6 +185,8 @@ def run(args: argparse.Namespace) -> int:
             loss="-" if loss is None else f"{loss:.3g}",
             falls=state["falls"],
         )
+        if tb is not None:
+            tb(row)
 
     if args.resume:
         if (out / STATE_FILE).is_file():
@@ -201,6 +222,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError:
         bar.close()
         raise
+    finally:
+        if tb is not None:
+            tb.close()
     bar.close()
     log = trainer.log
     falls = sum(r["fell"] for r in log)
