@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from gcmpc.cli import main
+from gcmpc.commands.export import checkpoint_c_max
 from gcmpc.value import load_checkpoint, read_checkpoint
 
 onnx = pytest.importorskip("onnx")
@@ -51,13 +52,14 @@ def test_onnx_equals_numpy_value(name, tmp_path):
     ref = nv(obs, goal)
     scale = float(np.max(np.abs(ref)))
 
-    info64 = export_onnx(ck, tmp_path / "v64.onnx", dtype="float64")
+    c_max = checkpoint_c_max(meta)
+    info64 = export_onnx(ck, tmp_path / "v64.onnx", dtype="float64", c_max=c_max)
     v64 = _run(tmp_path / "v64.onnx", obs, goal, np.float64)
     assert v64.shape == (N,) and v64.dtype == np.float64
     err64 = float(np.max(np.abs(v64 - ref)))
     assert err64 <= ATOL_F64, err64
 
-    info32 = export_onnx(ck, tmp_path / "v32.onnx")
+    info32 = export_onnx(ck, tmp_path / "v32.onnx", c_max=c_max)
     v32 = _run(tmp_path / "v32.onnx", obs, goal, np.float32)
     assert v32.shape == (N,) and v32.dtype == np.float32
     err32 = float(np.max(np.abs(v32.astype(np.float64) - ref)))
@@ -115,7 +117,7 @@ def test_onnx_equals_numpy_value(name, tmp_path):
             assert md[key] == meta[key], key
         # c_max of the Diablo cost = w_v + w_w + w_tip; clip as ValueMPC's
         cost = meta["train_config"]["controller"]["cost"]
-        c_max = cost["w_v"] + cost["w_w"] + cost["w_tip"]
+        assert c_max == pytest.approx(cost["w_v"] + cost["w_w"] + cost["w_tip"])
         assert md["c_max"] == pytest.approx(c_max)
         assert md["value_clip"] == pytest.approx([0.0, c_max / (1 - meta["gamma"])])
         assert md["source_checkpoint"] == ck.name
@@ -136,6 +138,11 @@ def test_cli_export(tmp_path, capsys):
     res = json.loads(capsys.readouterr().out)
     assert res["onnx"] == str(out) and res["metadata"]["dtype"] == "float64"
     assert res["metadata"]["goal_layout"] == ["v", "w", "alpha_deg"]
+    assert res["metadata"]["value_clip"] == pytest.approx([0.0, 1800.0])
+    # the library alone knows no task's cost: no c_max, no clip range, the rest kept
+    bare = export_onnx(ck, tmp_path / "bare.onnx")["metadata"]
+    assert "c_max" not in bare and "value_clip" not in bare
+    assert bare["horizon"] == 46 and bare["gamma"] == 0.99 and bare["task"] == "slope"
     obs, goal = _inputs(ck, seed=1)
     nv, _ = load_checkpoint(ck, numpy=True)
     np.testing.assert_allclose(

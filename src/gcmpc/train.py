@@ -369,6 +369,8 @@ class Trainer:
             updates=self.trainer.updates,
             targets=self.cfg.targets,
             dr=self.cfg.dr,
+            # the largest stage cost: V's clip is [0, c_max / (1 - gamma)]
+            c_max=float(self.task.max_stage_cost),
         )
 
     # -------------------------------------------------------------- updates

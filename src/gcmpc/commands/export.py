@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 
 def register(subparsers) -> None:
@@ -44,6 +46,26 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def checkpoint_c_max(meta: Mapping[str, Any]) -> float | None:
+    """The largest stage cost of the task a checkpoint was trained on, where its
+    metadata tells it: a ``c_max`` field, or for the Diablo the cost weights in
+    ``train_config.controller.cost`` (``gcmpc.diablo.cost.max_stage_cost``)."""
+    if meta.get("c_max") is not None:
+        return float(meta["c_max"])
+    if meta.get("robot") != "diablo":
+        return None
+    cost = ((meta.get("train_config") or {}).get("controller") or {}).get("cost")
+    if not isinstance(cost, Mapping):
+        return None
+    from gcmpc.config import from_dict
+    from gcmpc.diablo.cost import CostConfig, max_stage_cost
+
+    try:
+        return float(max_stage_cost(from_dict(CostConfig, dict(cost))))
+    except (ValueError, TypeError):
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         from gcmpc.value.onnx import export_onnx, require_onnx
@@ -52,8 +74,14 @@ def run(args: argparse.Namespace) -> int:
     except ImportError as exc:
         print(f"gcmpc export: error: {exc}", file=sys.stderr)
         return 2
+    from gcmpc.value import read_checkpoint
+
+    _, meta = read_checkpoint(args.value)
     info = export_onnx(
-        args.value, args.onnx, dtype="float64" if args.float64 else "float32"
+        args.value,
+        args.onnx,
+        dtype="float64" if args.float64 else "float32",
+        c_max=checkpoint_c_max(meta),
     )
     if args.json:
         print(json.dumps(info, indent=2))

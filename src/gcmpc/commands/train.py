@@ -14,8 +14,9 @@ Writes into ``--out`` (default ``runs/train-<task>-H<horizon>``):
 - ``eval_log.jsonl``     grid evaluations every ``--eval-every`` episodes;
 - ``tensorboard/``       with ``--tensorboard``: per-episode scalars (reward,
   loss, falls so far, length, wall times, buffer size) under ``train/``, step = the
-  episode; a resumed run continues the same curves. View with ``tensorboard
-  --logdir runs/`` (needs ``pip install "gcmpc[tensorboard]"``).
+  episode; a resumed run continues the same curves. Writing them needs ``pip
+  install "gcmpc[tensorboard]"``; view them with ``tensorboard --logdir runs/``
+  (the ``tensorboard`` package).
 
 All of it is rewritten atomically after every episode, so a killed or interrupted
 run loses at most the episode in progress. Settings come from the defaults, then

@@ -6,7 +6,7 @@ from the plain arrays (:mod:`gcmpc.value.arrays`) with the ``onnx`` package's he
 API (no torch). Install the optional dependencies with ``pip install
 "gcmpc[onnx]"``.
 
-The graph (opset 17, IR version 8, so that ONNX Runtime 1.14 and later load it):
+The graph (opset 17, IR version 8: those of ONNX 1.12, so older runtimes load it):
 
 - inputs ``obs`` (N, obs_dim) and ``goal`` (N, goal_dim), N dynamic (a net without
   a goal, goal_dim = 0, has ``obs`` only);
@@ -22,8 +22,9 @@ The graph (opset 17, IR version 8, so that ONNX Runtime 1.14 and later load it):
 Every initialiser and the inputs are float32 (default) or float64. The terminal
 value clip ``[0, c_max / (1 - gamma)]`` that :class:`gcmpc.value_mpc.ValueMPC`
 applies is *not* in the graph (the controller also overrides V in fallen states);
-it is stored as metadata, as ``value_clip``, where the checkpoint lets it be
-computed.
+it is stored as metadata, as ``value_clip``, where c_max is known (a ``c_max``
+metadata field, or passed in: ``gcmpc export`` computes the Diablo's from the
+checkpoint's cost weights).
 
 Metadata (:func:`onnx_metadata`) goes into the model's ``metadata_props`` (each
 value a JSON text, so ``"flat"`` is stored with its quotes) and into a JSON sidecar
@@ -89,33 +90,25 @@ def require_onnx():
     return onnx
 
 
-def max_stage_cost(meta: Mapping[str, Any]) -> float | None:
-    """The largest stage cost c_max of the task the checkpoint was trained on, if the
-    metadata tells it: a ``c_max`` (or ``max_stage_cost``) field, or, for the Diablo,
-    the cost weights in ``train_config.controller.cost``; else None."""
-    for key in ("c_max", "max_stage_cost"):
-        if meta.get(key) is not None:
-            return float(meta[key])
-    if meta.get("robot") != "diablo":
-        return None
-    cost = (meta.get("train_config") or {}).get("controller", {}).get("cost")
-    if not isinstance(cost, Mapping):
-        return None
-    from gcmpc.config import from_dict
-    from gcmpc.diablo.cost import CostConfig
-    from gcmpc.diablo.cost import max_stage_cost as diablo_max_stage_cost
-
-    try:
-        return float(diablo_max_stage_cost(from_dict(CostConfig, dict(cost))))
-    except (ValueError, TypeError):
-        return None
+def max_stage_cost(meta: Mapping[str, Any], c_max: float | None = None) -> float | None:
+    """The largest stage cost c_max of the task the checkpoint was trained on:
+    ``c_max`` if given, else a ``c_max`` metadata field, else None. (A task's cost
+    weights are its own business: ``gcmpc export`` works the Diablo's out of
+    ``train_config.controller.cost`` and passes them in.)"""
+    if c_max is not None:
+        return float(c_max)
+    if meta.get("c_max") is not None:
+        return float(meta["c_max"])
+    return None
 
 
-def value_clip(meta: Mapping[str, Any]) -> tuple[float, float] | None:
+def value_clip(
+    meta: Mapping[str, Any], c_max: float | None = None
+) -> tuple[float, float] | None:
     """``(0, c_max / (1 - gamma))``, the range :class:`gcmpc.value_mpc.ValueMPC`
     clips V into (same guard ``1 - gamma >= 1e-3``), with the checkpoint's training
-    gamma; None where c_max or gamma is unknown."""
-    c_max = max_stage_cost(meta)
+    gamma and :func:`max_stage_cost`; None where c_max or gamma is unknown."""
+    c_max = max_stage_cost(meta, c_max)
     gamma = meta.get("gamma")
     if c_max is None or gamma is None:
         return None
@@ -123,9 +116,15 @@ def value_clip(meta: Mapping[str, Any]) -> tuple[float, float] | None:
 
 
 def onnx_metadata(
-    meta: Mapping[str, Any], *, dtype: np.dtype, source: Path | None = None
+    meta: Mapping[str, Any],
+    *,
+    dtype: np.dtype,
+    source: Path | None = None,
+    c_max: float | None = None,
 ) -> dict[str, Any]:
-    """The fields an exported model carries (JSON-serialisable values)."""
+    """The fields an exported model carries (JSON-serialisable values): format,
+    dtype, the normalisation, the checkpoint's :data:`COPIED_FIELDS`, ``c_max`` and
+    ``value_clip`` where known, and the source checkpoint's name and SHA-256."""
     out: dict[str, Any] = {
         "format": ONNX_FORMAT,
         "format_version": ONNX_FORMAT_VERSION,
@@ -137,10 +136,10 @@ def onnx_metadata(
     for key in COPIED_FIELDS:
         if key in meta:
             out[key] = meta[key]
-    c_max = max_stage_cost(meta)
+    c_max = max_stage_cost(meta, c_max)
     if c_max is not None:
         out["c_max"] = c_max
-    clip = value_clip(meta)
+    clip = value_clip(meta, c_max)
     if clip is not None:
         out["value_clip"] = list(clip)
     if source is not None:
@@ -248,9 +247,13 @@ def export_onnx(
     out: str | os.PathLike,
     *,
     dtype: str | np.dtype = np.float32,
+    c_max: float | None = None,
 ) -> dict[str, Any]:
     """Write the checkpoint's V(o, g) as ONNX to ``out`` and its sidecar
     :func:`sidecar_path` (both atomically).
+
+    ``c_max``: the task's largest stage cost, for the ``value_clip`` metadata, if the
+    checkpoint's metadata has no ``c_max`` field (see :func:`max_stage_cost`).
 
     Returns:
         The sidecar's contents: ``onnx`` and ``json`` (the paths written), ``inputs``
@@ -270,7 +273,7 @@ def export_onnx(
     arrays, meta = read_checkpoint(checkpoint)
     net = parse_arrays(arrays)
     dtype = np.dtype(dtype)
-    md = onnx_metadata(meta, dtype=dtype, source=checkpoint)
+    md = onnx_metadata(meta, dtype=dtype, source=checkpoint, c_max=c_max)
     model = build_model(net, md, dtype=dtype)
     inputs = {"obs": ["N", net.obs_dim]}
     if net.goal_dim:
