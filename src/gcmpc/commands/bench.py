@@ -163,7 +163,7 @@ def bench_mppi(
         include_nominal=False,
         noise_knots=None,
     )
-    cost = DiabloTask(sigma=DIABLO_SIGMA, temperature=cfg.temperature).running_cost
+    task = DiabloTask(sigma=DIABLO_SIGMA, temperature=cfg.temperature)
     rng = np.random.default_rng(seed + 1)
     stand_ctrl = sim.key_ctrl[key].copy()
 
@@ -184,7 +184,7 @@ def bench_mppi(
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc=setting.name, unit="cycle", leave=False)
-    with MPPI(model, cost, config=cfg) as mppi:
+    with MPPI(model, task.running_cost, config=cfg) as mppi:
         hold = mppi.hold
         mppi.reset(np.tile(stand_ctrl, (setting.horizon, 1)))
         reset_sim()
@@ -201,7 +201,7 @@ def bench_mppi(
             simdata.ctrl[:] = u
             mujoco.mj_step(sim, simdata, nstep=hold)
             t_sim += CONTROL_PERIOD
-            if not np.isfinite(simdata.qpos).all() or cost.fallen(simdata.sensordata):
+            if not np.isfinite(simdata.qpos).all() or task.fallen(simdata.sensordata):
                 resets += 1
                 reset_sim()
                 mppi.reset(np.tile(stand_ctrl, (setting.horizon, 1)))

@@ -1,0 +1,33 @@
+"""`gcmpc bench mppi` and `gcmpc models` run and report their fields (timings are
+never asserted: they are measurements, not tests)."""
+
+import json
+
+from gcmpc.cli import main
+
+
+def test_bench_mppi_reports_every_field(capsys):
+    argv = ["bench", "mppi", "--settings", "SH-5ms", "--cycles", "5", "--warmup", "1"]
+    assert main([*argv, "--nthread", "1", "--json", "--no-progress"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    (r,) = doc["results"]
+    assert (r["setting"], r["num_samples"], r["horizon"], r["cycles"]) == (
+        "SH-5ms",
+        30,
+        40,
+        5,
+    )
+    # 30 rollouts of 40 knots x 2 physics steps (+ the terminal state's step)
+    assert r["mj_steps_per_cycle"] == 30 * 81
+    for key in ("p50_ms", "p99_ms", "max_ms", "physics_ms", "python_ms"):
+        assert r[key] > 0, key
+    assert r["p50_ms"] <= r["p99_ms"] <= r["max_ms"]
+    assert 1.0 <= r["mean_ess"] <= 30.0
+    assert r["resets"] >= 0
+
+
+def test_models_reports_both_models(capsys):
+    assert main(["models", "--json", "--seconds", "0.05", "--nstep", "10"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    text = json.dumps(doc)
+    assert "plant" in text and "surrogate" in text
