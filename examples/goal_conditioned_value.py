@@ -24,7 +24,7 @@ What it does:
    ``results.json`` into the run directory, next to the training run's
    ``value.npz``, ``train_log.jsonl``, ``learning_curve.png`` and ``config.toml``.
 
-Run it (about 5 minutes on 2 cores)::
+Run it (about 6 minutes on 2 cores)::
 
     python examples/goal_conditioned_value.py --out runs/cartpole
     python examples/goal_conditioned_value.py --out runs/cartpole --resume --json
@@ -167,10 +167,20 @@ class CartPoleTask(Task):
 def train_config(
     *, episodes: int = 150, seed: int = 0, episode_s: float = EPISODE_S
 ) -> TrainConfig:
-    """Algorithm 1's settings: the paper's buffer, update rate and value net."""
+    """Algorithm 1's settings: the paper's buffer (3000), update rate (every 16
+    cycles, 64 minibatches of 32) and value net (100, 100), with re-solved targets.
+
+    ``targets="resolve"``: each update re-solves 32 buffer states with the current V
+    (32 short MPPI solves, about 0.05 s here) instead of trusting the cost stored
+    when the state was visited. With the stored ("acting") targets two runs that
+    differ only in rounding ended 26 % better and 65 % worse than the long horizon:
+    stale targets let the value drift late in training. Re-solved, seeds 0 and 1
+    ended within 1 % of each other.
+    """
     return TrainConfig(
         episodes=episodes,
         episode_s=episode_s,
+        targets="resolve",
         plant_dt=PLANT_DT,
         seed=seed,
         controller=CONTROLLER,
@@ -208,6 +218,42 @@ def compare(
     return out
 
 
+def plain_episode_cost(variant: dict, seed: int) -> tuple[float, bool]:
+    """Plain MPPI at the long horizon over the goal grid, for
+    ``benchmarks/mppi_defaults.py``: the summed cumulative cost of the grid's
+    episodes and whether any fell.
+
+    ``variant``: ``include_nominal`` (bool), ``noise_knots`` (None or an int) and
+    ``warm`` ("repeat": the warm start repeats the last knot, as
+    :class:`ValueMPC` does; "nominal": it appends the task's nominal control).
+    """
+    from gcmpc.loop import ConstantGoal, SimConfig, run_episode
+    from gcmpc.value_mpc import ValueMPC
+
+    task = CartPoleTask()
+    cfg = replace(
+        CONTROLLER,
+        horizon=LONG_HORIZON,
+        seed=seed,
+        include_nominal=variant["include_nominal"],
+        noise_knots=variant["noise_knots"],
+    )
+    sim = SimConfig(
+        duration_s=EPISODE_S, control_period=cfg.control_period, plant_dt=PLANT_DT
+    )
+    cost, fell = 0.0, False
+    for (goal,) in task.eval_goals():
+        plant = task.make_plant(None, plant_dt=PLANT_DT)
+        with ValueMPC(task, cfg) as mpc:
+            if variant["warm"] == "nominal":
+                # what MPPIConfig.u_nominal does; ValueMPC always repeats the last
+                mpc.mppi._u_nominal = task.nominal_control(mpc.model)
+            ep = run_episode(plant, mpc, ConstantGoal([goal]), task=task, sim=sim)
+        cost += ep.metrics.cumulative_cost
+        fell |= ep.metrics.fell
+    return cost, fell
+
+
 def summary(task: Task, train_s: float, episodes: int, results: dict) -> dict:
     """The ``--json`` output."""
     return {
@@ -232,7 +278,7 @@ def plot(results: dict, train_log: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 3.8))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.2))
     names = list(results)
     width = 0.8 / len(names)
     for i, name in enumerate(names):
@@ -250,7 +296,7 @@ def plot(results: dict, train_log: list[dict], path: Path) -> None:
     ax.set_xlabel("goal x_goal (m), start at x = 0")
     ax.set_ylabel("cumulative reward (higher is better)")
     ax.set_title(f"goal grid, {results[names[0]]['episode_s']:g} s episodes")
-    ax.legend(fontsize=8, loc="lower center")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3)
     ax.grid(axis="y", alpha=0.3)
 
     ep = np.array([r["episode"] for r in train_log])
