@@ -251,8 +251,6 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
     fast, _ = load_checkpoint(path, numpy=True, max_batch=30)
     assert isinstance(fast, NumpyValue)
     np.testing.assert_array_equal(fast(obs, goal), NumpyValue(net)(obs, goal))
-    fast2, _ = NumpyValue.from_checkpoint(path)
-    np.testing.assert_array_equal(fast2(obs, goal), fast(obs, goal))
     assert not list(tmp_path.glob(".*.tmp"))  # atomic write left no temp file
 
 
@@ -404,7 +402,7 @@ def test_numpy_inference_does_not_import_torch():
         obs = np.zeros((4, value.obs_dim))
         out = np.empty(4)
         value(obs, np.array([0.5, 0.0]), out=out)
-        again, _ = NumpyValue.from_checkpoint({str(SHIPPED / "slope_dr.npz")!r})
+        again, _ = load_checkpoint({str(SHIPPED / "slope_dr.npz")!r}, numpy=True)
         lazy_listed = "ValueNet" in dir(gcmpc.value)
         print(json.dumps({{
             "values": out.tolist(),

@@ -31,7 +31,7 @@ import numpy as np
 
 from gcmpc.loop import ConstantGoal, SimConfig, outcome, run_episode
 from gcmpc.task import Task
-from gcmpc.value import NumpyValue
+from gcmpc.value import NumpyValue, load_checkpoint
 from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
 
 #: A grid point: the goal first, then anything else the task records
@@ -105,7 +105,9 @@ def cached_value(
     key = (p, os.path.getmtime(p), max_batch, tuple(sorted((expect or {}).items())))
     if key not in _VALUES:
         _VALUES.clear()
-        _VALUES[key] = NumpyValue.from_checkpoint(p, expect=expect, max_batch=max_batch)
+        _VALUES[key] = load_checkpoint(
+            p, numpy=True, expect=expect, max_batch=max_batch
+        )
     return _VALUES[key]
 
 

@@ -8,9 +8,8 @@ trained value never imports torch.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -74,21 +73,6 @@ class NumpyValue:
     ) -> NumpyValue:
         """Build from a value net's plain arrays (no torch), e.g. a checkpoint's."""
         return cls(arrays, max_batch=max_batch)
-
-    @classmethod
-    def from_checkpoint(
-        cls,
-        path: str | os.PathLike,
-        *,
-        expect: Mapping[str, Any] | None = None,
-        max_batch: int = 64,
-    ) -> tuple[NumpyValue, dict]:
-        """Load a checkpoint (see :func:`gcmpc.value.load_checkpoint`) as a
-        NumpyValue, without torch."""
-        from gcmpc.value.checkpoint import read_checkpoint
-
-        arrays, meta = read_checkpoint(path, expect=expect)
-        return cls(arrays, max_batch=max_batch), meta
 
     def update_from(self, net: ValueNet | Mapping[str, np.ndarray]) -> None:
         """Copy the (possibly retrained) weights of ``net`` (or of its arrays); the
