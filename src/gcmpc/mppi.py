@@ -206,10 +206,13 @@ class MPPIConfig:
             at every knot again.
 
     The defaults of the warm start (repeat the last knot), the nominal sample (on)
-    and the noise form (3 interpolated knots) measured best on every system we
-    tried, the pendulum swing-up, the Diablo and the cart-pole of
+    and the noise form (3 interpolated knots) are what measured best across the
+    pendulum swing-up, the Diablo and the cart-pole of
     ``examples/goal_conditioned_value.py`` (``benchmarks/mppi_defaults.py``, table
-    in ``docs/tuning.md``); the paper's forms stay selectable.
+    in ``docs/tuning.md``): the nominal sample helps on all three; interpolated
+    noise is what keeps the Diablo standing and helps the pendulum, while the
+    cart-pole does better with white noise (``noise_knots=None``, which its example
+    sets); the paper's forms stay selectable.
     """
 
     num_samples: int = 30
