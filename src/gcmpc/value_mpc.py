@@ -30,10 +30,11 @@ class ValueMPCConfig:
     """MPPI settings of a value MPC. ``horizon`` is in control knots of
     ``control_period`` (40 knots of 10 ms = 0.4 s).
 
-    The defaults are the ones measured best across the tasks we ship (see
-    ``docs/tuning.md``): temperature 10 with the cost scales of our tasks (0.1, the
-    paper's, makes the weights one-hot), 3 interpolated noise knots (white noise per
-    knot explores no sustained change), the noise-free nominal as sample 0.
+    The defaults are the Diablo's (``docs/tuning.md``): temperature 10 for its cost
+    scale (0.1, the paper's, makes its weights one-hot; the cart-pole example keeps
+    0.1: the temperature is a task's choice), and :class:`gcmpc.mppi.MPPIConfig`'s
+    noise form and nominal sample (3 interpolated noise knots, the noise-free
+    nominal as sample 0), measured across systems.
     """
 
     horizon: int = 40
