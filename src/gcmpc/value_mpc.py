@@ -48,9 +48,9 @@ class ValueMPCConfig:
     seed: int = 0
     nthread: int | None = None
     #: add the unperturbed nominal as sample 0 (its cost is reported every cycle)
-    include_nominal: bool = True
+    include_nominal: bool = MPPIConfig.include_nominal
     #: None: the paper's white noise per knot; n: n interpolated noise knots
-    noise_knots: int | None = 3
+    noise_knots: int | None = MPPIConfig.noise_knots
     #: scale of the terminal value (1 = the paper's ``gamma^H V``)
     value_weight: float = 1.0
 
