@@ -377,3 +377,19 @@ def test_only_the_diablo_commands_and_experiments_import_the_diablo():
 def test_no_library_module_imports_the_commands():
     bad = _violations(("commands/", "cli.py"), "gcmpc.commands")
     assert not bad, "library modules import gcmpc.commands:\n" + "\n".join(bad)
+
+
+def test_spins_are_the_base_yaw_rate_beyond_the_threshold():
+    from types import SimpleNamespace
+
+    from gcmpc.diablo.scenarios import SPIN_YAW_RATE, max_abs_yaw_rate, spins
+
+    actual = np.array([[0.1, 0.5], [0.2, -6.0], [0.3, 1.0]])
+    assert max_abs_yaw_rate(SimpleNamespace(actual=actual)) == 6.0
+    assert max_abs_yaw_rate(SimpleNamespace(actual=np.zeros((0, 2)))) == 0.0
+    results = [
+        {"metrics": {"max_abs_yaw_rate": SPIN_YAW_RATE + 0.1}},
+        {"metrics": {"max_abs_yaw_rate": SPIN_YAW_RATE}},  # at the threshold: no
+        {"metrics": {}},  # kept from before the metric existed
+    ]
+    assert spins(results) == 1

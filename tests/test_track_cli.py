@@ -40,8 +40,10 @@ def test_tiny_run_writes_config_metrics_plot(tmp_path, capsys):
         "compute_ms",
         "deadline_misses",
         "interrupted",
+        "max_abs_yaw_rate",
     ):
         assert key in metrics and key in printed, key
+    assert 0.0 <= metrics["max_abs_yaw_rate"] < 4.0  # standing, 0.3 s
     assert set(metrics["compute_ms"]) == {"p50", "p99", "max"}
     assert metrics["cycles"] == 30 and not metrics["interrupted"]
     assert printed["files"]["plot"] == str(out / "track.png")

@@ -41,6 +41,7 @@ from gcmpc.diablo.scenarios import (
     TASKS,
     TrackConfig,
     build,
+    max_abs_yaw_rate,
     planar_tracking,
     ramp_duration,
     reference_path,
@@ -328,6 +329,7 @@ def run_track(
         "horizon": cfg.controller.horizon,
         "num_samples": cfg.controller.num_samples,
         **m.to_dict(),
+        "max_abs_yaw_rate": max_abs_yaw_rate(ep),
     }
     files["metrics"] = str(out / "metrics.json")
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")

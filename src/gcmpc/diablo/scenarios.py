@@ -100,6 +100,29 @@ class TrackConfig:
             )
 
 
+#: A base yaw rate (rad/s) beyond which the robot spins on the spot: the references
+#: never ask for more than about 1.2 rad/s, and every spin seen so far went past 4
+SPIN_YAW_RATE = 4.0
+
+
+def max_abs_yaw_rate(episode) -> float:
+    """The largest |yaw rate| (rad/s) of the plant's base over an episode (its
+    achieved ``(v, w)`` per cycle), 0 for an empty one."""
+    w = episode.actual[:, 1] if episode.actual.shape[-1] > 1 else episode.actual[:, :0]
+    return float(np.max(np.abs(w))) if w.size else 0.0
+
+
+def spins(results: list[dict]) -> int:
+    """How many trial results spun (``max_abs_yaw_rate`` beyond
+    :data:`SPIN_YAW_RATE`; results without the field count as not spinning)."""
+    return int(
+        sum(
+            (r["metrics"].get("max_abs_yaw_rate") or 0.0) > SPIN_YAW_RATE
+            for r in results
+        )
+    )
+
+
 def scenario_value(task: str, spec: str) -> TrainedValue | None:
     """The value ``--value`` names for tracking task ``task``: "none" (plain MPC),
     "auto" (the first shipped value for the task, if any) or a checkpoint path
@@ -200,14 +223,17 @@ __all__ = [
     "PLAIN_HORIZON",
     "PLAIN_SAMPLES",
     "SHIPPED_VALUES",
+    "SPIN_YAW_RATE",
     "TASKS",
     "VALUE_TASK",
     "ReferenceConfig",
     "TrackConfig",
     "build",
+    "max_abs_yaw_rate",
     "planar_tracking",
     "ramp_duration",
     "reference_path",
     "scenario_value",
+    "spins",
     "task_terrain",
 ]

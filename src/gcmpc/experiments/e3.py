@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcmpc.diablo.scenarios import ReferenceConfig
+from gcmpc.diablo.scenarios import ReferenceConfig, spins
 from gcmpc.diablo.values import load_value
 from gcmpc.experiments.trials import Trial, compute_summary
 from gcmpc.loop import SimConfig
@@ -102,6 +102,7 @@ def summarise(results: list[dict]) -> dict:
         out[task] = {
             "runs": len(rs),
             "falls": int(sum(x["fell"] for x in m)),
+            "spins": spins(rs),
             "horizon": METHODS[task][1],
             "compute": compute_summary(rs),
             "deadline_misses": int(sum(r["timing"]["deadline_misses"] for r in rs)),
@@ -115,6 +116,7 @@ def summarise(results: list[dict]) -> dict:
                     "fell": r["metrics"]["fell"],
                     "fall_time_s": r["metrics"]["fall_time_s"],
                     "rms_error_m": r["metrics"]["rms_error_m"],
+                    "max_abs_yaw_rate": r["metrics"].get("max_abs_yaw_rate"),
                     "max_ms": r["timing"]["compute_ms"]["max"],
                     "p99_ms": r["timing"]["compute_ms"]["p99"],
                 }
@@ -229,21 +231,23 @@ def draw(results: list[dict], path: str | os.PathLike) -> Path:
 def report(summary: dict, missing: dict[str, str]) -> list[str]:
     """Markdown lines: our numbers beside the paper's."""
     lines = [
-        "| task | H | runs | falls | max compute (ms) | mean of per-run max | p99 | "
-        "over 10 ms (cycles) | RMS error (m) | max error (m) | paper max (ms) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| task | H | runs | falls | spins | max compute (ms) | mean of per-run max "
+        "| p99 | over 10 ms (cycles) | RMS error (m) | max error (m) | "
+        "paper max (ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task, s in summary.items():
         c = s["compute"]
         lines.append(
             f"| {task} | {s['horizon']} | {s['runs']} | {s['falls']}/{s['runs']} | "
-            f"{c['max_ms']:.1f} | {c['mean_max_ms']:.1f} | {c['p99_ms']:.1f} | "
+            f"{s.get('spins', 0)}/{s['runs']} | {c['max_ms']:.1f} | "
+            f"{c['mean_max_ms']:.1f} | {c['p99_ms']:.1f} | "
             f"{s['deadline_misses']}/{s['cycles']} | {s['rms_error_m']:.3f} | "
             f"{s['max_error_m']:.3f} | {s['paper_max_ms']} |"
         )
     for task in missing:
         lines.append(
-            f"| {task} | {METHODS[task][1]} | - | - | not run: no value | "
+            f"| {task} | {METHODS[task][1]} | - | - | - | not run: no value | "
             f"| | | | | {PAPER_MAX_MS[task]} |"
         )
     return lines

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.diablo.scenarios import ReferenceConfig
+from gcmpc.diablo.scenarios import ReferenceConfig, spins
 from gcmpc.diablo.terrain import RampCourse
 from gcmpc.diablo.values import load_value
 from gcmpc.experiments.trials import Trial, compute_summary
@@ -191,6 +191,7 @@ def summarise(results: list[dict]) -> dict:
             "samples": m.samples,
             "trials": len(rs),
             "falls": int(sum(x["fell"] for x in ms)),
+            "spins": spins(rs),
             "fall_times_s": [x["fall_time_s"] for x in ms if x["fell"]],
             "normalised_cost_mean": float(norm.mean()),
             "normalised_cost_std": float(norm.std()),
@@ -259,24 +260,25 @@ def draw(summary: dict, path: str | os.PathLike, *, missing=()) -> Path:
 
 def report(summary: dict, missing: dict[str, str]) -> list[str]:
     lines = [
-        "| method | H (s) | K | trials | falls | normalised cost (mean +- std) | "
-        "raw cost | max compute (ms) | mean per-trial max | p50 | "
+        "| method | H (s) | K | trials | falls | spins | normalised cost "
+        "(mean +- std) | raw cost | max compute (ms) | mean per-trial max | p50 | "
         "trials within 10 ms | paper |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m in METHODS:
         s = summary.get(m.name)
         if s is None:
             why = "no value checkpoint" if m.name in missing else "not run"
             lines.append(
-                f"| {m.name} | {m.horizon * 0.01:g} | {m.samples} | - | - | "
+                f"| {m.name} | {m.horizon * 0.01:g} | {m.samples} | - | - | - | "
                 f"not run ({why}) | | | | | | {m.paper} |"
             )
             continue
         c = s["compute"]
         lines.append(
             f"| {m.name} | {s['horizon_s']:g} | {s['samples']} | {s['trials']} | "
-            f"{s['falls']}/{s['trials']} | {s['normalised_cost_mean']:.3f} +- "
+            f"{s['falls']}/{s['trials']} | {s.get('spins', 0)}/{s['trials']} | "
+            f"{s['normalised_cost_mean']:.3f} +- "
             f"{s['normalised_cost_std']:.3f} | {s['cumulative_cost_mean']:.0f} | "
             f"{c['max_ms']:.1f} | {c['mean_max_ms']:.1f} | {c['p50_ms']:.1f} | "
             f"{s['trials_within_cycle']}/{s['trials']} | {m.paper} |"

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmpc.diablo.scenarios import spins
 from gcmpc.experiments import e4
 from gcmpc.experiments.trials import Trial
 from gcmpc.loop import Push
@@ -129,6 +130,7 @@ def outcome(result: dict, start_x: float) -> dict:
         "max_lateral_m": float(np.max(np.abs(pose[:, 1]))),
         "final_lateral_m": float(pose[-1, 1]),
         "final_x_m": m["final_x_m"],
+        "max_abs_yaw_rate": m.get("max_abs_yaw_rate"),
     }
 
 
@@ -145,6 +147,7 @@ def summarise(results: list[dict], *, start_x: float) -> dict:
             "trials": len(rs),
             "recovered": int(sum(o["recovered"] for o in oc)),
             "falls": int(sum(o["fell"] for o in oc)),
+            "spins": spins(rs),
             "pushed": int(sum(o["pushed"] for o in oc)),
             "push_completed": int(sum(o["push_completed"] for o in oc)),
             "per_trial": oc,
@@ -204,9 +207,9 @@ def draw(results: list[dict], path: str | os.PathLike, *, start_x: float) -> Pat
 
 def report(summary: dict, missing: dict[str, str]) -> list[str]:
     lines = [
-        "| condition | trials | pushed (full 2 s) | recovered | falls | "
+        "| condition | trials | pushed (full 2 s) | recovered | falls | spins | "
         "max yaw after push (deg) | max lateral (m) | paper |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for cond in CONDITIONS:
         s = summary.get(cond.name)
@@ -214,14 +217,14 @@ def report(summary: dict, missing: dict[str, str]) -> list[str]:
             if cond.name in missing:
                 lines.append(
                     f"| {cond.name} | - | - | not run (no value checkpoint) | | | | "
-                    f"{cond.paper} |"
+                    f"| {cond.paper} |"
                 )
             continue
         oc = s["per_trial"]
         lines.append(
             f"| {cond.name} | {s['trials']} | {s['pushed']} "
             f"({s['push_completed']}) | {s['recovered']}/{s['trials']} | "
-            f"{s['falls']}/{s['trials']} | "
+            f"{s['falls']}/{s['trials']} | {s.get('spins', 0)}/{s['trials']} | "
             f"{max(o['max_yaw_after_push_deg'] for o in oc):.0f} | "
             f"{max(o['max_lateral_m'] for o in oc):.2f} | {cond.paper} |"
         )

@@ -28,6 +28,7 @@ from gcmpc.diablo.scenarios import (
     ReferenceConfig,
     TrackConfig,
     build,
+    max_abs_yaw_rate,
     planar_tracking,
 )
 from gcmpc.diablo.values import load_value
@@ -130,6 +131,7 @@ def run_trial(trial: Trial) -> dict[str, Any]:
             "normalised_cost": float(m.cumulative_cost / worst),
             "cycles": m.cycles,
             "final_x_m": float(ep.pose[-1, 0]),
+            "max_abs_yaw_rate": max_abs_yaw_rate(ep),
         },
         "timing": {
             "compute_ms": dict(m.compute_ms),
