@@ -325,3 +325,24 @@ def test_wheel_sized_sphere_rests_on_the_plant_ground() -> None:
     rest = float(bumpy.height(x, y, nominal=False)) + r
     assert data.qpos[2] == pytest.approx(rest, abs=2e-3)
     assert data.ncon > 0
+
+
+@pytest.mark.parametrize("heading", [0.0, 90.0, 45.0, -120.0])
+def test_a_slope_rises_along_its_heading(heading: float) -> None:
+    import mujoco
+
+    from gcmpc.diablo.model import load_surrogate
+
+    t = Slope(15.0, heading_deg=heading)
+    h = np.radians(heading)
+    # the analytic slope along the heading is alpha, across it zero
+    np.testing.assert_allclose(t.slope_ahead(0.3, -0.2, h), np.radians(15.0))
+    np.testing.assert_allclose(t.slope_ahead(0.3, -0.2, h + np.pi / 2), 0.0, atol=1e-12)
+    # and the MuJoCo plane has the analytic normal
+    m = load_surrogate(t)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    n = d.geom_xmat[m.geom("terrain_ground").id].reshape(3, 3)[:, 2]
+    gx, gy = t.gradient(np.array([1.0]), np.array([2.0]))
+    want = np.array([-gx[0], -gy[0], 1.0])
+    np.testing.assert_allclose(n, want / np.linalg.norm(want), atol=1e-9)

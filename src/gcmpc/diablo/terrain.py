@@ -154,14 +154,19 @@ def _add_geom(spec: mujoco.MjSpec, name: str, **kwargs: Any) -> mujoco.MjsGeom:
     )
 
 
-def _add_ground_plane(spec: mujoco.MjSpec, *, angle: float = 0.0) -> None:
-    """A 100 m x 100 m plane through the origin, tilted by ``angle`` about y."""
+def _add_ground_plane(
+    spec: mujoco.MjSpec, *, angle: float = 0.0, heading: float = 0.0
+) -> None:
+    """A 100 m x 100 m plane through the origin, tilted by ``angle`` about the
+    horizontal axis at ``heading + 90 deg`` (about y for heading 0)."""
+    c, s = math.cos(angle / 2), math.sin(angle / 2)
+    quat = [c, -s * math.sin(heading), s * math.cos(heading), 0.0]
     _add_geom(
         spec,
         "ground",
         type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[_PLANE_HALF_SIZE, _PLANE_HALF_SIZE, 0.05],
-        quat=_quat_y(angle),
+        quat=quat,
         material=PREFIX + "ground",
     )
 
@@ -321,34 +326,49 @@ class Flat(Terrain):
 
 @dataclass(frozen=True)
 class Slope(Terrain):
-    """An inclined plane through the origin rising along +x: h = x tan(alpha).
+    """An inclined plane through the origin rising along the direction
+    ``heading_deg`` (0: +x): h = (x cos h + y sin h) tan(alpha).
 
     Args:
         alpha_deg: inclination in degrees, |alpha_deg| < 45; negative goes downhill
-            along +x. Training draws it from (-25, 25).
+            along the direction. Training draws it from (-25, 25).
+        heading_deg: the direction of steepest ascent in the plane, degrees from +x.
     """
 
     alpha_deg: float = 0.0
+    heading_deg: float = 0.0
     kind: ClassVar[str] = "slope"
 
     def __post_init__(self) -> None:
         _set(self, "alpha_deg", _slope_deg("alpha_deg", self.alpha_deg))
+        _set(self, "heading_deg", real("heading_deg", self.heading_deg))
 
     @property
     def alpha(self) -> float:
         """Inclination in radians."""
         return math.radians(self.alpha_deg)
 
+    @property
+    def _direction(self) -> tuple[float, float]:
+        h = math.radians(self.heading_deg)
+        return math.cos(h), math.sin(h)
+
     def _height(self, x: FloatArray, y: FloatArray) -> FloatArray:
-        return x * math.tan(self.alpha)
+        cx, cy = self._direction
+        return (x * cx + y * cy) * math.tan(self.alpha)
 
     def _gradient(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return np.full_like(x, math.tan(self.alpha)), np.zeros_like(x)
+        cx, cy = self._direction
+        t = math.tan(self.alpha)
+        return np.full_like(x, t * cx), np.full_like(x, t * cy)
 
     def add_to_spec(self, spec: mujoco.MjSpec, *, nominal: bool) -> None:
         _ensure_assets(spec)
-        # A rotation by -alpha about y turns the normal z into (-sin a, 0, cos a).
-        _add_ground_plane(spec, angle=-self.alpha)
+        # A rotation by -alpha about the horizontal axis perpendicular to the
+        # direction turns the normal z into (-sin a cos h, -sin a sin h, cos a).
+        _add_ground_plane(
+            spec, angle=-self.alpha, heading=math.radians(self.heading_deg)
+        )
 
 
 @dataclass(frozen=True)
