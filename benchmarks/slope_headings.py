@@ -1,0 +1,189 @@
+"""One value for every slope: straight drives on flat ground and 15 deg climbs and
+descents along several headings, with a slope value and, on flat ground, the flat
+value for comparison.
+
+Every case drives straight at 0.6 m/s from rest (the reference reaches its speed in
+1 s) for 9 s, on a plane rising along the driving direction (climb), falling along
+it (descent) or flat, along +x, +y and the diagonal. The controller is the one the
+value was trained with (:func:`gcmpc.diablo.values.trained_controller`), as
+``gcmpc track`` runs it; the upper layer gives the slope along the heading as the
+goal's alpha. Each case runs ``--seeds`` seeds, in lock-step, so the numbers do not
+depend on the machine's load.
+
+Reports per case: falls, the largest |yaw rate| (rad/s; a spin is beyond
+``SPIN_YAW_RATE``), the RMS tracking error and the cumulative cost, and checks issue
+12's goals: no fall and max |yaw rate| <= 3 rad/s everywhere, and on flat ground a
+cost within 20 % of the flat value's.
+
+    python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH]
+        [--seeds 3] [--workers 2] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from gcmpc.diablo.scenarios import (
+    SPIN_YAW_RATE,
+    max_abs_yaw_rate,
+    planar_tracking,
+)
+from gcmpc.diablo.values import load_value, shipped_value
+from gcmpc.executor import LocalExecutor
+
+HEADINGS_DEG = (0.0, 90.0, 45.0)
+GROUNDS = {"flat": 0.0, "climb": 15.0, "descent": -15.0}
+SPEED = 0.6
+DURATION_S = 9.0
+MAX_YAW_RATE = 3.0  # issue 12's goal (rad/s)
+FLAT_COST_MARGIN = 0.20
+
+
+def run_case(job: tuple[str, str, float, int]) -> dict:
+    """One episode: (value path, ground, heading in degrees, seed)."""
+    from gcmpc.diablo.planner import GoalPlanner, StraightLine
+    from gcmpc.diablo.task import DiabloTask
+    from gcmpc.diablo.terrain import Flat, Slope
+    from gcmpc.loop import SimConfig, run_episode
+    from gcmpc.value_mpc import ValueMPC
+
+    path, ground, heading, seed = job
+    trained = load_value(path)
+    alpha = GROUNDS[ground]
+    terrain = Slope(alpha, heading_deg=heading) if alpha else Flat()
+    psi = math.radians(heading)
+    ref = StraightLine(v=SPEED, psi0=psi, length_s=DURATION_S, start_s=1.0)
+    lo_hi = trained.meta["goal_ranges"]
+    planner = GoalPlanner(
+        ref,
+        slope_fn=terrain.slope_ahead if trained.goal_dim == 3 else None,
+        goal_dim=trained.goal_dim,
+        v_range=tuple(lo_hi[0]),
+        w_range=tuple(lo_hi[1]),
+    )
+    ccfg = replace(trained.controller, seed=seed, nthread=1)
+    task = DiabloTask.for_controller(trained.kind, ccfg)
+    plant = task.make_plant(terrain, plant_dt=0.001)
+    with ValueMPC(task, ccfg, scene=terrain, value=trained.value) as mpc:
+        ep = run_episode(
+            plant,
+            mpc,
+            planner,
+            task=task,
+            sim=SimConfig(duration_s=DURATION_S),
+            tracking=planar_tracking(ref),
+            start=(0.0, 0.0, psi),
+        )
+    m = ep.metrics
+    return {
+        "value": Path(path).name,
+        "ground": ground,
+        "heading_deg": heading,
+        "seed": seed,
+        "fell": m.fell,
+        "max_abs_yaw_rate": max_abs_yaw_rate(ep),
+        "rms_error_m": m.rms_error_m,
+        "cumulative_cost": m.cumulative_cost,
+    }
+
+
+def _resolve(spec: str) -> str:
+    p = shipped_value(spec)
+    if p is not None:
+        return str(p)
+    if not Path(spec).is_file():
+        raise SystemExit(f"--value {spec}: neither a shipped value nor a file")
+    return spec
+
+
+def summarise(rows: list[dict], value: str) -> dict:
+    cases = []
+    for ground in GROUNDS:
+        for heading in HEADINGS_DEG:
+            for name in {r["value"] for r in rows}:
+                rs = [
+                    r
+                    for r in rows
+                    if r["ground"] == ground
+                    and r["heading_deg"] == heading
+                    and r["value"] == name
+                ]
+                if not rs:
+                    continue
+                cases.append(
+                    {
+                        "value": name,
+                        "ground": ground,
+                        "heading_deg": heading,
+                        "runs": len(rs),
+                        "falls": int(sum(r["fell"] for r in rs)),
+                        "spins": int(
+                            sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
+                        ),
+                        "max_abs_yaw_rate": max(r["max_abs_yaw_rate"] for r in rs),
+                        "rms_error_m": float(np.mean([r["rms_error_m"] for r in rs])),
+                        "cost": float(np.mean([r["cumulative_cost"] for r in rs])),
+                    }
+                )
+    own = [c for c in cases if c["value"] == value]
+    flat_ref = {c["heading_deg"]: c["cost"] for c in cases if c["value"] == "flat.npz"}
+    checks = {
+        "no_fall": all(c["falls"] == 0 for c in own),
+        "max_yaw_rate_le_3": all(c["max_abs_yaw_rate"] <= MAX_YAW_RATE for c in own),
+    }
+    if flat_ref and value != "flat.npz":
+        checks["flat_cost_within_20pct"] = all(
+            c["cost"] <= (1 + FLAT_COST_MARGIN) * flat_ref[c["heading_deg"]]
+            for c in own
+            if c["ground"] == "flat"
+        )
+    return {"value": value, "cases": cases, "checks": checks}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--value", default="slope_dr", help="shipped name or a path")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    value = _resolve(args.value)
+    flat = str(shipped_value("flat"))
+    jobs = [
+        (value, g, h, s)
+        for g in GROUNDS
+        for h in HEADINGS_DEG
+        for s in range(args.seeds)
+    ]
+    if value != flat:  # the flat value on flat ground: the cost to match
+        jobs += [(flat, "flat", h, s) for h in HEADINGS_DEG for s in range(args.seeds)]
+    with LocalExecutor(args.workers) as ex:
+        rows = ex.map(run_case, jobs)
+    doc = summarise(rows, Path(value).name)
+    if args.json:
+        print(json.dumps({**doc, "rows": rows}, indent=2))
+        return 0
+    print(
+        f"{'value':16s} {'ground':8s} {'heading':>7s} {'falls':>5s} {'spins':>5s} "
+        f"{'max|w|':>7s} {'RMS m':>7s} {'cost':>8s}"
+    )
+    for c in doc["cases"]:
+        print(
+            f"{c['value']:16s} {c['ground']:8s} {c['heading_deg']:7.0f} "
+            f"{c['falls']:>3d}/{c['runs']} {c['spins']:>3d}/{c['runs']} "
+            f"{c['max_abs_yaw_rate']:7.2f} {c['rms_error_m']:7.3f} {c['cost']:8.0f}"
+        )
+    for k, ok in doc["checks"].items():
+        print(f"{k}: {'pass' if ok else 'FAIL'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
