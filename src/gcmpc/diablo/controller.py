@@ -37,12 +37,20 @@ class ControllerConfig(ValueMPCConfig):
     #: final base position, so that V sees a goal slope that matches the ground
     #: its state stands on, as in training
     terminal_alpha: Literal["goal", "state"] = "goal"
+    #: what the value sees of the heading: "world" the base's world yaw (the
+    #: paper's 20-number o), "none" no heading at all (19 numbers; a value trained
+    #: so only runs so)
+    obs_yaw: Literal["world", "none"] = "world"
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if len(self.sigma) != 6:
             raise ValueError("controller.sigma needs 6 variances (the Diablo's nu)")
+        if self.obs_yaw not in ("world", "none"):
+            raise ValueError(
+                f"controller.obs_yaw must be 'world' or 'none', got {self.obs_yaw!r}"
+            )
         if self.terminal_alpha not in ("goal", "state"):
             raise ValueError(
                 f"controller.terminal_alpha must be 'goal' or 'state', "

@@ -61,6 +61,10 @@ OBS_NAMES: tuple[str, ...] = (
     "right_wheel_vel",
 )
 OBS_DIM = len(OBS_NAMES)
+#: o without the world yaw (``obs_yaw = "none"``): every other entry is already
+#: invariant to the world heading (ZYX roll and pitch, body-frame gyro, velocities
+#: in the heading frame, leg and wheel coordinates)
+OBS_NAMES_NO_YAW: tuple[str, ...] = tuple(n for n in OBS_NAMES if n != "yaw")
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,11 @@ def _yaw(quat: np.ndarray) -> np.ndarray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def heading(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
+    """The base's yaw in the world (rad), shape ``sd.shape[:-1]``."""
+    return _yaw(layout.get(sd, "base_quat"))
+
+
 def base_height_above_wheels(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
     """``z_base - mean(z_axle)`` (m), shape ``sd.shape[:-1]``."""
     zl = layout.get(sd, "left_axle_pos")[..., 2]
@@ -144,8 +153,15 @@ def tilt(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(cz, -1.0, 1.0))
 
 
-def observation(layout: SensorLayout, sd: np.ndarray, out: np.ndarray | None = None):
-    """The 20-number observation o (``OBS_NAMES``), shape ``sd.shape[:-1] + (20,)``.
+def observation(
+    layout: SensorLayout,
+    sd: np.ndarray,
+    out: np.ndarray | None = None,
+    *,
+    yaw: bool = True,
+):
+    """The 20-number observation o (``OBS_NAMES``), shape ``sd.shape[:-1] + (20,)``;
+    with ``yaw=False`` the 19 numbers of ``OBS_NAMES_NO_YAW``.
 
     Frames: the base-minus-wheel velocity is expressed in the base's heading frame
     (yaw only), so that it does not depend on the direction of travel; roll, pitch,
@@ -153,7 +169,7 @@ def observation(layout: SensorLayout, sd: np.ndarray, out: np.ndarray | None = N
     gyro's (body frame); leg coordinates are the surrogate's (r, theta) per side;
     wheel speeds are the wheel joints' velocities.
     """
-    shape = sd.shape[:-1] + (OBS_DIM,)
+    shape = sd.shape[:-1] + (OBS_DIM if yaw else OBS_DIM - 1,)
     if out is None:
         out = np.empty(shape)
     elif out.shape != shape:
@@ -161,8 +177,8 @@ def observation(layout: SensorLayout, sd: np.ndarray, out: np.ndarray | None = N
     g = layout.get
     q = g(sd, "base_quat")
     rpy = quat_to_rpy(q)
-    yaw = rpy[..., 2]
-    c, s = np.cos(yaw), np.sin(yaw)
+    psi = rpy[..., 2]
+    c, s = np.cos(psi), np.sin(psi)
     dv = g(sd, "base_linvel") - 0.5 * (
         g(sd, "left_axle_linvel") + g(sd, "right_axle_linvel")
     )
@@ -170,10 +186,11 @@ def observation(layout: SensorLayout, sd: np.ndarray, out: np.ndarray | None = N
     out[..., 1] = c * dv[..., 0] + s * dv[..., 1]
     out[..., 2] = -s * dv[..., 0] + c * dv[..., 1]
     out[..., 3] = dv[..., 2]
-    out[..., 4:7] = rpy
-    out[..., 7:10] = g(sd, "base_gyro")
+    k = 7 if yaw else 6  # roll, pitch (and yaw)
+    out[..., 4:k] = rpy[..., : k - 4]
+    out[..., k : k + 3] = g(sd, "base_gyro")
     for i, name in enumerate(OBS_NAMES[10:]):
-        out[..., 10 + i] = g(sd, name)
+        out[..., k + 3 + i] = g(sd, name)
     return out
 
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from gcmpc.diablo.cost import OBS_DIM, CostConfig
+from gcmpc.diablo.cost import CostConfig
 from gcmpc.diablo.task import DiabloTask
 
 
@@ -59,8 +59,8 @@ class DiabloEnv(gym.Env):
         self.plant = DiabloPlant(None, plant_dt=plant_dt) if task == "flat" else None
         self._task = DiabloTask(kind=task, cost=self.cost)
         gdim = self._task.goal_space.dim
-        lo = np.full(OBS_DIM + gdim, -np.inf)
-        hi = np.full(OBS_DIM + gdim, np.inf)
+        lo = np.full(self._task.obs_dim + gdim, -np.inf)
+        hi = np.full(self._task.obs_dim + gdim, np.inf)
         self.observation_space = gym.spaces.Box(lo, hi, dtype=np.float64)
         sm = load_surrogate(None)
         self.action_space = gym.spaces.Box(

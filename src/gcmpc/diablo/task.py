@@ -20,10 +20,12 @@ import numpy as np
 
 from gcmpc.diablo.cost import (
     OBS_NAMES,
+    OBS_NAMES_NO_YAW,
     CostConfig,
     SensorLayout,
     fallen,
     forward_speed,
+    heading,
     max_stage_cost,
     observation,
     stage_cost,
@@ -96,6 +98,9 @@ class DiabloTask(Task):
             "state" the ground's slope along the heading under each rollout's end.
         bump_height: bump heights ~ U(0, bump_height) m under the plant when
             training episodes are drawn with domain randomisation.
+        obs_yaw: "world" (the paper's o: the base's yaw in the world among its 20
+            numbers) or "none" (o without it, 19 numbers: o no longer depends on
+            the world heading at all).
     """
 
     kind: Literal["flat", "slope"] = "flat"
@@ -104,9 +109,9 @@ class DiabloTask(Task):
     temperature: float = 10.0
     terminal_alpha: Literal["goal", "state"] = "goal"
     bump_height: float = 0.05
+    obs_yaw: Literal["world", "none"] = "world"
 
     robot = "diablo"
-    obs_names = OBS_NAMES
 
     def __post_init__(self) -> None:
         goal_space(self.kind)  # validates kind
@@ -114,6 +119,10 @@ class DiabloTask(Task):
             raise ValueError(
                 f"controller.terminal_alpha must be 'goal' or 'state', "
                 f"got {self.terminal_alpha!r}"
+            )
+        if self.obs_yaw not in ("world", "none"):
+            raise ValueError(
+                f"controller.obs_yaw must be 'world' or 'none', got {self.obs_yaw!r}"
             )
         if self.bump_height < 0:
             raise ValueError("train.bump_height must be >= 0")
@@ -130,8 +139,13 @@ class DiabloTask(Task):
             sigma=tuple(controller.sigma),
             temperature=controller.temperature,
             terminal_alpha=controller.terminal_alpha,
+            obs_yaw=controller.obs_yaw,
             **kwargs,
         )
+
+    @property
+    def obs_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return OBS_NAMES if self.obs_yaw == "world" else OBS_NAMES_NO_YAW
 
     @property
     def name(self) -> str:  # type: ignore[override]
@@ -197,7 +211,9 @@ class DiabloTask(Task):
     def observation(
         self, sensordata: np.ndarray, out: np.ndarray | None = None
     ) -> np.ndarray:
-        return observation(self.layout, sensordata, out=out)
+        return observation(
+            self.layout, sensordata, out=out, yaw=self.obs_yaw == "world"
+        )
 
     def value_goals(
         self, sensordata: np.ndarray, obs: np.ndarray, goal: np.ndarray, scene: Any
@@ -219,7 +235,8 @@ class DiabloTask(Task):
             g[:, 2] = 0.0
         else:
             pos = self.layout.get(sensordata, "base_pos")
-            alpha = scene.slope_ahead(pos[:, 0], pos[:, 1], obs[:, 6])
+            psi = heading(self.layout, sensordata)
+            alpha = scene.slope_ahead(pos[:, 0], pos[:, 1], psi)
             np.degrees(alpha, out=g[:, 2])
         return g
 

@@ -89,9 +89,15 @@ def load_value(
     if kind is not None:
         expect["task"] = kind
     value, meta = load_checkpoint(path, numpy=True, max_batch=max_batch, expect=expect)
-    return TrainedValue(
-        path=Path(path), value=value, meta=meta, controller=trained_controller(meta)
-    )
+    controller = trained_controller(meta)
+    sees = list(controller.task(str(meta["task"])).obs_names)
+    if list(meta["obs_layout"]) != sees:
+        raise ValueError(
+            f"value checkpoint {path}: its observation {meta['obs_layout']} is not "
+            f"what its controller (obs_yaw = {controller.obs_yaw!r}) gives, {sees}; "
+            "the checkpoint's metadata is inconsistent: retrain it with gcmpc train"
+        )
+    return TrainedValue(path=Path(path), value=value, meta=meta, controller=controller)
 
 
 def eval_spec(kind: str, controller: ControllerConfig, **kwargs: Any):
