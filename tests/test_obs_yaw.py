@@ -79,3 +79,58 @@ def test_a_value_trained_without_yaw_runs_through_the_resolver(tmp_path):
     u, info = mpc.act(plant.mpc_state(), np.tile([0.3, 0.0], (6, 1)))
     assert np.all(np.isfinite(u)) and np.isfinite(info.cost)
     mpc.close()
+
+
+def test_heading_slope_goals_give_the_slope_along_the_heading():
+    from gcmpc.diablo.planner import ArcSlopeGoal
+    from gcmpc.diablo.terrain import Slope
+
+    task = DiabloTask(kind="slope", slope_goal="heading")
+    draws = [task.draw_episode(0, e) for e in range(8)]
+    headings = [d.mpc_scene.heading_deg for d in draws]
+    assert np.ptp(headings) > 90.0  # planes rise along many directions
+    for d in draws:
+        assert d.mpc_scene.alpha_deg == pytest.approx(d.goal[2])
+    # the paper's form keeps planes along +x
+    assert DiabloTask(kind="slope").draw_episode(0, 0).mpc_scene.heading_deg == 0.0
+    plane = Slope(20.0, heading_deg=90.0)
+    planner = ArcSlopeGoal(0.5, 0.0, plane.slope_ahead)
+    up = planner.goals(0.0, (0.0, 0.0, np.pi / 2), H=4, dt=0.01)
+    across = planner.goals(0.0, (0.0, 0.0, 0.0), H=4, dt=0.01)
+    np.testing.assert_allclose(up[:, 2], 20.0)
+    np.testing.assert_allclose(across[:, 2], 0.0, atol=1e-9)
+    np.testing.assert_allclose(up[:, :2], [[0.5, 0.0]] * 5)
+    # turning on the plane: alpha follows the heading along the arc
+    turn = ArcSlopeGoal(0.5, 1.0, plane.slope_ahead).goals(
+        0.0, (0.0, 0.0, 0.0), H=50, dt=0.01
+    )
+    assert turn[0, 2] == pytest.approx(0.0, abs=1e-9) and turn[-1, 2] > 5.0
+
+
+def test_a_heading_run_stores_the_goal_it_acted_on(tmp_path):
+    from gcmpc.diablo.training import DiabloTrainConfig
+    from gcmpc.train import Trainer
+    from gcmpc.value import ValueTrainConfig
+
+    cfg = DiabloTrainConfig(
+        task="slope",
+        slope_goal="heading",
+        episodes=1,
+        episode_s=0.1,
+        buffer_size=64,
+        update_every=100,
+        controller=ControllerConfig(horizon=5, num_samples=4, model_dt=0.01),
+        value=ValueTrainConfig(batch_size=8, minibatches=2),
+    )
+    tr = Trainer(cfg.make_task(), cfg)
+    tr.run_episode()
+    draw = tr.draw(0)
+    n = tr.buffer.size
+    assert n == 10 and (tr.row_episode[:n] == 0).all()
+    g = tr.buffer.goal[:n]
+    np.testing.assert_allclose(g[:, :2], np.tile(draw.goal[:2], (n, 1)))
+    # the robot starts facing +x on a plane rising along another direction
+    h = np.radians(draw.mpc_scene.heading_deg)
+    want = np.degrees(np.arctan(np.tan(np.radians(draw.goal[2])) * np.cos(h)))
+    assert g[0, 2] == pytest.approx(want, abs=1e-6)
+    tr.close()

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Protocol, TypeVar
@@ -111,11 +112,15 @@ class LocalExecutor(_Closing):
             # an interrupt or a failed trial: stop the running trials now instead
             # of waiting for them (they may take minutes), and leave no workers
             pool.shutdown(wait=False, cancel_futures=True)
-            children = multiprocessing.active_children()
-            for child in children:
-                child.terminate()
-            for child in children:
-                child.join(timeout=5.0)
+            # the pool may still be starting a worker: repeat until none is left
+            deadline = time.monotonic() + 10.0
+            while (children := multiprocessing.active_children()) and (
+                time.monotonic() < deadline
+            ):
+                for child in children:
+                    child.terminate()
+                for child in children:
+                    child.join(timeout=1.0)
             raise
         pool.shutdown(wait=True)
         return results

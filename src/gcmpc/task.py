@@ -198,6 +198,14 @@ class Task(abc.ABC):
         scene = self.mpc_scene(goal)
         return EpisodeDraw(goal=goal, mpc_scene=scene, plant_scene=scene)
 
+    def goal_planner(self, draw: EpisodeDraw):
+        """The upper layer of a training episode: ``goals(t, pose, *, H, dt)``
+        (default: the drawn goal at every knot, :class:`gcmpc.loop.ConstantGoal`).
+        The buffer stores each cycle's first goal with its state."""
+        from gcmpc.loop import ConstantGoal
+
+        return ConstantGoal(draw.goal)
+
     def mpc_scene(self, goal: np.ndarray) -> Any:
         """The scene the MPC assumes when pursuing ``goal`` (re-solved targets and
         grid evaluation build their models from it); default None."""

@@ -67,7 +67,7 @@ import numpy as np
 
 from gcmpc.config import to_dict, write_config
 from gcmpc.evaluate import EvalSpec, evaluate, grid_subset
-from gcmpc.loop import ConstantGoal, Plant, SimConfig, outcome, run_episode
+from gcmpc.loop import Plant, SimConfig, outcome, run_episode
 from gcmpc.mppi import MPPI
 from gcmpc.rundir import (
     CONFIG_FILE,
@@ -305,6 +305,9 @@ class Trainer:
         )
         # the nominal sequence the acting MPC sampled around, per buffer row
         self.nominals = np.zeros((cfg.buffer_size, ccfg.horizon, self.nu))
+        # the episode each buffer row comes from (its scene, for re-solves); -1:
+        # unknown (a state saved before this was kept), the goal's scene then
+        self.row_episode = np.full(cfg.buffer_size, -1, dtype=np.int64)
         self.value = TerminalValue(
             self.net,
             weight=1.0 if cfg.value_before_first_update else 0.0,
@@ -327,6 +330,7 @@ class Trainer:
             "trainer": self.trainer.state_dict(),
             "buffer": self.buffer.state_dict(),
             "nominals": self.nominals.copy(),
+            "row_episode": self.row_episode.copy(),
             "value_weight": self.value.weight,
             "log": json.dumps(self.log),
             "eval_log": json.dumps(self.eval_log),
@@ -345,6 +349,7 @@ class Trainer:
         self.trainer.load_state_dict(d["trainer"])
         self.buffer.load_state_dict(d["buffer"])
         self.nominals[...] = np.asarray(d["nominals"])
+        self.row_episode[...] = np.asarray(d.get("row_episode", -1))
         self.value.weight = float(d["value_weight"])
         self.value.update_from(self.net)
         self.log = json.loads(d["log"])
@@ -374,9 +379,15 @@ class Trainer:
         )
 
     # -------------------------------------------------------------- updates
-    def _resolver(self, goal: np.ndarray) -> ValueMPC:
-        """A value MPC in the scene the task assumes for ``goal`` (kept per scene)."""
-        scene = self.task.mpc_scene(goal)
+    def _resolver(self, row: int) -> ValueMPC:
+        """A value MPC in the scene buffer row ``row`` was acted in (kept per
+        scene): its episode's MPC scene, else the one the task assumes for its
+        goal."""
+        e = int(self.row_episode[row])
+        if e >= 0:
+            scene = self.draw(e).mpc_scene
+        else:
+            scene = self.task.mpc_scene(self.buffer.goal[row])
         key = repr(scene)
         mpc = self._resolvers.get(key)
         if mpc is None:
@@ -400,7 +411,7 @@ class Trainer:
         )
         for j, i in enumerate(rows):
             goal = self.buffer.goal[i]
-            mpc = self._resolver(goal)
+            mpc = self._resolver(i)
             out[j] = solve_target(
                 mpc.mppi,
                 self.buffer.state[i],
@@ -456,7 +467,7 @@ class Trainer:
             value=self.value,
         )
         n_upd0 = len(self.update_stats)
-        agent = _LearningAgent(self, mpc, plant, draw.goal)
+        agent = _LearningAgent(self, mpc, plant, e)
         sim = SimConfig(
             duration_s=cfg.episode_s,
             control_period=cfg.controller.control_period,
@@ -467,7 +478,7 @@ class Trainer:
             ep = run_episode(
                 plant,
                 agent,
-                ConstantGoal(draw.goal),
+                self.task.goal_planner(draw),
                 task=self.task,
                 sim=sim,
                 on_cycle=self.on_cycle,
@@ -508,12 +519,11 @@ class _LearningAgent:
     """The controller :func:`gcmpc.loop.run_episode` drives during training: acts with
     the MPC, buffers (o, g, x, cost, nominal) and triggers the value updates."""
 
-    def __init__(self, trainer: Trainer, mpc: ValueMPC, plant: Plant, goal):
+    def __init__(self, trainer: Trainer, mpc: ValueMPC, plant: Plant, episode: int):
         self.t = trainer
         self.mpc = mpc
         self.plant = plant
-        self.goal = np.asarray(goal, dtype=float)
-        self.goals = np.tile(self.goal, (mpc.horizon + 1, 1))
+        self.episode = int(episode)
         self.model = mpc.model
         self.horizon = mpc.horizon
         self.skipped = 0
@@ -526,10 +536,11 @@ class _LearningAgent:
         x = np.array(state, dtype=float)
         o = t.task.observation(self.plant.sensors(x))
         nominal = self.mpc.mppi.U
-        u, info = self.mpc.act(x, self.goals)
+        u, info = self.mpc.act(x, goals)
         if math.isfinite(info.cost):
-            row = t.buffer.add(o, self.goal, x, info.cost)
+            row = t.buffer.add(o, goals[0], x, info.cost)
             t.nominals[row] = nominal
+            t.row_episode[row] = self.episode
         else:
             self.skipped += 1
         t.global_step += 1

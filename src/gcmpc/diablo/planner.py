@@ -39,6 +39,7 @@ import numpy as np
 from gcmpc.checks import positive, real
 
 __all__ = [
+    "ArcSlopeGoal",
     "RefPoint",
     "Reference",
     "Lemniscate",
@@ -502,6 +503,35 @@ def _slope_deg(slope_fn: SlopeFn, xs: Any, ys: Any, ps: Any) -> np.ndarray:
     if not np.all(np.isfinite(alpha)):
         raise ValueError("slope_fn returned non-finite slope angles.")
     return np.degrees(alpha)
+
+
+class ArcSlopeGoal:
+    """A constant ``(v, w)`` goal whose alpha is the ground's slope along the
+    heading, at the poses predicted along the arc of constant ``(v, w)`` from the
+    current pose: goals ``[v, w, alpha_deg]`` with alpha meaning at every knot what
+    it means to :class:`GoalPlanner` at inference (training episodes with
+    ``slope_goal = "heading"``).
+
+    Args:
+        v, w: the goal speed (m/s) and yaw rate (rad/s).
+        slope_fn: ``slope_fn(x, y, yaw) -> radians``, e.g. ``terrain.slope_ahead``.
+    """
+
+    goal_dim = 3
+
+    def __init__(self, v: float, w: float, slope_fn: SlopeFn) -> None:
+        self.v = real("v", v)
+        self.w = real("w", w)
+        self.slope_fn = slope_fn
+
+    def goals(self, t: float, pose: Any, *, H: int, dt: float) -> np.ndarray:
+        H, dt = _check_horizon(H, dt)
+        x, y, p = _check_pose(pose)
+        xs, ys, ps, _, _ = _arc(np.arange(H + 1) * dt, self.v, self.w, x, y, p)
+        out = np.empty((H + 1, 3))
+        out[:, 0], out[:, 1] = self.v, self.w
+        out[:, 2] = _slope_deg(self.slope_fn, xs, ys, ps)
+        return out
 
 
 class GoalPlanner:

@@ -98,6 +98,12 @@ class DiabloTask(Task):
             "state" the ground's slope along the heading under each rollout's end.
         bump_height: bump heights ~ U(0, bump_height) m under the plant when
             training episodes are drawn with domain randomisation.
+        slope_goal: how training episodes on the slope task set alpha: "plane"
+            (the paper's: the goal's alpha is the inclination of a plane rising
+            along +x, constant while the robot turns on it) or "heading" (the plane
+            rises along a random direction, and each knot's alpha is the slope
+            along the robot's predicted heading, as the upper layer gives it at
+            inference: :class:`gcmpc.diablo.planner.ArcSlopeGoal`).
         obs_yaw: "world" (the paper's o: the base's yaw in the world among its 20
             numbers) or "none" (o without it, 19 numbers: o no longer depends on
             the world heading at all).
@@ -110,6 +116,7 @@ class DiabloTask(Task):
     terminal_alpha: Literal["goal", "state"] = "goal"
     bump_height: float = 0.05
     obs_yaw: Literal["world", "none"] = "world"
+    slope_goal: Literal["plane", "heading"] = "plane"
 
     robot = "diablo"
 
@@ -123,6 +130,11 @@ class DiabloTask(Task):
         if self.obs_yaw not in ("world", "none"):
             raise ValueError(
                 f"controller.obs_yaw must be 'world' or 'none', got {self.obs_yaw!r}"
+            )
+        if self.slope_goal not in ("plane", "heading"):
+            raise ValueError(
+                f"train.slope_goal must be 'plane' or 'heading', got "
+                f"{self.slope_goal!r}"
             )
         if self.bump_height < 0:
             raise ValueError("train.bump_height must be >= 0")
@@ -256,15 +268,28 @@ class DiabloTask(Task):
         """The goal uniform in the ranges (stream 0); the plant on the goal's smooth
         terrain, or with ``dr`` on ``Bumpy(base, max_height=bump_height)`` seeded
         from stream 2."""
-        from gcmpc.diablo.terrain import Bumpy
+        from gcmpc.diablo.terrain import Bumpy, Slope
 
         goal = self.goal_space.sample(episode_rng(seed, episode, 0))
         base = self.mpc_scene(goal)
+        if self.kind == "slope" and self.slope_goal == "heading":
+            heading = episode_rng(seed, episode, 3).uniform(-180.0, 180.0)
+            base = Slope(float(goal[2]), heading_deg=float(heading))
         plant = base
         if dr:
             bump_seed = int_seed(episode_rng(seed, episode, 2))
             plant = Bumpy(base, max_height=self.bump_height, seed=bump_seed)
         return EpisodeDraw(goal=goal, mpc_scene=base, plant_scene=plant)
+
+    def goal_planner(self, draw: EpisodeDraw):
+        """The drawn goal at every knot, or with ``slope_goal = "heading"`` on the
+        slope task its ``(v, w)`` with the slope along the predicted heading."""
+        if self.kind == "slope" and self.slope_goal == "heading":
+            from gcmpc.diablo.planner import ArcSlopeGoal
+
+            v, w = (float(x) for x in draw.goal[:2])
+            return ArcSlopeGoal(v, w, draw.mpc_scene.slope_ahead)
+        return super().goal_planner(draw)
 
     # -------------------------------------------------------------- evaluation
     point_names = ("v", "w", "alpha_deg")

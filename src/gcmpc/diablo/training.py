@@ -29,6 +29,9 @@ class DiabloTrainConfig(TrainConfig):
 
     task: Literal["flat", "slope"] = "flat"
     bump_height: float = 0.05
+    #: how the slope task's training goals set alpha: "plane" (the paper's) or
+    #: "heading" (see :class:`gcmpc.diablo.task.DiabloTask`)
+    slope_goal: Literal["plane", "heading"] = "plane"
     controller: ControllerConfig = field(
         default_factory=lambda: ControllerConfig(model_dt=TRAIN_MODEL_DT)
     )
@@ -39,7 +42,9 @@ class DiabloTrainConfig(TrainConfig):
 
     def make_task(self) -> DiabloTask:
         """The task this run trains on."""
-        return self.controller.task(self.task, bump_height=self.bump_height)
+        return self.controller.task(
+            self.task, bump_height=self.bump_height, slope_goal=self.slope_goal
+        )
 
 
 def baseline_controller() -> ControllerConfig:
