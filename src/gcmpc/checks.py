@@ -39,6 +39,14 @@ def nonnegative(name: str, value: Any) -> float:
     return v
 
 
+def one_of(name: str, value: Any, options: tuple[str, ...]) -> str:
+    """``value`` if it is one of ``options``."""
+    if value not in options:
+        choices = ", ".join(repr(o) for o in options)
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}.")
+    return value
+
+
 def is_positive(value: Any) -> bool:
     """Whether ``value`` is a finite number > 0 (not a boolean)."""
     try:

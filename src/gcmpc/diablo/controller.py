@@ -47,15 +47,7 @@ class ControllerConfig(ValueMPCConfig):
         super().__post_init__()
         if len(self.sigma) != 6:
             raise ValueError("controller.sigma needs 6 variances (the Diablo's nu)")
-        if self.obs_yaw not in ("world", "none"):
-            raise ValueError(
-                f"controller.obs_yaw must be 'world' or 'none', got {self.obs_yaw!r}"
-            )
-        if self.terminal_alpha not in ("goal", "state"):
-            raise ValueError(
-                f"controller.terminal_alpha must be 'goal' or 'state', "
-                f"got {self.terminal_alpha!r}"
-            )
+        self.task("flat")  # the task checks terminal_alpha and obs_yaw
 
     def task(self, kind: str, **kwargs) -> DiabloTask:
         """The Diablo task ``kind`` with this controller's cost and noise."""

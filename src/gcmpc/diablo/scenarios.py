@@ -23,7 +23,7 @@ from typing import Literal
 
 import numpy as np
 
-from gcmpc.checks import nonnegative, positive
+from gcmpc.checks import nonnegative, one_of, positive
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.task import GOAL_RANGES, PLAIN_GOAL_RANGES, DiabloTask
 from gcmpc.diablo.values import TrainedValue, first_shipped, load_value
@@ -93,11 +93,7 @@ class TrackConfig:
             raise ValueError("video_size must be [width, height], both > 0")
         if self.video_fps <= 0:
             raise ValueError("video_fps must be > 0")
-        if self.video_kind not in ("auto", "mujoco", "sketch"):
-            raise ValueError(
-                f"video_kind must be 'auto', 'mujoco' or 'sketch', "
-                f"got {self.video_kind!r}"
-            )
+        one_of("video_kind", self.video_kind, ("auto", "mujoco", "sketch"))
 
 
 #: A base yaw rate (rad/s) beyond which the robot spins on the spot: the references

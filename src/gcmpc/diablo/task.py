@@ -18,6 +18,7 @@ from typing import Any, Literal
 import mujoco
 import numpy as np
 
+from gcmpc.checks import one_of
 from gcmpc.diablo.cost import (
     OBS_NAMES,
     OBS_NAMES_NO_YAW,
@@ -122,20 +123,9 @@ class DiabloTask(Task):
 
     def __post_init__(self) -> None:
         goal_space(self.kind)  # validates kind
-        if self.terminal_alpha not in ("goal", "state"):
-            raise ValueError(
-                f"controller.terminal_alpha must be 'goal' or 'state', "
-                f"got {self.terminal_alpha!r}"
-            )
-        if self.obs_yaw not in ("world", "none"):
-            raise ValueError(
-                f"controller.obs_yaw must be 'world' or 'none', got {self.obs_yaw!r}"
-            )
-        if self.slope_goal not in ("plane", "heading"):
-            raise ValueError(
-                f"train.slope_goal must be 'plane' or 'heading', got "
-                f"{self.slope_goal!r}"
-            )
+        one_of("controller.terminal_alpha", self.terminal_alpha, ("goal", "state"))
+        one_of("controller.obs_yaw", self.obs_yaw, ("world", "none"))
+        one_of("train.slope_goal", self.slope_goal, ("plane", "heading"))
         if self.bump_height < 0:
             raise ValueError("train.bump_height must be >= 0")
         object.__setattr__(self, "_sigma_inv", 1.0 / np.asarray(self.sigma, float))
