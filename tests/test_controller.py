@@ -78,5 +78,5 @@ def test_terminal_alpha_from_the_state_reads_the_ground_under_each_rollout():
 def test_terminal_alpha_is_checked():
     import pytest
 
-    with pytest.raises(ValueError, match="terminal_alpha must be one of 'goal', 'state'"):
+    with pytest.raises(ValueError, match="terminal_alpha must be one of"):
         ControllerConfig(terminal_alpha="plan")

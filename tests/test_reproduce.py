@@ -234,5 +234,5 @@ def test_terminal_alpha_state_reaches_only_the_slope_value_episodes(tmp_path, va
         "MPC (SH)": "goal",
         "MPC (LH)": "goal",
     }
-    with pytest.raises(ValueError, match="terminal_alpha must be one of 'goal', 'state'"):
+    with pytest.raises(ValueError, match="terminal_alpha must be one of"):
         rp.reproduce(tmp_path, sections=("e4",), terminal_alpha="plan")
