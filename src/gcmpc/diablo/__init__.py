@@ -1,4 +1,13 @@
-"""Diablo wheel-legged biped: closed-chain plant, prismatic surrogate, kinematics."""
+"""The Diablo wheel-legged biped as a gcmpc task.
+
+The robot (``model``: the closed-chain plant and the prismatic-leg surrogate;
+``kinematics``), its task (``task.DiabloTask``: cost, observation, goals, episode
+draws; ``cost``), its plant (``plant.DiabloPlant``), terrains, the Kanayama upper
+layer (``planner``), the value MPC with the paper's settings (``controller``), the
+tracking scenarios (``scenarios``), training runs (``training``), the shipped values
+and the resolver to the controller they were trained with (``values``), and the
+Gymnasium environment (``env``). Nothing of it imports torch.
+"""
 
 from gcmpc.diablo.kinematics import (
     NOMINAL_STANCE,
