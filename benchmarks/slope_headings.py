@@ -49,7 +49,6 @@ FLAT_COST_MARGIN = 0.20
 def run_case(job: tuple[str, str, float, int]) -> dict:
     """One episode: (value path, ground, heading in degrees, seed)."""
     from gcmpc.diablo.planner import GoalPlanner, StraightLine
-    from gcmpc.diablo.task import DiabloTask
     from gcmpc.diablo.terrain import Flat, Slope
     from gcmpc.loop import SimConfig, run_episode
     from gcmpc.value_mpc import ValueMPC
@@ -69,7 +68,7 @@ def run_case(job: tuple[str, str, float, int]) -> dict:
         w_range=tuple(lo_hi[1]),
     )
     ccfg = replace(trained.controller, seed=seed, nthread=1)
-    task = DiabloTask.for_controller(trained.kind, ccfg)
+    task = ccfg.task(trained.kind)
     plant = task.make_plant(terrain, plant_dt=0.001)
     with ValueMPC(task, ccfg, scene=terrain, value=trained.value) as mpc:
         ep = run_episode(

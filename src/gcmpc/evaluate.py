@@ -102,7 +102,9 @@ def cached_value(
     """``(NumpyValue, metadata)`` of a checkpoint, loaded once per process and file
     version (worker processes run many episodes with one value)."""
     p = os.path.abspath(path)
-    key = (p, os.path.getmtime(p), max_batch, tuple(sorted((expect or {}).items())))
+    # a missing file gets load_checkpoint's own error, which says what to do
+    mtime = os.path.getmtime(p) if os.path.isfile(p) else None
+    key = (p, mtime, max_batch, tuple(sorted((expect or {}).items())))
     if key not in _VALUES:
         _VALUES.clear()
         _VALUES[key] = load_checkpoint(

@@ -177,10 +177,16 @@ class Task(abc.ABC):
         return len(self.obs_names)
 
     def value_goals(
-        self, sensordata: np.ndarray, obs: np.ndarray, goal: np.ndarray, scene: Any
+        self,
+        sensordata: np.ndarray,
+        obs: np.ndarray,
+        goal: np.ndarray,
+        scene: Any,
+        out: np.ndarray,
     ) -> np.ndarray:
         """The goal V is asked about at the rollouts' final states: ``goal``
-        (goal_dim,) as planned, unless a task maps it per rollout, (K, goal_dim)."""
+        (goal_dim,) as planned, unless a task maps it per rollout into ``out``
+        (K, goal_dim), the caller's buffer."""
         return goal
 
     def achieved(self, sensordata: np.ndarray) -> np.ndarray:
@@ -239,10 +245,9 @@ class Task(abc.ABC):
         }
 
 
-def check_goals(goals: np.ndarray, dim: int, H: int | None = None) -> np.ndarray:
+def check_goals(goals: np.ndarray, dim: int) -> np.ndarray:
     """``goals`` as a float array of shape (H + 1, dim), or a clear ValueError."""
     g = np.asarray(goals, dtype=float)
-    want = f"(H + 1, {dim})" if H is None else f"({H + 1}, {dim})"
-    if g.ndim != 2 or g.shape[1] != dim or (H is not None and g.shape[0] != H + 1):
-        raise ValueError(f"goals must have shape {want}, got {g.shape}")
+    if g.ndim != 2 or g.shape[1] != dim:
+        raise ValueError(f"goals must have shape (H + 1, {dim}), got {g.shape}")
     return g

@@ -126,6 +126,7 @@ class ValueMPC:
         self._nominal = np.asarray(task.nominal_control(self.model), dtype=float)
         K = cfg.num_samples
         self._obs = np.empty((K, task.obs_dim))
+        self._goal_rows = np.empty((K, self.goal_dim))  # per-rollout goals for V
         self._value_out = np.empty(K) if isinstance(value, NumpyValue) else None
         #: the largest discounted cost-to-go: c_max / (1 - gamma)
         self.value_max = task.max_stage_cost / max(1.0 - cfg.gamma, 1e-3)
@@ -146,7 +147,9 @@ class ValueMPC:
         rollout ends fallen."""
         sd = batch.sensordata[:, -1]
         o = self.task.observation(sd, out=self._obs[: sd.shape[0]])
-        goal = self.task.value_goals(sd, o, batch.goals[-1], self.scene)
+        goal = self.task.value_goals(
+            sd, o, batch.goals[-1], self.scene, self._goal_rows[: sd.shape[0]]
+        )
         if self._value_out is not None:
             v = self.value(o, goal, out=self._value_out[: sd.shape[0]])
         else:

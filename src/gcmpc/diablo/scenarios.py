@@ -25,7 +25,7 @@ import numpy as np
 
 from gcmpc.checks import nonnegative, one_of, positive
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.diablo.task import GOAL_RANGES, PLAIN_GOAL_RANGES, DiabloTask
+from gcmpc.diablo.task import GOAL_RANGES, PLAIN_GOAL_RANGES
 from gcmpc.diablo.values import TrainedValue, first_shipped, load_value
 from gcmpc.loop import SimConfig
 from gcmpc.value_mpc import ValueMPC
@@ -104,8 +104,7 @@ SPIN_YAW_RATE = 4.0
 def max_abs_yaw_rate(episode) -> float:
     """The largest |yaw rate| (rad/s) of the plant's base over an episode (its
     achieved ``(v, w)`` per cycle), 0 for an empty one."""
-    w = episode.actual[:, 1] if episode.actual.shape[-1] > 1 else episode.actual[:, :0]
-    return float(np.max(np.abs(w))) if w.size else 0.0
+    return float(np.abs(episode.actual[:, 1]).max(initial=0.0))
 
 
 def spins(results: list[dict]) -> int:
@@ -189,7 +188,7 @@ def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
         v_range=v_range,
         w_range=w_range,
     )
-    task = DiabloTask.for_controller(kind, cfg.controller)
+    task = cfg.controller.task(kind)
     controller = ValueMPC(
         task,
         cfg.controller,

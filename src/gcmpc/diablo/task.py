@@ -130,7 +130,6 @@ class DiabloTask(Task):
             raise ValueError("train.bump_height must be >= 0")
         object.__setattr__(self, "_sigma_inv", 1.0 / np.asarray(self.sigma, float))
         object.__setattr__(self, "_precision", np.diag(self._sigma_inv))
-        object.__setattr__(self, "_goal_rows", None)
 
     @classmethod
     def for_controller(cls, kind: str, controller, **kwargs: Any) -> DiabloTask:
@@ -218,7 +217,12 @@ class DiabloTask(Task):
         )
 
     def value_goals(
-        self, sensordata: np.ndarray, obs: np.ndarray, goal: np.ndarray, scene: Any
+        self,
+        sensordata: np.ndarray,
+        obs: np.ndarray,
+        goal: np.ndarray,
+        scene: Any,
+        out: np.ndarray,
     ) -> np.ndarray:
         """With ``terminal_alpha = "state"`` on the slope task: per rollout, the goal
         with alpha replaced by the ground's slope along the heading under the
@@ -226,12 +230,7 @@ class DiabloTask(Task):
         ground its state stands on, as in training)."""
         if self.terminal_alpha != "state" or self.kind != "slope":
             return goal
-        K = sensordata.shape[0]
-        g = self._goal_rows
-        if g is None or g.shape[0] < K:
-            g = np.empty((K, 3))
-            object.__setattr__(self, "_goal_rows", g)
-        g = g[:K]
+        g = out
         g[:] = goal
         if scene is None:  # the flat plane
             g[:, 2] = 0.0

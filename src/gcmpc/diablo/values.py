@@ -18,7 +18,8 @@ from typing import Any
 
 from gcmpc.config import from_dict
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.value import NumpyValue, load_checkpoint
+from gcmpc.evaluate import cached_value
+from gcmpc.value import NumpyValue
 
 #: the values shipped in ``gcmpc/diablo/checkpoints/``
 SHIPPED: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
@@ -77,7 +78,8 @@ class TrainedValue:
 def load_value(
     path: str | os.PathLike, *, kind: str | None = None, max_batch: int = 64
 ) -> TrainedValue:
-    """Load a Diablo value checkpoint (torch is not imported).
+    """Load a Diablo value checkpoint (torch is not imported; once per process and
+    file version, :func:`gcmpc.evaluate.cached_value`).
 
     Args:
         path: the ``.npz`` of ``gcmpc train`` (``<run>/value.npz``).
@@ -88,7 +90,7 @@ def load_value(
     expect = {"robot": "diablo"}
     if kind is not None:
         expect["task"] = kind
-    value, meta = load_checkpoint(path, numpy=True, max_batch=max_batch, expect=expect)
+    value, meta = cached_value(path, expect=expect, max_batch=max_batch)
     controller = trained_controller(meta)
     sees = list(controller.task(str(meta["task"])).obs_names)
     if list(meta["obs_layout"]) != sees:
