@@ -556,6 +556,64 @@ def test_trainer_faithful_targets_callback():
         trainer.update(small)
 
 
+def autograd_update(trainer: ValueTrainer, buf: ReplayBuffer) -> float:
+    """The update as torch writes it (autograd, ``torch.optim.Adam.step``, the
+    net's own normalisation methods): the oracle of the NumPy update."""
+    cfg, net = trainer.config, trainer.net
+    trainer._maybe_fit_obs_norm(buf)
+    losses = []
+    for _ in range(cfg.minibatches):
+        idx = buf.sample(cfg.batch_size, trainer.rng)
+        t = buf.target[idx]
+        trainer._merge_target_stats(t)
+        net.set_output_normalization(
+            trainer.target_mean,
+            trainer.target_std,
+            std_floor=cfg.min_target_std,
+            preserve_outputs=True,
+        )
+        obs = torch.from_numpy(buf.obs[idx]).float()
+        goal = torch.from_numpy(buf.goal[idx]).float()
+        y = net.forward_normalized(obs, goal)
+        y_target = net.normalize_targets(torch.from_numpy(t).float())
+        loss = torch.mean((y - y_target) ** 2)
+        trainer.optimizer.zero_grad()
+        loss.backward()
+        trainer.optimizer.step()
+        losses.append(loss.item())
+    trainer.updates += 1
+    return float(np.mean(losses))
+
+
+def test_trainer_update_is_autograd_and_torch_adam():
+    # same minibatches (same sampler seed), 20 updates = 1280 Adam steps; the
+    # second half switches the oracle's trainer to the NumPy update, so the
+    # optimiser state it left (torch's format) is what the NumPy step continues
+    buf = toy_buffer(1000)
+    oracle, fast, mixed = make_trainer(3), make_trainer(3), make_trainer(3)
+    lo, lf = [], []
+    for k in range(20):
+        lo.append(autograd_update(oracle, buf))
+        lf.append(fast.update(buf))
+        if k < 10:
+            autograd_update(mixed, buf)
+        else:
+            mixed.update(buf)
+    np.testing.assert_allclose(lf, lo, rtol=1e-4)
+    for name, ref in oracle.net.state_dict().items():
+        for other in (fast, mixed):
+            got = other.net.state_dict()[name]
+            scale = float(ref.abs().max()) or 1.0
+            assert float((got - ref).abs().max()) <= 1e-4 * scale, name
+    for st_o, st_f in zip(
+        oracle.optimizer.state_dict()["state"].values(),
+        fast.optimizer.state_dict()["state"].values(),
+        strict=True,
+    ):
+        assert float(st_f["step"]) == float(st_o["step"]) == 20 * 64
+        torch.testing.assert_close(st_f["exp_avg_sq"], st_o["exp_avg_sq"], rtol=1e-3, atol=1e-12)
+
+
 def test_trainer_is_deterministic():
     buf = toy_buffer(400)
     a, b = make_trainer(seed=1), make_trainer(seed=1)

@@ -319,6 +319,9 @@ class Trainer:
         self.eval_log: list[dict[str, Any]] = []
         self.update_stats: list[UpdateStats] = []
         self._resolvers: dict[str, ValueMPC] = {}
+        #: wall seconds of this process by part (MPC, plant, updates, saves, ...):
+        #: see :func:`time_report`
+        self.timing: dict[str, float] = dict.fromkeys(TIMING_PARTS, 0.0)
 
     # ---------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
@@ -467,7 +470,15 @@ class Trainer:
             value=self.value,
         )
         n_upd0 = len(self.update_stats)
-        agent = _LearningAgent(self, mpc, plant, e)
+        timed = _TimedPlant(plant)
+        agent = _LearningAgent(self, mpc, timed, e)
+        on_cycle = None
+        if self.on_cycle is not None:
+            user_cb = self.on_cycle
+
+            def on_cycle(k: int, _timed: Plant) -> None:
+                user_cb(k, plant)  # the plant itself, not the timing wrapper
+
         sim = SimConfig(
             duration_s=cfg.episode_s,
             control_period=cfg.controller.control_period,
@@ -476,12 +487,12 @@ class Trainer:
         t0 = time.perf_counter()
         try:
             ep = run_episode(
-                plant,
+                timed,
                 agent,
                 self.task.goal_planner(draw),
                 task=self.task,
                 sim=sim,
-                on_cycle=self.on_cycle,
+                on_cycle=on_cycle,
                 start=draw.start,
             )
         finally:
@@ -489,6 +500,14 @@ class Trainer:
         wall = time.perf_counter() - t0
         m = ep.metrics
         ups = self.update_stats[n_upd0:]
+        update_s = float(sum(u.wall_s for u in ups))
+        tm = self.timing
+        tm["mpc"] += agent.mpc_s
+        tm["plant"] += timed.step_s
+        tm["updates"] += update_s
+        tm["loop"] += wall - agent.mpc_s - timed.step_s - update_s
+        tm["cycles"] += agent.cycles
+        tm["minibatches"] += len(ups) * cfg.value.minibatches
         row = {
             "episode": e,
             "goal": [float(x) for x in draw.goal],
@@ -499,7 +518,9 @@ class Trainer:
             "buffer": self.buffer.size,
             "skipped_entries": agent.skipped,
             "wall_s": wall,
-            "update_wall_s": float(sum(u.wall_s for u in ups)),
+            "update_wall_s": update_s,
+            "mpc_wall_s": agent.mpc_s,
+            "plant_wall_s": timed.step_s,
         }
         self.log.append(row)
         self.episode += 1
@@ -527,6 +548,8 @@ class _LearningAgent:
         self.model = mpc.model
         self.horizon = mpc.horizon
         self.skipped = 0
+        self.mpc_s = 0.0  # wall time in the MPC's act (not the value updates)
+        self.cycles = 0
 
     def reset(self) -> None:
         self.mpc.reset()
@@ -536,7 +559,10 @@ class _LearningAgent:
         x = np.array(state, dtype=float)
         o = t.task.observation(self.plant.sensors(x))
         nominal = self.mpc.mppi.U
+        tic = time.perf_counter()
         u, info = self.mpc.act(x, goals)
+        self.mpc_s += time.perf_counter() - tic
+        self.cycles += 1
         if math.isfinite(info.cost):
             row = t.buffer.add(o, goals[0], x, info.cost)
             t.nominals[row] = nominal
@@ -550,6 +576,54 @@ class _LearningAgent:
         ):
             t.update()
         return u, info
+
+
+class _TimedPlant:
+    """A plant whose ``step`` (the simulation) is timed; all else is the plant's."""
+
+    def __init__(self, plant: Plant):
+        self._plant = plant
+        self.step_s = 0.0
+
+    def step(self, n: int) -> None:
+        tic = time.perf_counter()
+        self._plant.step(n)
+        self.step_s += time.perf_counter() - tic
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._plant, name)
+
+
+#: the parts of :attr:`Trainer.timing` (seconds, but ``cycles`` and ``minibatches``
+#: are counts)
+TIMING_PARTS = ("mpc", "plant", "updates", "loop", "save", "cycles", "minibatches")
+
+
+def time_report(timing: dict[str, float], wall_s: float) -> str:
+    """Where a training call's wall time went, one line per part."""
+    cycles = max(timing["cycles"], 1.0)
+    mbs = max(timing["minibatches"], 1.0)
+    parts = [
+        ("MPC (acting)", timing["mpc"], f"{timing['mpc'] / cycles * 1e3:.2f} ms/cycle"),
+        ("plant", timing["plant"], f"{timing['plant'] / cycles * 1e3:.2f} ms/cycle"),
+        (
+            "value updates",
+            timing["updates"],
+            f"{timing['updates'] / mbs * 1e3:.3f} ms/minibatch",
+        ),
+        (
+            "loop (obs, cost, buffer)",
+            timing["loop"],
+            f"{timing['loop'] / cycles * 1e3:.2f} ms/cycle",
+        ),
+        ("saves (state, value, log, curve)", timing["save"], ""),
+    ]
+    rest = wall_s - sum(p[1] for p in parts)
+    lines = [f"time: {wall_s:.1f} s wall, {int(timing['cycles'])} control cycles"]
+    for name, sec, per in parts + [("other (setup, evaluations)", rest, "")]:
+        share = 100.0 * sec / wall_s if wall_s > 0 else 0.0
+        lines.append(f"  {name:<34} {sec:8.1f} s {share:5.1f} %  {per}".rstrip())
+    return "\n".join(lines)
 
 
 def train(
@@ -612,7 +686,9 @@ def train(
                 if cfg.eval_every and trainer.episode % cfg.eval_every == 0:
                     save_checkpoint(out / VALUE_FILE, trainer.net, trainer.metadata())
                     trainer.eval_log.append(_periodic_eval(trainer, out / VALUE_FILE))
+                tic = time.perf_counter()
                 save_run(trainer, out)
+                trainer.timing["save"] += time.perf_counter() - tic
                 if on_episode is not None:
                     on_episode(row)
         finally:
@@ -652,5 +728,6 @@ __all__ = [
     "TrainConfig",
     "Trainer",
     "solve_target",
+    "time_report",
     "train",
 ]

@@ -6,7 +6,8 @@ Writes into ``--out`` (default ``runs/train-<task>-H<horizon>``):
 - ``train_log.jsonl``    one JSON object per episode: episode, goal, reward
   (= minus the cumulative cost, falls charged the maximum stage cost for the rest
   of the episode), fell, length_s, loss (mean over the episode's updates), updates,
-  updates_total, buffer, skipped_entries, wall_s, update_wall_s;
+  updates_total, buffer, skipped_entries, wall_s, update_wall_s, mpc_wall_s
+  (in the MPC's act), plant_wall_s (simulating the plant);
 - ``learning_curve.png`` reward per episode and its rolling mean;
 - ``value.npz``          the value checkpoint (``gcmpc.value.load_checkpoint``);
 - ``training_state.pt``  net, optimiser, replay buffer, episode count, generator
@@ -30,6 +31,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -136,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from gcmpc.rundir import STATE_FILE, ConfigConflictError
-    from gcmpc.train import train
+    from gcmpc.train import time_report, train
     from gcmpc.value import load_training_state
 
     cfg = resolve_config(args)
@@ -195,6 +197,7 @@ def run(args: argparse.Namespace) -> int:
             bar.update(min(done, cfg.episodes) * n_cyc)
             state["episode"] = done
     try:
+        t_start = time.perf_counter()
         trainer = train(
             cfg.make_task(),
             cfg,
@@ -236,4 +239,5 @@ def run(args: argparse.Namespace) -> int:
         else "no episodes run"
     )
     print(f"value checkpoint: {out / 'value.npz'}; log: {out / 'train_log.jsonl'}")
+    print(time_report(trainer.timing, time.perf_counter() - t_start))
     return 0

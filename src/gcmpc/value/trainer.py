@@ -110,11 +110,33 @@ class ValueTrainer:
         Returns:
             Mean over the minibatches of the normalised MSE (before each step);
             the per-minibatch losses are in ``last_losses``.
+
+        How (the speed of it): a minibatch of a 2 x 100 MLP is a few microseconds
+        of arithmetic, so torch's per-call overhead (autograd graph, module calls,
+        the optimiser's hooks) was three quarters of the update's time. The
+        forward pass, the backward pass of the MSE and the Adam step are written
+        out in NumPy float32 on the memory of the net's parameters and of the
+        ``torch.optim.Adam`` state tensors (shared, not copied), so that the net,
+        its checkpoints and the optimiser's ``state_dict`` are those of torch. The
+        arithmetic is that of autograd and of ``torch.optim.Adam`` (no weight
+        decay, no amsgrad); the results agree with them to float32 rounding
+        (``tests/test_value.py``).
         """
         cfg = self.config
         self._maybe_fit_obs_norm(buffer)
         net = self.net
-        net.train()
+        lins = net.linears
+        Ws = [lin.weight.detach().numpy() for lin in lins]
+        bs = [lin.bias.detach().numpy() for lin in lins]
+        params = [a for pair in zip(Ws, bs, strict=True) for a in pair]
+        adam = _AdamState(
+            self.optimizer, [p for lin in lins for p in (lin.weight, lin.bias)]
+        )
+        in_mean = net.in_mean.numpy()
+        in_std = net.in_std.numpy()
+        out_mean = net.out_mean.numpy()
+        out_std = net.out_std.numpy()
+        d_obs = net.obs_dim
         losses = np.empty(cfg.minibatches)
         for j in range(cfg.minibatches):
             idx = buffer.sample(cfg.batch_size, self.rng)
@@ -133,22 +155,40 @@ class ValueTrainer:
                     "store targets with ReplayBuffer.add"
                 )
             self._merge_target_stats(t)
-            net.set_output_normalization(
-                self.target_mean,
-                self.target_std,
-                std_floor=cfg.min_target_std,
-                preserve_outputs=True,
+            _rescale_output(
+                Ws[-1], bs[-1], out_mean, out_std, self.target_mean, self.target_std
             )
-            obs = torch.from_numpy(buffer.obs[idx]).float()
-            goal = torch.from_numpy(buffer.goal[idx]).float()
-            y = net.forward_normalized(obs, goal)
-            y_target = net.normalize_targets(torch.from_numpy(t).float())
-            loss = torch.mean((y - y_target) ** 2)
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-            losses[j] = loss.item()
-        net.eval()
+            n = idx.size
+            # forward: z = (x - in_mean) / in_std, then the MLP; activations kept
+            x = np.empty((n, net.input_dim), dtype=np.float32)
+            x[:, :d_obs] = buffer.obs[idx]
+            x[:, d_obs:] = buffer.goal[idx]
+            x -= in_mean
+            x /= in_std
+            acts = [x]
+            for W, b in zip(Ws[:-1], bs[:-1], strict=True):
+                h = acts[-1] @ W.T
+                h += b
+                np.maximum(h, 0.0, out=h)
+                acts.append(h)
+            y = acts[-1] @ Ws[-1].T
+            y += bs[-1]
+            # loss = mean((y - y_target)^2), y_target = (t - out_mean) / out_std
+            y_target = (t.astype(np.float32) - out_mean) / out_std
+            r = y[:, 0] - y_target
+            losses[j] = float(np.mean(r * r))
+            # backward: dL/dy = 2 r / n, then through the layers
+            g = (r * np.float32(2.0 / n))[:, None]
+            grads: list[np.ndarray] = []
+            for i in range(len(Ws) - 1, -1, -1):
+                grads.append(g.sum(axis=0))  # bias
+                grads.append(g.T @ acts[i])  # weight
+                if i:
+                    g = g @ Ws[i]
+                    g *= acts[i] > 0.0
+            grads.reverse()  # weight0, bias0, weight1, ...
+            adam.step(params, grads)
+        adam.close()
         self.updates += 1
         self.last_losses = losses
         return float(losses.mean())
@@ -182,3 +222,73 @@ class ValueTrainer:
             float(m2),
         )
         self.updates = int(d["updates"])
+
+
+def _rescale_output(
+    W: np.ndarray,
+    b: np.ndarray,
+    out_mean: np.ndarray,
+    out_std: np.ndarray,
+    mean: float,
+    std: float,
+) -> None:
+    """:meth:`ValueNet.set_output_normalization` with ``preserve_outputs`` on the
+    NumPy views of the last layer and of the output buffers (float64 arithmetic,
+    stored in float32, as that method does); ``std`` is already floored."""
+    old_mean = float(out_mean)
+    old_std = float(out_std)
+    W[...] = W.astype(np.float64) * (old_std / std)
+    b[...] = (b.astype(np.float64) * old_std + old_mean - mean) / std
+    out_mean[...] = mean
+    out_std[...] = std
+
+
+class _AdamState:
+    """The Adam step of ``torch.optim.Adam`` (no weight decay, no amsgrad) in NumPy
+    on the memory of the optimiser's own state tensors ``step``, ``exp_avg``,
+    ``exp_avg_sq`` (created here as that optimiser creates them when absent), so
+    that its ``state_dict`` is the optimiser's."""
+
+    def __init__(self, optimizer: torch.optim.Adam, params: list[torch.Tensor]):
+        group = optimizer.param_groups[0]
+        if group["weight_decay"] or group["amsgrad"] or group["maximize"]:
+            raise ValueError("the value trainer's Adam has no weight decay or amsgrad")
+        self.lr = float(group["lr"])
+        self.beta1, self.beta2 = (float(b) for b in group["betas"])
+        self.eps = float(group["eps"])
+        self.steps: list[torch.Tensor] = []  # written back by :meth:`close`
+        self.step_count = 0.0
+        self.m: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+        for p in params:
+            st = optimizer.state[p]
+            if not st:
+                st["step"] = torch.tensor(0.0)
+                st["exp_avg"] = torch.zeros_like(p)
+                st["exp_avg_sq"] = torch.zeros_like(p)
+            self.steps.append(st["step"])
+            self.step_count = float(st["step"])
+            self.m.append(st["exp_avg"].numpy())
+            self.v.append(st["exp_avg_sq"].numpy())
+
+    def step(self, params: list[np.ndarray], grads: list[np.ndarray]) -> None:
+        b1, b2 = self.beta1, self.beta2
+        self.step_count += 1.0
+        step = self.step_count
+        step_size = np.float32(self.lr / (1.0 - b1**step))
+        bc2_sqrt = np.float32((1.0 - b2**step) ** 0.5)
+        eps = np.float32(self.eps)
+        w1, w2, b2_32 = np.float32(1.0 - b1), np.float32(1.0 - b2), np.float32(b2)
+        for p, g, m, v in zip(params, grads, self.m, self.v, strict=True):
+            m += (g - m) * w1
+            v *= b2_32
+            v += g * g * w2
+            denom = np.sqrt(v)
+            denom /= bc2_sqrt
+            denom += eps
+            p -= step_size * m / denom
+
+    def close(self) -> None:
+        """Store the step count in the optimiser's ``step`` tensors."""
+        for t in self.steps:
+            t.fill_(self.step_count)
