@@ -29,6 +29,7 @@ and the plant loop.
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -133,6 +134,17 @@ class Task(abc.ABC):
         from gcmpc.loop import ModelPlant
 
         return ModelPlant(self.mpc_model(scene, timestep=plant_dt))
+
+    def scene_refresh(
+        self, model: mujoco.MjModel, scene: Any
+    ) -> Callable[[np.ndarray], None] | None:
+        """A callable ``refresh(state)`` that updates ``model`` (the MPC's model of
+        ``scene``) in place before each cycle from the cycle's start state, or
+        None (the default: the model is fixed). The Diablo poses planes tangent to
+        the terrain under the robot with it (:mod:`gcmpc.diablo.ground`): a cheap
+        local model of ground that would be dear to simulate exactly. One is made
+        per MPC, so it may keep scratch data."""
+        return None
 
     def nominal_control(self, model: mujoco.MjModel) -> np.ndarray:
         """The command MPPI's nominal sequence starts from, (nu,): zeros clipped into

@@ -415,6 +415,7 @@ class Trainer:
         for j, i in enumerate(rows):
             goal = self.buffer.goal[i]
             mpc = self._resolver(i)
+            mpc.prepare(self.buffer.state[i])
             out[j] = solve_target(
                 mpc.mppi,
                 self.buffer.state[i],

@@ -116,6 +116,7 @@ class ValueMPC:
         self.config = cfg
         self.scene = scene
         self.model = task.mpc_model(scene, timestep=cfg.model_dt)
+        self._refresh = task.scene_refresh(self.model, scene)
         if len(cfg.sigma) not in (1, self.model.nu):
             raise ValueError(
                 f"controller.sigma has {len(cfg.sigma)} variances; the task "
@@ -175,9 +176,16 @@ class ValueMPC:
         towards ``goals`` (H + 1, goal_dim). Returns the command (nu,) and MPPI's
         diagnostics with ``info.compute_ms`` added."""
         goals = check_goals(goals, self.goal_dim)
+        self.prepare(state)
         u, info = self.mppi.step(state, goals)
         info.compute_ms = info.compute_time * 1e3
         return u, info
+
+    def prepare(self, state: np.ndarray) -> None:
+        """Refresh the model's local scene for a cycle from ``state``
+        (:meth:`gcmpc.task.Task.scene_refresh`); :meth:`act` does it itself."""
+        if self._refresh is not None:
+            self._refresh(state)
 
     def close(self) -> None:
         self.mppi.close()

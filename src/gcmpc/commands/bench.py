@@ -42,18 +42,25 @@ TARGETS: dict[str, dict[str, float]] = {
 
 @dataclass(frozen=True)
 class BenchSetting:
-    """One MPPI size: K rollouts of H knots (10 ms each) at internal step model_dt."""
+    """One MPPI size: K rollouts of H knots (10 ms each) at internal step model_dt,
+    on ``terrain`` ("flat" or "field": the E3 sloped field, which the controlled
+    copy always sees exactly) with the MPC's ground model ``ground`` (None: the
+    controller's default ``mpc_ground``)."""
 
     name: str
     num_samples: int
     horizon: int
     model_dt: float
+    terrain: str = "flat"
+    ground: str | None = None
 
 
 SETTINGS: dict[str, BenchSetting] = {
     s.name: s
     for s in (
         BenchSetting("SH-5ms", 30, 40, 0.005),
+        BenchSetting("SH-5ms-field", 30, 40, 0.005, terrain="field"),
+        BenchSetting("SH-5ms-field-exact", 30, 40, 0.005, "field", "exact"),
         BenchSetting("LH-5ms", 35, 60, 0.005),
         BenchSetting("SH-2.5ms", 30, 40, 0.0025),
         BenchSetting("LH-2.5ms", 35, 60, 0.0025),
@@ -141,13 +148,16 @@ def bench_mppi(
         number of tip-over resets of the controlled copy, and the mean ESS.
     """
     from gcmpc.diablo import load_surrogate
+    from gcmpc.diablo.controller import ControllerConfig
     from gcmpc.diablo.task import DiabloTask
+    from gcmpc.diablo.terrain import SlopedField
     from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig
 
     if cycles < 1 or warmup < 0:
         raise ValueError("need --cycles >= 1 and --warmup >= 0")
-    model = load_surrogate(timestep=setting.model_dt)
-    sim = load_surrogate(timestep=setting.model_dt)
+    terrain = SlopedField() if setting.terrain == "field" else None
+    ground = setting.ground or ControllerConfig().mpc_ground
+    sim = load_surrogate(terrain, timestep=setting.model_dt)
     simdata = mujoco.MjData(sim)
     key = sim.key("stand").id
     cfg = MPPIConfig(
@@ -163,12 +173,19 @@ def bench_mppi(
         include_nominal=False,
         noise_knots=None,
     )
-    task = DiabloTask(sigma=DIABLO_SIGMA, temperature=cfg.temperature)
+    task = DiabloTask(
+        sigma=DIABLO_SIGMA, temperature=cfg.temperature, mpc_ground=ground
+    )
+    model = task.mpc_model(terrain, timestep=setting.model_dt)
+    refresh = task.scene_refresh(model, terrain)
     rng = np.random.default_rng(seed + 1)
     stand_ctrl = sim.key_ctrl[key].copy()
+    # on the field the stand is lifted by the highest ground under the wheels
+    lift = 0.0 if terrain is None else float(terrain.height(0.0, [-0.246, 0.246]).max())
 
     def reset_sim() -> None:
         mujoco.mj_resetDataKeyframe(sim, simdata, key)
+        simdata.qpos[2] += lift
         simdata.qvel[:] += rng.normal(0.0, 0.1, sim.nv)
         mujoco.mj_forward(sim, simdata)
 
@@ -193,6 +210,8 @@ def bench_mppi(
             mujoco.mj_getState(sim, simdata, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
             goals = _goal_sequence(t_sim, setting.horizon)
             t0 = time.perf_counter()
+            if refresh is not None:  # the MPC's ground under this state
+                refresh(state)
             u, info = mppi.step(state, goals)
             step_s[i] = time.perf_counter() - t0
             roll_s[i] = info.rollout_time
@@ -221,6 +240,8 @@ def bench_mppi(
         "horizon": setting.horizon,
         "horizon_s": setting.horizon * CONTROL_PERIOD,
         "model_dt": setting.model_dt,
+        "terrain": setting.terrain,
+        "mpc_ground": ground if terrain is not None else "exact",
         "hold": hold,
         "mj_steps_per_cycle": setting.num_samples * nstep,
         "nthread": nthread_used,
@@ -296,7 +317,7 @@ def run_mppi(args: argparse.Namespace) -> int:
         f"load average {m['loadavg_start'][0]:.2f} -> {m['loadavg_end'][0]:.2f}"
     )
     cols = (
-        ("setting", "{:<9}"),
+        ("setting", "{:<18}"),
         ("p50_ms", "{:>7.2f}"),
         ("p99_ms", "{:>7.2f}"),
         ("max_ms", "{:>7.2f}"),

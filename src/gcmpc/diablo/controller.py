@@ -41,6 +41,12 @@ class ControllerConfig(ValueMPCConfig):
     #: paper's 20-number o), "none" no heading at all (19 numbers; a value trained
     #: so only runs so)
     obs_yaw: Literal["world", "none"] = "world"
+    #: the MPC's model of a terrain that is not one plane (the sloped field, the
+    #: ramps): "exact" the terrain itself, "coarse" its heightfield at a coarser
+    #: grid, "plane" one plane through the ground
+    #: under both wheels, "wheels" one tangent plane per wheel, posed every cycle
+    #: (:mod:`gcmpc.diablo.ground`)
+    mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = "exact"
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:

@@ -32,6 +32,13 @@ from gcmpc.diablo.cost import (
     stage_cost,
     yaw_rate,
 )
+from gcmpc.diablo.ground import (
+    MPC_GROUNDS,
+    GroundRefresh,
+    LocalPlanes,
+    is_local,
+    mpc_terrain,
+)
 from gcmpc.diablo.kinematics import nominal_surrogate_ctrl
 from gcmpc.diablo.model import load_surrogate
 from gcmpc.mppi import DIABLO_SIGMA, RolloutBatch, noise_cost
@@ -108,6 +115,12 @@ class DiabloTask(Task):
         obs_yaw: "world" (the paper's o: the base's yaw in the world among its 20
             numbers) or "none" (o without it, 19 numbers: o no longer depends on
             the world heading at all).
+        mpc_ground: the MPC's model of a terrain that is not one plane:
+            "exact" (the terrain itself, as the plant has it), "coarse" (its
+            heightfield at a coarser grid) or planes posed each
+            cycle under the robot, "plane" (one, under both wheels) or "wheels" (one
+            per wheel):
+            :mod:`gcmpc.diablo.ground`.
     """
 
     kind: Literal["flat", "slope"] = "flat"
@@ -118,6 +131,7 @@ class DiabloTask(Task):
     bump_height: float = 0.05
     obs_yaw: Literal["world", "none"] = "world"
     slope_goal: Literal["plane", "heading"] = "plane"
+    mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = "exact"
 
     robot = "diablo"
 
@@ -126,6 +140,7 @@ class DiabloTask(Task):
         one_of("controller.terminal_alpha", self.terminal_alpha, ("goal", "state"))
         one_of("controller.obs_yaw", self.obs_yaw, ("world", "none"))
         one_of("train.slope_goal", self.slope_goal, ("plane", "heading"))
+        one_of("controller.mpc_ground", self.mpc_ground, MPC_GROUNDS)
         if self.bump_height < 0:
             raise ValueError("train.bump_height must be >= 0")
         object.__setattr__(self, "_sigma_inv", 1.0 / np.asarray(self.sigma, float))
@@ -141,6 +156,7 @@ class DiabloTask(Task):
             temperature=controller.temperature,
             terminal_alpha=controller.terminal_alpha,
             obs_yaw=controller.obs_yaw,
+            mpc_ground=controller.mpc_ground,
             **kwargs,
         )
 
@@ -167,7 +183,16 @@ class DiabloTask(Task):
                 "the Diablo's scene must be a gcmpc.diablo.terrain.Terrain (it needs "
                 f"slope_ahead), got {type(scene).__name__}"
             )
-        return load_surrogate(scene, timestep=timestep)
+        if is_local(scene, self.mpc_ground):
+            return load_surrogate(LocalPlanes(self.mpc_ground), timestep=timestep)
+        return load_surrogate(mpc_terrain(scene, self.mpc_ground), timestep=timestep)
+
+    def scene_refresh(self, model: mujoco.MjModel, scene: Any):
+        """With a local ``mpc_ground`` on a terrain that is not one plane: the
+        planes' pose from the terrain under the wheels (:mod:`gcmpc.diablo.ground`)."""
+        if is_local(scene, self.mpc_ground):
+            return GroundRefresh(model, scene, self.mpc_ground)
+        return None
 
     def make_plant(self, scene: Any = None, *, plant_dt: float):
         from gcmpc.diablo.plant import DiabloPlant

@@ -254,6 +254,8 @@ class Terrain(abc.ABC):
     """Ground for the robot: analytic height and MuJoCo geometry."""
 
     kind: ClassVar[str]
+    #: the nominal ground is one plane (an MPC models it exactly at no extra cost)
+    planar: ClassVar[bool] = False
 
     def height(self, x: ArrayLike, y: ArrayLike, *, nominal: bool = True) -> FloatArray:
         """Ground height at (x, y).
@@ -312,6 +314,7 @@ class Flat(Terrain):
     """Level ground: a 100 m x 100 m plane at z = 0."""
 
     kind: ClassVar[str] = "flat"
+    planar: ClassVar[bool] = True
 
     def _height(self, x: FloatArray, y: FloatArray) -> FloatArray:
         return np.zeros_like(x)
@@ -338,6 +341,7 @@ class Slope(Terrain):
     alpha_deg: float = 0.0
     heading_deg: float = 0.0
     kind: ClassVar[str] = "slope"
+    planar: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         _set(self, "alpha_deg", _slope_deg("alpha_deg", self.alpha_deg))
