@@ -78,3 +78,92 @@ def test_constant_goal_repeats():
             ConstantGoal(bad)
     with pytest.raises(ValueError, match="horizon H"):
         ConstantGoal([1.0, 0.0]).goals(0.0, None, H=0, dt=dt)
+
+
+class RecordingPlant:
+    """Counts steps and records the command each step ran on."""
+
+    def __init__(self):
+        self.u = None
+        self.log = []
+
+    def set_command(self, u):
+        self.u = u
+
+    def step(self, n):
+        self.log += [self.u] * n
+
+
+def test_until_arrival_the_plant_holds_or_follows_the_previous_plan_in_time():
+    from gcmpc.loop import _run_until_arrival
+
+    plan = ["k0", "k1", "k2", "k3"]
+    p = RecordingPlant()
+    p.set_command("old")
+    _run_until_arrival(p, 4, 10, None)
+    assert p.log == ["old"] * 4
+    # knot 1 covers this cycle, knot 2 the next period of a late command
+    p = RecordingPlant()
+    _run_until_arrival(p, 13, 10, plan)
+    assert p.log == ["k1"] * 10 + ["k2"] * 3
+    p = RecordingPlant()
+    _run_until_arrival(p, 45, 10, plan)  # past the plan's end: its last knot
+    assert p.log == ["k1"] * 10 + ["k2"] * 10 + ["k3"] * 25
+    p = RecordingPlant()
+    _run_until_arrival(p, 0, 10, plan)
+    assert p.log == []
+
+
+def test_realtime_latency_modes():
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="sim.latency"):
+        SimConfig(latency="ahead")
+
+    class NoPredict:
+        horizon = 5
+
+        def reset(self):
+            pass
+
+        def act(self, state, goals):
+            return np.zeros(6), None
+
+    plant = DiabloPlant(None)
+    with pytest.raises(ValueError, match="predict"):
+        run_episode(
+            plant,
+            NoPredict(),
+            ConstantGoal(np.zeros(2)),
+            task=ControllerConfig().task("flat"),
+            sim=SimConfig(duration_s=0.05, realtime=True, latency="predict"),
+        )
+    # "plan" and "predict" run with the value MPC (its plan, its predict)
+    cfg = ControllerConfig(horizon=10, num_samples=8, nthread=0, seed=0)
+    for latency in ("plan", "predict"):
+        with DiabloMPC(cfg) as mpc:
+            ep = run_episode(
+                DiabloPlant(None),
+                mpc,
+                ConstantGoal(np.array([0.3, 0.0])),
+                task=mpc.task,
+                sim=replace(SimConfig(duration_s=0.3), realtime=True, latency=latency),
+            )
+        assert not ep.metrics.fell and ep.metrics.cycles == 30
+
+
+def test_value_mpc_predicts_the_state_after_the_latency():
+    cfg = ControllerConfig(horizon=10, num_samples=8, nthread=0)
+    plant = DiabloPlant(None)
+    state = plant.mpc_state().copy()
+    with DiabloMPC(cfg) as mpc:
+        u = mpc.task.nominal_control(mpc.model)
+        ahead = mpc.predict(state, u, 0.006).copy()
+        assert ahead[0] == pytest.approx(state[0] + 0.006)  # the state's time
+        # the same as the plant itself runs over those 6 ms, to the model's error
+        plant.set_command(u)
+        plant.step(6)
+        after = plant.mpc_state()
+        moved = np.abs(after - state).max()
+        assert moved > 0
+        assert np.abs(ahead - after).max() < 0.5 * moved

@@ -21,10 +21,12 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import mujoco
 import numpy as np
+
+from gcmpc.checks import one_of
 
 if TYPE_CHECKING:
     from gcmpc.task import Task
@@ -56,6 +58,11 @@ class Push:
             raise ValueError("push.duration_s must be > 0")
 
 
+LATENCY_MODES = ("hold", "plan", "predict")
+#: cycles whose delays set the expected latency of ``latency = "predict"``
+LATENCY_WINDOW = 20
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """How the plant is run."""
@@ -65,6 +72,12 @@ class SimConfig:
     plant_dt: float = 0.001
     #: True: the controller's measured compute time delays its command
     realtime: bool = False
+    #: what the plant runs on until a delayed command arrives (``realtime``):
+    #: "hold" the previous command; "plan" the previous plan, knot by knot in
+    #: time; "predict" as "plan", and the controller plans from the state it
+    #: predicts at the expected latency (the median of the last 20 cycles'),
+    #: which needs a controller with ``predict(state, u, duration_s)``
+    latency: Literal["hold", "plan", "predict"] = "hold"
     #: the Diablo's start (x, y, yaw), which `gcmpc track` passes to the plant
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     push: Push | None = None
@@ -72,6 +85,7 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.duration_s <= 0:
             raise ValueError(f"sim.duration_s must be > 0, got {self.duration_s}")
+        one_of("sim.latency", self.latency, LATENCY_MODES)
         if self.plant_dt <= 0 or self.control_period <= 0:
             raise ValueError("sim.plant_dt and sim.control_period must be > 0")
         ratio = self.control_period / self.plant_dt
@@ -274,6 +288,22 @@ class Episode:
     extra: dict = field(default_factory=dict)
 
 
+def _run_until_arrival(
+    plant: Plant, delay: int, sub: int, plan: np.ndarray | None
+) -> None:
+    """Step the plant ``delay`` steps, the time a new command takes to arrive: on
+    the command it has (``plan`` None), or on the previous plan's knots in time
+    (knot 1 from this cycle's start, knot 2 after one more period, ...)."""
+    done = 0
+    while done < delay:
+        period = done // sub
+        end = min(delay, (period + 1) * sub)
+        if plan is not None:
+            plant.set_command(plan[min(period + 1, len(plan) - 1)])
+        plant.step(end - done)
+        done = end
+
+
 def run_episode(
     plant: Plant,
     controller,
@@ -322,6 +352,15 @@ def run_episode(
     push_t0 = None if (push is None or push.start_x is not None) else push.start_s
     k = 0
     interrupted = False
+    follow = sim.realtime and sim.latency in ("plan", "predict")
+    predict = sim.realtime and sim.latency == "predict"
+    if predict and not callable(getattr(controller, "predict", None)):
+        raise ValueError(
+            "sim.latency = 'predict' needs a controller with predict(state, u, "
+            "duration_s); use 'plan' or 'hold' with this one"
+        )
+    prev_plan: np.ndarray | None = None  # the last plan (H, nu), knot 0 at its cycle
+    delays: list[int] = []  # the last cycles' delays, in plant steps
     for k in range(n_cycles):
         if stop is not None and stop():
             interrupted = True
@@ -351,7 +390,15 @@ def run_episode(
             break
 
         tic = time.perf_counter()
-        u, info = controller.act(state, goals)
+        plan_from = state
+        if predict and prev_plan is not None and delays:
+            # plan from where the plant will be when the command arrives
+            lead = int(np.median(delays))
+            if lead > 0:
+                plan_from = controller.predict(
+                    state, prev_plan[min(1, len(prev_plan) - 1)], lead * sim.plant_dt
+                )
+        u, info = controller.act(plan_from, goals)
         # the whole control framework: state conversion, upper layer, MPPI
         comp[k] = (upper_s + time.perf_counter() - tic) * 1e3
 
@@ -364,21 +411,21 @@ def run_episode(
 
         if sim.realtime:
             # the command computed from this cycle's state arrives after the compute
-            # time; a command later than the period misses the deadline, and the
-            # previous command holds until it arrives
+            # time; until then the plant runs on the previous command ("hold") or
+            # the previous plan's knots in time ("plan", "predict"); a command
+            # later than the period misses the deadline and delays the next cycle
             delay = int(math.ceil(comp[k] * 1e-3 / sim.plant_dt))
             if delay >= sub:
                 misses += 1
-            d0 = min(delay, sub)
-            if d0:
-                plant.step(d0)
+            _run_until_arrival(plant, delay, sub, prev_plan if follow else None)
             plant.set_command(u)
-            if sub - d0:
-                plant.step(sub - d0)
-            # a very late command also delays the next cycle's start
-            extra = delay - sub
-            if extra > 0:
-                plant.step(extra)
+            if delay < sub:
+                plant.step(sub - delay)
+            delays.append(delay)
+            if len(delays) > LATENCY_WINDOW:
+                delays.pop(0)
+            plan = getattr(info, "plan", None)
+            prev_plan = None if plan is None else np.asarray(plan)
         else:
             plant.set_command(u)
             plant.step(sub)

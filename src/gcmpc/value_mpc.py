@@ -18,11 +18,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from gcmpc.mppi import MPPI, MPPIConfig, MPPIInfo, RolloutBatch
 from gcmpc.task import Task, check_goals
 from gcmpc.value import NumpyValue
+
+#: the step (s) of the model :meth:`ValueMPC.predict` runs ahead with
+PREDICT_DT = 0.001
+_FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
 @dataclass(frozen=True)
@@ -117,6 +122,7 @@ class ValueMPC:
         self.scene = scene
         self.model = task.mpc_model(scene, timestep=cfg.model_dt)
         self._refresh = task.scene_refresh(self.model, scene)
+        self._predictor = None  # built by predict() on first use
         if len(cfg.sigma) not in (1, self.model.nu):
             raise ValueError(
                 f"controller.sigma has {len(cfg.sigma)} variances; the task "
@@ -180,6 +186,29 @@ class ValueMPC:
         u, info = self.mppi.step(state, goals)
         info.compute_ms = info.compute_time * 1e3
         return u, info
+
+    def predict(self, state: np.ndarray, u: np.ndarray, duration_s: float) -> np.ndarray:
+        """The state ``duration_s`` after ``state`` under the command ``u``, by the
+        task's model of this MPC's scene at a fine step (``PREDICT_DT``, so that a
+        few milliseconds of latency are more than zero steps): what real-time runs
+        plan from when the command will arrive late (``SimConfig.latency``).
+        Returns a buffer of this MPC's (overwritten by the next call)."""
+        if self._predictor is None:
+            model = self.task.mpc_model(self.scene, timestep=PREDICT_DT)
+            self._predictor = (
+                model,
+                mujoco.MjData(model),
+                self.task.scene_refresh(model, self.scene),
+                np.empty(mujoco.mj_stateSize(model, _FULLPHYSICS)),
+            )
+        model, data, refresh, out = self._predictor
+        if refresh is not None:
+            refresh(state)
+        mujoco.mj_setState(model, data, state, _FULLPHYSICS)
+        data.ctrl[:] = u
+        mujoco.mj_step(model, data, nstep=max(1, int(round(duration_s / PREDICT_DT))))
+        mujoco.mj_getState(model, data, out, _FULLPHYSICS)
+        return out
 
     def prepare(self, state: np.ndarray) -> None:
         """Refresh the model's local scene for a cycle from ``state``

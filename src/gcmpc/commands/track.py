@@ -74,6 +74,20 @@ def register(subparsers) -> None:
         default=None,
         help="the measured compute time delays each command (late = missed)",
     )
+    p.add_argument(
+        "--latency",
+        choices=("hold", "plan", "predict"),
+        default=None,
+        help="with --realtime, until a command arrives: hold the previous one, "
+        "follow the previous plan in time, or that and plan from the state "
+        "predicted at the expected latency (default: sim.latency)",
+    )
+    p.add_argument(
+        "--mpc-ground",
+        choices=("exact", "coarse", "plane", "wheels"),
+        default=None,
+        help="the MPC's model of uneven ground (default: controller.mpc_ground)",
+    )
     p.add_argument("--radius", type=float, default=None, help="lemniscate r (m)")
     p.add_argument("--period", type=float, default=None, help="lemniscate T (s)")
     p.add_argument("--speed", type=float, default=None, help="ramps speed (m/s)")
@@ -172,6 +186,7 @@ def resolve(args: argparse.Namespace):
         ("samples", "num_samples"),
         ("seed", "seed"),
         ("nthread", "nthread"),
+        ("mpc_ground", "mpc_ground"),
     ):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)
@@ -182,6 +197,8 @@ def resolve(args: argparse.Namespace):
         set_sim.add("duration_s")
     if args.realtime:
         sim["realtime"] = True
+    if args.latency is not None:
+        sim["latency"] = args.latency
     cfg = replace(cfg, **top)
 
     trained = scenario_value(cfg.task, cfg.value)
