@@ -78,6 +78,14 @@ def test_tiny_run_writes_a_report_with_every_section(tmp_path, values):
             s["cumulative_cost_mean"] / worst
         )
     assert doc["sections"]["e3"]["summary"]["slope"]["horizon"] == 46
+    # compute columns come from the timing pass (trial 0 alone, all cores), which
+    # moves exactly as its lock-step twin
+    for name in ("e3", "e4"):
+        for method, s in doc["sections"][name]["summary"].items():
+            c = s["compute"]
+            assert c["source"] == "timing pass" and c["same_motion"], (name, method)
+            assert c["lockstep"]["cycles"] == c["cycles"] > 0
+    assert "timing pass" in md
     assert len(doc["sections"]["e5"]["summary"]) == 3
     assert report["files"]["report"] == str(out / "report.md")
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from gcmpc.diablo.scenarios import ReferenceConfig, spins
 from gcmpc.diablo.values import load_value
-from gcmpc.experiments.trials import Trial, compute_summary
+from gcmpc.experiments.trials import Trial, timed_compute
 from gcmpc.loop import SimConfig
 
 #: task -> (value name, horizon in control steps)
@@ -91,8 +91,9 @@ def plan(
     return trials, missing
 
 
-def summarise(results: list[dict]) -> dict:
-    """Per task: runs, falls, compute-time summary, tracking errors."""
+def summarise(results: list[dict], timing: list[dict] = ()) -> dict:
+    """Per task: runs, falls, compute-time summary (from the ``timing`` pass where
+    given: :func:`gcmpc.experiments.trials.timed_compute`), tracking errors."""
     out = {}
     for task in METHODS:
         rs = [r for r in results if r["method"] == task]
@@ -104,9 +105,7 @@ def summarise(results: list[dict]) -> dict:
             "falls": int(sum(x["fell"] for x in m)),
             "spins": spins(rs),
             "horizon": METHODS[task][1],
-            "compute": compute_summary(rs),
-            "deadline_misses": int(sum(r["timing"]["deadline_misses"] for r in rs)),
-            "cycles": int(sum(x["cycles"] for x in m)),
+            "compute": timed_compute(results, list(timing), task),
             "rms_error_m": float(np.mean([x["rms_error_m"] for x in m])),
             "max_error_m": float(max(x["max_error_m"] for x in m)),
             "paper_max_ms": PAPER_MAX_MS[task],
@@ -217,7 +216,7 @@ def draw(results: list[dict], path: str | os.PathLike) -> Path:
         ax.set_xticks(idx)
         ax.set_xlabel("run")
         ax.set_ylabel("compute per cycle (ms)")
-        ax.set_title(f"{task}: compute time per run")
+        ax.set_title(f"{task}: compute per run (lock-step, 1 rollout thread)")
         ax.legend(fontsize=7)
     if not tasks:
         axes[0, 0].text(
@@ -242,7 +241,7 @@ def report(summary: dict, missing: dict[str, str]) -> list[str]:
             f"| {task} | {s['horizon']} | {s['runs']} | {s['falls']}/{s['runs']} | "
             f"{s.get('spins', 0)}/{s['runs']} | {c['max_ms']:.1f} | "
             f"{c['mean_max_ms']:.1f} | {c['p99_ms']:.1f} | "
-            f"{s['deadline_misses']}/{s['cycles']} | {s['rms_error_m']:.3f} | "
+            f"{c['deadline_misses']}/{c['cycles']} | {s['rms_error_m']:.3f} | "
             f"{s['max_error_m']:.3f} | {s['paper_max_ms']} |"
         )
     for task in missing:

@@ -44,7 +44,7 @@ from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.scenarios import ReferenceConfig, spins
 from gcmpc.diablo.terrain import RampCourse
 from gcmpc.diablo.values import load_value
-from gcmpc.experiments.trials import Trial, compute_summary
+from gcmpc.experiments.trials import Trial, timed_compute
 from gcmpc.loop import Push, SimConfig
 
 MODEL_DT = 0.0025
@@ -174,8 +174,10 @@ def plan(
     return out, missing
 
 
-def summarise(results: list[dict]) -> dict:
-    """Per method: falls, normalised and raw cumulative cost, compute times."""
+def summarise(results: list[dict], timing: list[dict] = ()) -> dict:
+    """Per method: falls, normalised and raw cumulative cost, compute times (from
+    the ``timing`` pass where given:
+    :func:`gcmpc.experiments.trials.timed_compute`)."""
     out = {}
     for m in METHODS:
         rs = [r for r in results if r["method"] == m.name]
@@ -184,7 +186,7 @@ def summarise(results: list[dict]) -> dict:
         ms = [r["metrics"] for r in rs]
         norm = np.array([x["normalised_cost"] for x in ms])
         raw = np.array([x["cumulative_cost"] for x in ms])
-        comp = compute_summary(rs)
+        comp = timed_compute(results, list(timing), m.name)
         out[m.name] = {
             "horizon": m.horizon,
             "horizon_s": m.horizon * 0.01,
@@ -198,9 +200,7 @@ def summarise(results: list[dict]) -> dict:
             "cumulative_cost_mean": float(raw.mean()),
             "max_possible_cost": float(ms[0]["max_possible_cost"]),
             "compute": comp,
-            "trials_within_cycle": int(
-                sum(r["timing"]["compute_ms"]["max"] <= 10.0 for r in rs)
-            ),
+            "within_cycle": bool(comp["max_ms"] <= 10.0),
             "final_x_m": [x["final_x_m"] for x in ms],
             "paper": m.paper,
         }
@@ -244,7 +244,8 @@ def draw(summary: dict, path: str | os.PathLike, *, missing=()) -> Path:
         )
     a0.axhline(10.0, color="r", ls="--", label="10 ms control cycle")
     a0.set_ylabel("max compute per cycle (ms); tick: median")
-    a0.set_title("real-timeness")
+    sources = {s["compute"]["source"] for s in summary.values()}
+    a0.set_title("real-timeness (" + ", ".join(sorted(sources)) + ")")
     a0.legend(fontsize=8)
     a1.set_ylabel("normalised cumulative cost (1 = fall at t = 0)")
     a1.set_title("control performance (lower is better)")
@@ -262,7 +263,7 @@ def report(summary: dict, missing: dict[str, str]) -> list[str]:
     lines = [
         "| method | H (s) | K | trials | falls | spins | normalised cost "
         "(mean +- std) | raw cost | max compute (ms) | mean per-trial max | p50 | "
-        "trials within 10 ms | paper |",
+        "max within 10 ms | paper |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m in METHODS:
@@ -281,7 +282,7 @@ def report(summary: dict, missing: dict[str, str]) -> list[str]:
             f"{s['normalised_cost_mean']:.3f} +- "
             f"{s['normalised_cost_std']:.3f} | {s['cumulative_cost_mean']:.0f} | "
             f"{c['max_ms']:.1f} | {c['mean_max_ms']:.1f} | {c['p50_ms']:.1f} | "
-            f"{s['trials_within_cycle']}/{s['trials']} | {m.paper} |"
+            f"{'yes' if s['within_cycle'] else 'no'} ({c['source']}) | {m.paper} |"
         )
     return lines
 

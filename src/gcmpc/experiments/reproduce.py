@@ -474,7 +474,10 @@ def _finish_e3(sec: _Section, rs: list, ctx: _Context) -> dict:
     from gcmpc.experiments import e3
     from gcmpc.experiments.trials import strip_traces
 
-    doc: dict[str, Any] = {"paper": e3.PAPER, "summary": e3.summarise(rs)}
+    doc: dict[str, Any] = {
+        "paper": e3.PAPER,
+        "summary": e3.summarise(rs, sec.context.get("timing", [])),
+    }
     if rs:
         doc["figure"] = e3.draw(rs, ctx.out / "e3.png").name
     doc["trials"] = strip_traces(rs)
@@ -488,7 +491,7 @@ def _finish_e4(sec: _Section, rs: list, ctx: _Context) -> dict:
     course = e4.course(short=ctx.budget.short_course)
     doc: dict[str, Any] = {
         "paper": e4.PAPER,
-        "summary": e4.summarise(rs),
+        "summary": e4.summarise(rs, sec.context.get("timing", [])),
         "course_m": course.course_length,
     }
     if rs:
@@ -675,15 +678,20 @@ def reproduce(
         (i for i, r in enumerate(results) if r is None),
         key=lambda i: items[i].index if isinstance(items[i], Trial) else 0,
     )
+    timing_jobs = _timing_jobs(secs)
+    n_all = len(items) + sum(len(v) for v in timing_jobs.values())
     done = [len(items) - len(todo)]
     if progress is not None and items:
-        progress(done[0], len(items))
+        progress(done[0], n_all)
+
+    def tick() -> None:
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], n_all)
 
     def on_result(j: int, r: Any) -> None:
         cache.put(items[todo[j]], r)
-        done[0] += 1
-        if progress is not None:
-            progress(done[0], len(items))
+        tick()
 
     try:
         if todo:
@@ -695,6 +703,7 @@ def reproduce(
     finally:
         if own_executor:
             executor.close()
+    timing = _timing_pass(timing_jobs, cache, tick)
 
     report: dict[str, Any] = {
         "config": to_dict(cfg),
@@ -707,6 +716,7 @@ def reproduce(
         rs = results[k : k + len(sec.items)]
         k += len(sec.items)
         doc: dict[str, Any] = {"missing": sec.missing, "notes": sec.notes}
+        sec.context["timing"] = timing.get(name, [])
         doc.update(SECTION_KINDS[name].finish(sec, rs, ctx))
         doc["episodes"] = len(rs)
         report["sections"][name] = doc
@@ -721,6 +731,42 @@ def reproduce(
         "config": str(out / "reproduce.toml"),
     }
     return report
+
+
+#: sections whose compute columns come from a timing pass
+TIMED_SECTIONS = ("e3", "e4")
+
+
+def _timing_jobs(secs: dict) -> dict[str, list]:
+    """The timing pass by section: trial 0 of every method of the timed sections
+    (:func:`gcmpc.experiments.trials.timing_trials`)."""
+    from gcmpc.experiments.trials import timing_trials
+
+    return {
+        name: timing_trials(sec.items)
+        for name, sec in secs.items()
+        if name in TIMED_SECTIONS and sec.items
+    }
+
+
+def _timing_pass(
+    jobs: dict[str, list], cache: EpisodeCache, tick: Callable[[], None]
+) -> dict[str, list[dict]]:
+    """Run the timing pass one trial at a time in this process, with the rollouts
+    on all cores, after every other episode has ended: the compute times the
+    report quotes (the lock-step trials run one rollout thread each, side by
+    side). Cached like every episode."""
+    out: dict[str, list[dict]] = {}
+    for name, trials in jobs.items():
+        out[name] = []
+        for t in trials:
+            r = cache.get(t)
+            if r is None:
+                r = run_item(t)
+                cache.put(t, r)
+            out[name].append(r)
+            tick()
+    return out
 
 
 def _machine() -> dict:
@@ -775,11 +821,17 @@ def markdown(report: dict) -> str:
         ),
         "",
         "Compute times are of the whole control framework per 10 ms cycle (state "
-        "conversion, upper layer, MPPI), in Python with MuJoCo's rollout on one "
-        "thread per episode, while the plant waits for the controller. The paper's "
-        "are 12-thread C++ on an i9-11900K; compare the methods' ratios, not the "
-        "absolute times. A quick run (1 trial, short episodes, few grid points) "
-        "shows that everything runs, not the paper's statistics.",
+        "conversion, upper layer, MPPI), from a timing pass: trial 0 of each "
+        "method run again on its own after all other episodes, with MuJoCo's "
+        "rollouts on all of the machine's cores, in lock-step (the plant waits "
+        "for the controller; `gcmpc track --realtime` runs the other way). The "
+        "quality columns come from the trials, which run one rollout thread each, "
+        "side by side; their own compute times are kept in `report.json` "
+        "(`compute.lockstep`), and the timing pass moves exactly as its trial "
+        "(`compute.same_motion`). The paper's are 12-thread C++ on an i9-11900K; "
+        "compare the methods' ratios, not the absolute times. A quick run (1 "
+        "trial, short episodes, few grid points) shows that everything runs, not "
+        "the paper's statistics.",
         "",
     ]
     for name, doc in report["sections"].items():

@@ -61,6 +61,9 @@ class Trial:
         terrain: replaces the task's terrain (e.g. a shorter ramp course).
         reference: lemniscate size and period, ramp speed.
         seed: the experiment seed (see :func:`trial_seed`).
+        nthread: rollout threads (1: lock-step trials side by side; None: all
+            cores, the timing pass that runs one trial at a time). The motion
+            does not depend on it.
     """
 
     experiment: str
@@ -73,6 +76,7 @@ class Trial:
     terrain: Any = None
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     seed: int = 0
+    nthread: int | None = 1
 
     @property
     def mppi_seed(self) -> int:
@@ -83,7 +87,7 @@ def run_trial(trial: Trial) -> dict[str, Any]:
     """Run ``trial``; returns ``{"experiment", "method", "index", "seed", "metrics",
     "timing", "trace"}`` (see the module docstring)."""
     t0 = time.perf_counter()
-    ccfg = replace(trial.controller, seed=trial.mppi_seed, nthread=1)
+    ccfg = replace(trial.controller, seed=trial.mppi_seed, nthread=trial.nthread)
     trained = None
     if trial.value_path is not None:
         trained = load_value(
@@ -162,14 +166,55 @@ def strip_traces(results: list[dict]) -> list[dict]:
 
 def compute_summary(results: list[dict]) -> dict[str, float]:
     """Compute time over trials: the largest per-cycle time of any trial, the mean
-    of the per-trial maxima, the largest p99 and the median p50 (ms)."""
+    of the per-trial maxima, the largest p99 and the median p50 (ms), and the
+    deadline misses over the cycles."""
     c = [r["timing"]["compute_ms"] for r in results]
     return {
         "max_ms": float(max(x["max"] for x in c)),
         "mean_max_ms": float(np.mean([x["max"] for x in c])),
         "p99_ms": float(max(x["p99"] for x in c)),
         "p50_ms": float(np.median([x["p50"] for x in c])),
+        "deadline_misses": int(sum(r["timing"]["deadline_misses"] for r in results)),
+        "cycles": int(sum(r["metrics"]["cycles"] for r in results)),
     }
 
 
-__all__ = ["Trial", "compute_summary", "run_trial", "strip_traces", "trial_seed"]
+def timing_trials(trials: list[Trial]) -> list[Trial]:
+    """The timing pass of a set of trials: the first trial of each method, on all
+    cores (``nthread=None``), to run one at a time on an otherwise idle machine."""
+    first: dict[str, Trial] = {}
+    for t in sorted(trials, key=lambda t: t.index):
+        first.setdefault(t.method, replace(t, nthread=None))
+    return list(first.values())
+
+
+def timed_compute(results: list[dict], timing: list[dict], method: str) -> dict:
+    """A method's compute summary: from its timing-pass run when there is one
+    (``source`` "timing pass"), else from its lock-step trials ("lock-step"); the
+    lock-step summary is kept as ``lockstep``, and ``same_motion`` says whether the
+    timing run moved exactly as its lock-step twin (it should: threads do not
+    change the rollouts)."""
+    rs = [r for r in results if r["method"] == method]
+    ts = [r for r in timing if r["method"] == method]
+    lock = compute_summary(rs)
+    if not ts:
+        return {**lock, "source": "lock-step", "lockstep": lock}
+    twin = [r for r in rs if r["index"] == ts[0]["index"]]
+    same = bool(twin) and twin[0]["metrics"] == ts[0]["metrics"]
+    return {
+        **compute_summary(ts),
+        "source": "timing pass",
+        "lockstep": lock,
+        "same_motion": same,
+    }
+
+
+__all__ = [
+    "Trial",
+    "compute_summary",
+    "run_trial",
+    "strip_traces",
+    "timed_compute",
+    "timing_trials",
+    "trial_seed",
+]
