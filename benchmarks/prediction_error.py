@@ -141,11 +141,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=25, help="record every N cycles")
     ap.add_argument("--grounds", default="exact,plane,wheels")
     ap.add_argument("--dts", default="0.0025,0.005,0.01")
+    ap.add_argument(
+        "--opts",
+        default="",
+        help="surrogate solver variants of benchmarks/tail.py (e.g. iter-2,pgs), "
+        "each on the first ground at every step",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     grounds = [g for g in args.grounds.split(",") if g]
     dts = [float(x) for x in args.dts.split(",") if x]
+    from tail import VARIANTS
+
+    opts = {n: VARIANTS[n][0]["model_opt"] for n in args.opts.split(",") if n}
 
     ccfg, terrain, plant, snaps, sub = record(
         args.task, args.duration, args.every, args.seed
@@ -160,21 +169,25 @@ def main(argv: list[str] | None = None) -> int:
     exact_pred: dict[float, list[np.ndarray]] = {}
     for dt in dts:
         hold = int(round(period / dt))
-        for ground in ["exact", *[g for g in grounds if g != "exact"]]:
+        variants = [(g, "") for g in ["exact", *[g for g in grounds if g != "exact"]]]
+        variants += [(grounds[0], name) for name in opts]
+        for ground, opt in variants:
             task = replace(ccfg, mpc_ground=ground, model_dt=dt).task("flat")
             model = task.mpc_model(terrain, timestep=dt)
+            for key, value in opts.get(opt, {}).items():
+                setattr(model.opt, key, value)
             data = mujoco.MjData(model)
             refresh = task.scene_refresh(model, terrain)
             nq = model.nq
             preds = [predict(model, data, refresh, s, hold) for s in snaps]
-            if ground == "exact":
+            if ground == "exact" and not opt:
                 exact_pred[dt] = preds
             if ground not in grounds:
                 continue
             vs_plant = [errors(p, t, nq, knots) for p, t in zip(preds, truths)]
             vs_exact = [errors(p, e, nq, knots) for p, e in zip(preds, exact_pred[dt])]
             row = {
-                "ground": ground,
+                "ground": ground + (f" {opt}" if opt else ""),
                 "model_dt": dt,
                 "step_us": step_us(model, data, refresh, snaps, hold),
                 "vs_plant": {k: float(np.mean([e[k] for e in vs_plant])) for k in vs_plant[0]},

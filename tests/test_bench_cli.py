@@ -26,6 +26,19 @@ def test_bench_mppi_reports_every_field(capsys):
     assert r["resets"] >= 0
 
 
+def test_bench_mppi_field_settings_use_their_ground(capsys):
+    argv = ["bench", "mppi", "--settings", "SH-5ms-field-wheels,SH-5ms-field-exact"]
+    argv += ["--cycles", "3", "--warmup", "1", "--nthread", "1", "--json"]
+    assert main([*argv, "--no-progress"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    got = [(r["setting"], r["terrain"], r["mpc_ground"]) for r in doc["results"]]
+    assert got == [
+        ("SH-5ms-field-wheels", "field", "wheels"),
+        ("SH-5ms-field-exact", "field", "exact"),
+    ]
+    assert doc["results"][0]["resets"] == 0  # the MPC keeps its copy standing
+
+
 def test_models_reports_both_models(capsys):
     assert main(["models", "--json", "--seconds", "0.05", "--nstep", "10"]) == 0
     doc = json.loads(capsys.readouterr().out)

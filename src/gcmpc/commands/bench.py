@@ -60,12 +60,17 @@ SETTINGS: dict[str, BenchSetting] = {
     for s in (
         BenchSetting("SH-5ms", 30, 40, 0.005),
         BenchSetting("SH-5ms-field", 30, 40, 0.005, terrain="field"),
-        BenchSetting("SH-5ms-field-exact", 30, 40, 0.005, "field", "exact"),
+        *(
+            BenchSetting(f"SH-5ms-field-{g}", 30, 40, 0.005, "field", g)
+            for g in ("exact", "coarse", "plane", "wheels")
+        ),
         BenchSetting("LH-5ms", 35, 60, 0.005),
         BenchSetting("SH-2.5ms", 30, 40, 0.0025),
         BenchSetting("LH-2.5ms", 35, 60, 0.0025),
     )
 }
+#: what ``--settings`` runs by default (the field's ground variants on request)
+DEFAULT_SETTINGS = ("SH-5ms", "SH-5ms-field", "LH-5ms", "SH-2.5ms", "LH-2.5ms")
 CONTROL_PERIOD = 0.01
 
 
@@ -92,8 +97,9 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--settings",
-        default=",".join(SETTINGS),
-        help=f"comma-separated subset of {', '.join(SETTINGS)} (default: all)",
+        default=",".join(DEFAULT_SETTINGS),
+        help=f"comma-separated subset of {', '.join(SETTINGS)} (default: "
+        f"{', '.join(DEFAULT_SETTINGS)})",
     )
     p.add_argument(
         "--nthread",
@@ -140,8 +146,12 @@ def bench_mppi(
     chunk_size: int | None = None,
     seed: int = 0,
     progress: bool = True,
+    model_opt: dict[str, float] | None = None,
 ) -> dict:
     """Time ``cycles`` MPPI cycles of one setting against bare physics.
+
+    ``model_opt`` sets attributes of the MPC model's ``opt`` (e.g. ``iterations``,
+    ``tolerance``) to time a cheaper surrogate; the controlled copy keeps its own.
 
     Returns:
         A dict of the setting, the timings in ms (see the module docstring), the
@@ -177,6 +187,8 @@ def bench_mppi(
         sigma=DIABLO_SIGMA, temperature=cfg.temperature, mpc_ground=ground
     )
     model = task.mpc_model(terrain, timestep=setting.model_dt)
+    for name, value in (model_opt or {}).items():
+        setattr(model.opt, name, value)
     refresh = task.scene_refresh(model, terrain)
     rng = np.random.default_rng(seed + 1)
     stand_ctrl = sim.key_ctrl[key].copy()

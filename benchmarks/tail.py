@@ -1,0 +1,100 @@
+"""Where the MPPI cycle's tail (p99) comes from: ``gcmpc bench mppi``'s SH-5ms
+cycle under variants, alternated in one sitting (run it on an idle machine).
+
+Variants: the thread pool's chunking (rollouts per task), Python's garbage
+collector off during the timed cycles, and the surrogate's per-step work (solver
+iterations, a fixed number of them with tolerance 0, the PGS solver). Reported per
+variant and round: p50, p99, p99 / p50 of the full cycle and of bare physics; then
+the median over the rounds.
+
+    python benchmarks/tail.py [--rounds 3] [--cycles 600] [--variants a,b,...]
+        [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import sys
+
+import numpy as np
+
+from gcmpc.commands.bench import SETTINGS, bench_mppi
+
+#: name -> (bench_mppi keyword arguments, gc off)
+VARIANTS: dict[str, tuple[dict, bool]] = {
+    "default": ({}, False),
+    "chunk-1": ({"chunk_size": 1}, False),
+    "chunk-2": ({"chunk_size": 2}, False),
+    "chunk-8": ({"chunk_size": 8}, False),
+    "chunk-15": ({"chunk_size": 15}, False),
+    "gc-off": ({}, True),
+    "iter-2": ({"model_opt": {"iterations": 2}}, False),
+    "iter-1": ({"model_opt": {"iterations": 1}}, False),
+    "fixed-4": ({"model_opt": {"tolerance": 0.0}}, False),
+    "pgs": ({"model_opt": {"solver": 0}}, False),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--setting", default="SH-5ms", choices=sorted(SETTINGS))
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--cycles", type=int, default=600)
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    names = [v for v in args.variants.split(",") if v]
+    bad = [v for v in names if v not in VARIANTS]
+    if bad:
+        raise SystemExit(f"unknown variant(s) {bad}; choose from {', '.join(VARIANTS)}")
+    rows: dict[str, list[dict]] = {n: [] for n in names}
+    for _ in range(args.rounds):
+        for name in names:
+            kw, gc_off = VARIANTS[name]
+            if gc_off:
+                gc.collect()
+                gc.disable()
+            try:
+                r = bench_mppi(
+                    SETTINGS[args.setting], cycles=args.cycles, progress=False, **kw
+                )
+            finally:
+                gc.enable()
+            rows[name].append(r)
+    out = {}
+    for name, rs in rows.items():
+        med = {
+            k: float(np.median([r[k] for r in rs]))
+            for k in ("p50_ms", "p99_ms", "physics_ms", "physics_p99_ms", "mean_ess")
+        }
+        med["tail_ratio"] = med["p99_ms"] / med["p50_ms"]
+        med["physics_tail_ratio"] = med["physics_p99_ms"] / med["physics_ms"]
+        med["rounds_p50_ms"] = [r["p50_ms"] for r in rs]
+        med["rounds_p99_ms"] = [r["p99_ms"] for r in rs]
+        med["chunk_size"] = rs[0]["chunk_size"]
+        med["resets"] = int(sum(r["resets"] for r in rs))
+        out[name] = med
+    if args.json:
+        print(json.dumps({"setting": args.setting, "variants": out}, indent=2))
+        return 0
+    print(
+        f"{args.setting}, {args.cycles} cycles x {args.rounds} rounds, medians "
+        "over rounds"
+    )
+    print(
+        "variant | chunk | p50 ms | p99 ms | p99/p50 | physics p50 | physics p99/p50 "
+        "| mean ESS | resets"
+    )
+    for name, m in out.items():
+        print(
+            f"{name} | {m['chunk_size']} | {m['p50_ms']:.2f} | {m['p99_ms']:.2f} | "
+            f"{m['tail_ratio']:.2f} | {m['physics_ms']:.2f} | "
+            f"{m['physics_tail_ratio']:.2f} | {m['mean_ess']:.2f} | {m['resets']}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
