@@ -177,6 +177,14 @@ def test_config_conflicts_name_the_keys():
     assert any(s.startswith("task:") for s in c)
     assert any(s.startswith("controller.horizon:") for s in c)
     assert not any(s.startswith("episodes") for s in c)
+    # a setting added since the run was saved: its default is what the run did
+    new = {"task": "flat", "controller": {"horizon": 40, "mpc_ground": "exact"}}
+    defaults = {"task": "flat", "controller": {"horizon": 40, "mpc_ground": "exact"}}
+    assert config_conflicts(a | {"episodes": 10}, new | {"episodes": 10}, defaults=defaults) == []
+    changed = {"task": "flat", "controller": {"horizon": 40, "mpc_ground": "plane"}}
+    assert config_conflicts(a, changed, defaults=defaults) == [
+        "controller.mpc_ground: 'exact' (saved) vs 'plane' (now)"
+    ]
 
 
 def test_terminal_value_weight():

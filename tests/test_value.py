@@ -614,6 +614,31 @@ def test_trainer_update_is_autograd_and_torch_adam():
         torch.testing.assert_close(st_f["exp_avg_sq"], st_o["exp_avg_sq"], rtol=1e-3, atol=1e-12)
 
 
+def test_flushing_subnormal_moments_leaves_the_weights_bit_for_bit(monkeypatch):
+    import gcmpc.value.trainer as vt
+
+    buf = toy_buffer(500)
+    runs = []
+    for flush in (True, False):
+        if not flush:
+            monkeypatch.setattr(vt._AdamState, "flush_denormals", lambda self: None)
+        tr = make_trainer(4)
+        tr.update(buf)
+        # subnormal moments, as dead units leave them after many steps
+        for st in tr.optimizer.state.values():
+            for key in ("exp_avg", "exp_avg_sq"):
+                a = st[key].numpy()
+                a.flat[::2] = np.float32(1e-40)
+        tr.update(buf)
+        tr.update(buf)
+        runs.append(tr)
+    for name, w in runs[0].net.state_dict().items():
+        assert torch.equal(w, runs[1].net.state_dict()[name]), name
+    v = [st["exp_avg_sq"].numpy() for st in runs[0].optimizer.state.values()]
+    tiny = np.finfo(np.float32).tiny
+    assert not any(((a != 0) & (np.abs(a) < tiny)).any() for a in v)
+
+
 def test_trainer_is_deterministic():
     buf = toy_buffer(400)
     a, b = make_trainer(seed=1), make_trainer(seed=1)

@@ -56,15 +56,31 @@ class ConfigConflictError(ValueError):
     """A run is resumed with settings that differ from the saved ones."""
 
 
-def config_conflicts(saved: dict, current: dict, *, prefix: str = "") -> list[str]:
-    """``key: saved -> current`` for every differing key outside RESUMABLE_KEYS."""
+def config_conflicts(
+    saved: dict,
+    current: dict,
+    *,
+    defaults: dict | None = None,
+    prefix: str = "",
+) -> list[str]:
+    """``key: saved -> current`` for every differing key outside RESUMABLE_KEYS.
+
+    A key the saved config lacks (a setting added since the run was saved) counts
+    as its value in ``defaults`` (the config class's defaults, which keep what the
+    code did before the setting existed), so an old run resumes unless the
+    setting is changed from its default.
+    """
     out = []
+    defaults = defaults or {}
     for k in sorted(set(saved) | set(current)):
         if not prefix and k in RESUMABLE_KEYS:
             continue
-        a, b = saved.get(k), current.get(k)
+        a, b = saved.get(k, defaults.get(k)), current.get(k)
         if isinstance(a, dict) and isinstance(b, dict):
-            out += config_conflicts(a, b, prefix=f"{prefix}{k}.")
+            d = defaults.get(k)
+            out += config_conflicts(
+                a, b, defaults=d if isinstance(d, dict) else None, prefix=f"{prefix}{k}."
+            )
         elif a != b and not (isinstance(a, list) and list(a) == list(b or [])):
             out.append(f"{prefix}{k}: {a!r} (saved) vs {b!r} (now)")
     return out

@@ -341,7 +341,9 @@ class Trainer:
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         saved = json.loads(d["config"])
-        conflicts = config_conflicts(saved, to_dict(self.cfg))
+        conflicts = config_conflicts(
+            saved, to_dict(self.cfg), defaults=to_dict(type(self.cfg)())
+        )
         if conflicts:
             raise ConfigConflictError(
                 "the saved training state was made with a different config: "

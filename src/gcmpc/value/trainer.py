@@ -188,6 +188,7 @@ class ValueTrainer:
                     g *= acts[i] > 0.0
             grads.reverse()  # weight0, bias0, weight1, ...
             adam.step(params, grads)
+        adam.flush_denormals()
         adam.close()
         self.updates += 1
         self.last_losses = losses
@@ -287,6 +288,20 @@ class _AdamState:
             denom /= bc2_sqrt
             denom += eps
             p -= step_size * m / denom
+
+    def flush_denormals(self) -> None:
+        """Set the moments below float32's smallest normal number to zero.
+
+        The moments of a weight whose gradient is exactly zero (a dead ReLU) decay
+        geometrically into the subnormal range, where every operation on them is
+        many times slower: late in a run the update took 0.39 ms per minibatch
+        instead of 0.17. A moment that small changes nothing: sqrt(v) is then
+        below 1e-19, far under eps, and m / (sqrt(v) + eps) moves no float32
+        weight; so zeroing them once per update leaves the weights as they were.
+        """
+        tiny = np.finfo(np.float32).tiny
+        for a in (*self.m, *self.v):
+            a[np.abs(a) < tiny] = 0.0
 
     def close(self) -> None:
         """Store the step count in the optimiser's ``step`` tensors."""
