@@ -46,14 +46,15 @@ MAX_YAW_RATE = 3.0  # issue 12's goal (rad/s)
 FLAT_COST_MARGIN = 0.20
 
 
-def run_case(job: tuple[str, str, float, int]) -> dict:
-    """One episode: (value path, ground, heading in degrees, seed)."""
+def run_case(job: tuple) -> dict:
+    """One episode: (value path, ground, heading in degrees, seed[, support_z])."""
     from gcmpc.diablo.planner import GoalPlanner, StraightLine
     from gcmpc.diablo.terrain import Flat, Slope
     from gcmpc.loop import SimConfig, run_episode
     from gcmpc.value_mpc import ValueMPC
 
-    path, ground, heading, seed = job
+    path, ground, heading, seed, *rest = job
+    support_z = float(rest[0]) if rest else 0.0
     trained = load_value(path)
     alpha = GROUNDS[ground]
     terrain = Slope(alpha, heading_deg=heading) if alpha else Flat()
@@ -67,10 +68,12 @@ def run_case(job: tuple[str, str, float, int]) -> dict:
         v_range=tuple(lo_hi[0]),
         w_range=tuple(lo_hi[1]),
     )
-    ccfg = replace(trained.controller, seed=seed, nthread=1)
+    ccfg = replace(trained.controller, seed=seed, nthread=1, support_z=support_z)
     task = ccfg.task(trained.kind)
     plant = task.make_plant(terrain, plant_dt=0.001)
-    with ValueMPC(task, ccfg, scene=terrain, value=trained.value) as mpc:
+    with ValueMPC(
+        task, ccfg, scene=terrain, value=trained.value, support=trained.support
+    ) as mpc:
         ep = run_episode(
             plant,
             mpc,
@@ -151,12 +154,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--value", default="slope_dr", help="shipped name or a path")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument(
+        "--support-z",
+        type=float,
+        default=0.0,
+        help="controller.support_z of the value under test (0: off)",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     value = _resolve(args.value)
     flat = str(shipped_value("flat"))
     jobs = [
-        (value, g, h, s)
+        (value, g, h, s, args.support_z)
         for g in GROUNDS
         for h in HEADINGS_DEG
         for s in range(args.seeds)

@@ -10,7 +10,7 @@ from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.ground import COARSE_CELL, GroundRefresh, is_local, plane_names
 from gcmpc.diablo.plant import DiabloPlant
 from gcmpc.diablo.task import DiabloTask
-from gcmpc.diablo.terrain import Flat, Slope, SlopedField
+from gcmpc.diablo.terrain import Bumpy, Flat, RampCourse, Slope, SlopedField
 from gcmpc.value_mpc import ValueMPC
 
 FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -95,8 +95,8 @@ def test_the_robot_rests_as_on_the_exact_terrain(mode):
     assert heights[mode] == pytest.approx(heights["exact"], abs=0.003)
 
 
-def test_one_plane_terrains_and_exact_stay_exact():
-    for terrain in (Flat(), Slope(10.0, heading_deg=30.0)):
+def test_planes_and_boxes_and_exact_stay_exact():
+    for terrain in (Flat(), Slope(10.0, heading_deg=30.0), RampCourse(alpha_deg=15)):
         assert not is_local(terrain, "wheels")
         task = DiabloTask(mpc_ground="wheels")
         model = task.mpc_model(terrain, timestep=0.005)
@@ -104,6 +104,8 @@ def test_one_plane_terrains_and_exact_stay_exact():
         assert model.ngeom == DiabloTask().mpc_model(terrain, timestep=0.005).ngeom
     model, refresh = model_and_refresh("exact")
     assert refresh is None and model.nhfield == 1
+    # a bumpy plant ground on the field: the MPC sees the field, so planes again
+    assert is_local(Bumpy(FIELD, max_height=0.02, seed=0), "wheels")
 
 
 def test_coarse_ground_is_the_field_at_a_coarser_grid():
@@ -119,6 +121,7 @@ def test_value_mpc_poses_the_planes_every_cycle():
     cfg = ControllerConfig(horizon=5, num_samples=4, nthread=0, mpc_ground="plane")
     task = cfg.task("flat")
     with ValueMPC(task, cfg, scene=FIELD) as mpc:
+        assert mpc.model is mpc.mppi.model  # the model the rollouts run on
         body = mpc.model.body(plane_names("plane")[0]).id
         goals = np.zeros((6, 2))
         seen = []

@@ -104,6 +104,13 @@ def test_tiny_run_lowers_the_loss_and_writes_a_loadable_checkpoint(tmp_path):
     assert meta["train_config"]["task"] == "flat"
     assert meta["episodes_trained"] == 3
     assert "package_version" in meta
+    # the support of every observation buffered over the run (here the buffer
+    # still holds them all: 120 cycles, 200 rows)
+    sup = meta["obs_support"]
+    rows_o = tr.buffer.obs[: tr.buffer.size]
+    assert 0 < sup["count"] == tr.buffer.size < cfg.buffer_size
+    np.testing.assert_allclose(sup["mean"], rows_o.mean(axis=0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(sup["std"], rows_o.std(axis=0), rtol=1e-7, atol=1e-12)
     # the checkpoint is the trained net
     o = np.zeros((2, 20))
     g = np.array([0.5, 0.0])

@@ -82,6 +82,7 @@ from gcmpc.task import EpisodeDraw, Task, episode_rng, int_seed
 from gcmpc.value import (
     NumpyValue,
     ReplayBuffer,
+    RunningStats,
     ValueNet,
     ValueTrainConfig,
     ValueTrainer,
@@ -308,6 +309,9 @@ class Trainer:
         # the episode each buffer row comes from (its scene, for re-solves); -1:
         # unknown (a state saved before this was kept), the goal's scene then
         self.row_episode = np.full(cfg.buffer_size, -1, dtype=np.int64)
+        #: mean and std of every observation buffered over the run: the support
+        #: the value was trained on (checkpoint metadata ``obs_support``)
+        self.obs_stats = RunningStats(task.obs_dim)
         self.value = TerminalValue(
             self.net,
             weight=1.0 if cfg.value_before_first_update else 0.0,
@@ -334,6 +338,7 @@ class Trainer:
             "buffer": self.buffer.state_dict(),
             "nominals": self.nominals.copy(),
             "row_episode": self.row_episode.copy(),
+            "obs_stats": json.dumps(self.obs_stats.to_dict()),
             "value_weight": self.value.weight,
             "log": json.dumps(self.log),
             "eval_log": json.dumps(self.eval_log),
@@ -355,6 +360,11 @@ class Trainer:
         self.buffer.load_state_dict(d["buffer"])
         self.nominals[...] = np.asarray(d["nominals"])
         self.row_episode[...] = np.asarray(d.get("row_episode", -1))
+        if "obs_stats" in d:
+            self.obs_stats.load_dict(json.loads(d["obs_stats"]))
+        else:  # a state saved before they were kept: the buffer's rows
+            for o in self.buffer.obs[: self.buffer.size]:
+                self.obs_stats.add(o)
         self.value.weight = float(d["value_weight"])
         self.value.update_from(self.net)
         self.log = json.loads(d["log"])
@@ -381,6 +391,9 @@ class Trainer:
             dr=self.cfg.dr,
             # the largest stage cost: V's clip is [0, c_max / (1 - gamma)]
             c_max=float(self.task.max_stage_cost),
+            obs_support={
+                k: v for k, v in self.obs_stats.to_dict().items() if k != "m2"
+            },
         )
 
     # -------------------------------------------------------------- updates
@@ -568,6 +581,7 @@ class _LearningAgent:
         self.cycles += 1
         if math.isfinite(info.cost):
             row = t.buffer.add(o, goals[0], x, info.cost)
+            t.obs_stats.add(o)
             t.nominals[row] = nominal
             t.row_episode[row] = self.episode
         else:

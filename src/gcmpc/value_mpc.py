@@ -58,6 +58,11 @@ class ValueMPCConfig:
     noise_knots: int | None = MPPIConfig.noise_knots
     #: scale of the terminal value (1 = the paper's ``gamma^H V``)
     value_weight: float = 1.0
+    #: pessimism towards unfamiliar terminal states: a rollout ending where any
+    #: observation feature lies more than this many standard deviations from its
+    #: mean over the value's training data gets the largest value instead of V
+    #: (0: off, the paper's form; needs a value with ``obs_support``)
+    support_z: float = 0.0
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -74,6 +79,10 @@ class ValueMPCConfig:
             )
         if self.value_weight < 0:
             raise ValueError("controller.value_weight must be >= 0")
+        if not self.support_z >= 0:
+            raise ValueError(
+                f"controller.support_z must be >= 0 (0: off), got {self.support_z}"
+            )
 
     @property
     def horizon_s(self) -> float:
@@ -106,6 +115,9 @@ class ValueMPC:
         value: optional terminal value ``value(obs (K, obs_dim), goal) -> (K,)``,
             ``goal`` (goal_dim,) or (K, goal_dim); a
             :class:`gcmpc.value.NumpyValue` writes into a buffer of this MPC's.
+        support: the value's training observations as ``{"mean", "std"}`` per
+            feature (a checkpoint's ``obs_support`` metadata), for
+            ``config.support_z``.
     """
 
     def __init__(
@@ -115,13 +127,13 @@ class ValueMPC:
         *,
         scene: Any = None,
         value=None,
+        support: dict | None = None,
     ) -> None:
         cfg = config or ValueMPCConfig()
         self.task = task
         self.config = cfg
         self.scene = scene
         self.model = task.mpc_model(scene, timestep=cfg.model_dt)
-        self._refresh = task.scene_refresh(self.model, scene)
         self._predictor = None  # built by predict() on first use
         if len(cfg.sigma) not in (1, self.model.nu):
             raise ValueError(
@@ -135,6 +147,24 @@ class ValueMPC:
         self._obs = np.empty((K, task.obs_dim))
         self._goal_rows = np.empty((K, self.goal_dim))  # per-rollout goals for V
         self._value_out = np.empty(K) if isinstance(value, NumpyValue) else None
+        self._support = None
+        if value is not None and cfg.support_z > 0:
+            if not support:
+                raise ValueError(
+                    "controller.support_z needs the value's training support "
+                    "(obs_support in its checkpoint, written by gcmpc train); this "
+                    "value has none: set support_z = 0 or retrain"
+                )
+            mean = np.asarray(support["mean"], dtype=float)
+            std = np.asarray(support["std"], dtype=float)
+            if mean.shape != (task.obs_dim,) or std.shape != (task.obs_dim,):
+                raise ValueError(
+                    f"the value's obs_support has {mean.size} features, the task's "
+                    f"observation {task.obs_dim}"
+                )
+            # a feature constant in training (std 0) may not move at all
+            self._support = (mean, 1.0 / np.maximum(std, 1e-9), cfg.support_z)
+            self._z = np.empty((K, task.obs_dim))
         #: the largest discounted cost-to-go: c_max / (1 - gamma)
         self.value_max = task.max_stage_cost / max(1.0 - cfg.gamma, 1e-3)
         self.mppi = MPPI(
@@ -143,6 +173,9 @@ class ValueMPC:
             config=cfg.mppi_config(),
             terminal_cost=self._terminal if value is not None else None,
         )
+        # MPPI rolls out its own copy: that is the model the scene refresh poses
+        self.model = self.mppi.model
+        self._refresh = task.scene_refresh(self.model, scene)
         self.reset()
 
     @property
@@ -164,6 +197,13 @@ class ValueMPC:
         np.nan_to_num(v, copy=False, nan=self.value_max)  # an undefined V: the worst
         np.clip(v, 0.0, self.value_max, out=v)
         v[self.task.fallen(sd)] = self.value_max
+        if self._support is not None:  # unfamiliar end states: the worst
+            mean, inv_std, zmax = self._support
+            z = self._z[: sd.shape[0]]
+            np.subtract(o, mean, out=z)
+            z *= inv_std
+            np.abs(z, out=z)
+            v[z.max(axis=1) > zmax] = self.value_max
         if self.config.value_weight != 1.0:
             v *= self.config.value_weight
         return v

@@ -189,7 +189,6 @@ def bench_mppi(
     model = task.mpc_model(terrain, timestep=setting.model_dt)
     for name, value in (model_opt or {}).items():
         setattr(model.opt, name, value)
-    refresh = task.scene_refresh(model, terrain)
     rng = np.random.default_rng(seed + 1)
     stand_ctrl = sim.key_ctrl[key].copy()
     # on the field the stand is lifted by the highest ground under the wheels
@@ -214,6 +213,8 @@ def bench_mppi(
 
         bar = tqdm(total=total, desc=setting.name, unit="cycle", leave=False)
     with MPPI(model, task.running_cost, config=cfg) as mppi:
+        # MPPI rolls out its own copy of the model: the one to pose the ground in
+        refresh = task.scene_refresh(mppi.model, terrain)
         hold = mppi.hold
         mppi.reset(np.tile(stand_ctrl, (setting.horizon, 1)))
         reset_sim()

@@ -83,6 +83,13 @@ def register(subparsers) -> None:
         "predicted at the expected latency (default: sim.latency)",
     )
     p.add_argument(
+        "--support-z",
+        type=float,
+        default=None,
+        help="terminal states more than this many training stds from the value's "
+        "data get the largest value (0: off; controller.support_z)",
+    )
+    p.add_argument(
         "--mpc-ground",
         choices=("exact", "coarse", "plane", "wheels"),
         default=None,
@@ -187,6 +194,7 @@ def resolve(args: argparse.Namespace):
         ("seed", "seed"),
         ("nthread", "nthread"),
         ("mpc_ground", "mpc_ground"),
+        ("support_z", "support_z"),
     ):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)

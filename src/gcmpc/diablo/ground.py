@@ -18,9 +18,10 @@ are posed, before every cycle, from the analytic terrain under the robot
   (each wheel collides with its own plane only), so a side slope and a different
   height under each wheel are kept.
 
-Planes are what a surrogate step on flat ground costs. Terrains that are a single
-plane already (:class:`~gcmpc.diablo.terrain.Flat`, :class:`~gcmpc.diablo.terrain.Slope`)
-are always modelled exactly. ``docs/mpc_ground.md`` has the prediction errors
+Planes are what a surrogate step on flat ground costs. Only terrains whose nominal
+ground is a heightfield (``Terrain.heightfield``: the sloped field) get a cheap
+model; planes and the ramp course's boxes cost what a plane costs and are always
+modelled exactly. ``docs/mpc_ground.md`` has the prediction errors
 and closed-loop results that chose the default.
 """
 
@@ -58,8 +59,14 @@ def plane_names(mode: str) -> tuple[str, ...]:
 
 
 def is_local(terrain: Terrain | None, mode: str) -> bool:
-    """Whether the MPC models ``terrain`` by local planes under ``mode``."""
-    return mode in ("plane", "wheels") and terrain is not None and not terrain.planar
+    """Whether the MPC models ``terrain`` by local planes under ``mode``: only a
+    terrain whose nominal ground is a heightfield (planes and boxes cost what a
+    plane costs, and planes would miss the ramps' kinks)."""
+    return (
+        mode in ("plane", "wheels")
+        and terrain is not None
+        and bool(terrain.heightfield)
+    )
 
 
 def mpc_terrain(terrain: Terrain | None, mode: str) -> Terrain | None:

@@ -194,6 +194,7 @@ def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
         cfg.controller,
         scene=terrain,
         value=trained.value if trained is not None else None,
+        support=trained.support if trained is not None else None,
     )
     return task, terrain, reference, planner, controller
 

@@ -254,8 +254,10 @@ class Terrain(abc.ABC):
     """Ground for the robot: analytic height and MuJoCo geometry."""
 
     kind: ClassVar[str]
-    #: the nominal ground is one plane (an MPC models it exactly at no extra cost)
-    planar: ClassVar[bool] = False
+    #: the nominal ground is a heightfield in MuJoCo (dear to simulate: several
+    #: contacts per wheel), which an MPC may model more cheaply
+    #: (:mod:`gcmpc.diablo.ground`); planes and boxes are cheap already
+    heightfield: ClassVar[bool] = False
 
     def height(self, x: ArrayLike, y: ArrayLike, *, nominal: bool = True) -> FloatArray:
         """Ground height at (x, y).
@@ -314,7 +316,6 @@ class Flat(Terrain):
     """Level ground: a 100 m x 100 m plane at z = 0."""
 
     kind: ClassVar[str] = "flat"
-    planar: ClassVar[bool] = True
 
     def _height(self, x: FloatArray, y: FloatArray) -> FloatArray:
         return np.zeros_like(x)
@@ -341,7 +342,6 @@ class Slope(Terrain):
     alpha_deg: float = 0.0
     heading_deg: float = 0.0
     kind: ClassVar[str] = "slope"
-    planar: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         _set(self, "alpha_deg", _slope_deg("alpha_deg", self.alpha_deg))
@@ -553,6 +553,7 @@ class SlopedField(Terrain):
     margin: float = 2.0
     cell: float = 0.05
     kind: ClassVar[str] = "sloped_field"
+    heightfield: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         _set(self, "amplitude_x", nonnegative("amplitude_x", self.amplitude_x))
@@ -720,6 +721,11 @@ class Bumpy(Terrain):
         ys = y0 + (np.arange(ny) + 0.5) * ((y1 - y0) / ny)
         gx, gy = np.meshgrid(xs, ys)
         return _Grid(xs, ys, self.base.height(gx, gy) + self.bump(gx, gy))
+
+    @property
+    def heightfield(self) -> bool:  # type: ignore[override]
+        """The nominal ground is the base's."""
+        return self.base.heightfield
 
     def height(self, x: ArrayLike, y: ArrayLike, *, nominal: bool = True) -> FloatArray:
         """Base height (nominal=True) or the plant's bumpy ground (nominal=False)."""

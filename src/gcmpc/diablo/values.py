@@ -74,6 +74,12 @@ class TrainedValue:
     def goal_dim(self) -> int:
         return len(self.meta["goal_layout"])
 
+    @property
+    def support(self) -> dict | None:
+        """Mean and std of the observations it was trained on (``obs_support``;
+        None for checkpoints written before training kept them)."""
+        return self.meta.get("obs_support")
+
 
 def load_value(
     path: str | os.PathLike, *, kind: str | None = None, max_batch: int = 64

@@ -125,3 +125,42 @@ class ReplayBuffer:
             getattr(self, name)[...] = _as_numpy(d[name])
         self.pos, self.size = int(d["pos"]), int(d["size"])
         self.rng.bit_generator.state = json.loads(d["rng"])
+
+
+class RunningStats:
+    """Exact running mean and standard deviation per feature (Welford), over
+    every row ever added: the support of a training run's observations (the replay
+    buffer keeps only the last ``capacity`` of them).
+
+    Args:
+        dim: number of features.
+    """
+
+    def __init__(self, dim: int) -> None:
+        self.count = 0
+        self.mean = np.zeros(dim)
+        self.m2 = np.zeros(dim)
+
+    def add(self, x: np.ndarray) -> None:
+        self.count += 1
+        delta = x - self.mean
+        self.mean += delta / self.count
+        self.m2 += delta * (x - self.mean)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(self.m2 / max(self.count, 1))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: count, mean and std (checkpoint metadata), and m2 (resume)."""
+        return {
+            "count": self.count,
+            "mean": self.mean.tolist(),
+            "std": self.std.tolist(),
+            "m2": self.m2.tolist(),
+        }
+
+    def load_dict(self, d: Mapping[str, Any]) -> None:
+        self.count = int(d["count"])
+        self.mean[...] = d["mean"]
+        self.m2[...] = d["m2"]

@@ -1,0 +1,66 @@
+"""The value MPC's pessimism towards unfamiliar terminal states (support_z) and the
+training run's observation support."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.plant import DiabloPlant
+from gcmpc.value.buffer import RunningStats
+from gcmpc.value_mpc import ValueMPC
+
+
+def test_running_stats_are_exact():
+    rng = np.random.default_rng(0)
+    x = rng.normal(3.0, 2.0, size=(500, 4))
+    st = RunningStats(4)
+    for row in x:
+        st.add(row)
+    np.testing.assert_allclose(st.mean, x.mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(st.std, x.std(axis=0), rtol=1e-12)
+    again = RunningStats(4)
+    again.load_dict(st.to_dict())
+    assert again.count == 500
+    np.testing.assert_array_equal(again.std, st.std)
+
+
+class Constant:
+    """A value of 1 everywhere."""
+
+    def __call__(self, obs, goal):
+        return np.ones(obs.shape[0])
+
+
+def test_end_states_outside_the_support_get_the_largest_value():
+    cfg = ControllerConfig(horizon=5, num_samples=6, nthread=0, support_z=3.0)
+    task = cfg.task("flat")
+    state = DiabloPlant(None).mpc_state().copy()
+    wide_support = {
+        "mean": np.zeros(task.obs_dim).tolist(),
+        "std": np.full(task.obs_dim, 1e3).tolist(),
+    }
+    with ValueMPC(task, cfg, value=Constant(), support=wide_support) as wide:
+        wide.act(state, np.zeros((6, 2)))
+        batch = wide.mppi.batch
+        v = wide._terminal(batch)
+        assert np.all(v == 1.0)  # every end state is familiar
+        o = task.observation(batch.sensordata[:, -1])
+        # the same states against a support none of them lies in: all the worst
+        narrow = {
+            "mean": (o.mean(axis=0) + 1.0).tolist(),
+            "std": np.full(task.obs_dim, 1e-3).tolist(),
+        }
+    with ValueMPC(task, cfg, value=Constant(), support=narrow) as tight:
+        tight.act(state, np.zeros((6, 2)))
+        v = tight._terminal(tight.mppi.batch)
+        assert np.all(v == tight.value_max)
+
+
+def test_support_z_needs_a_support():
+    cfg = ControllerConfig(horizon=5, num_samples=6, nthread=0, support_z=3.0)
+    with pytest.raises(ValueError, match="obs_support"):
+        ValueMPC(cfg.task("flat"), cfg, value=Constant())
+    with pytest.raises(ValueError, match="support_z"):
+        ControllerConfig(support_z=-1.0)
