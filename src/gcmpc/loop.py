@@ -76,7 +76,8 @@ class SimConfig:
     #: "hold" the previous command; "plan" the previous plan, knot by knot in
     #: time; "predict" as "plan", and the controller plans from the state it
     #: predicts at the expected latency (the median of the last 20 cycles'),
-    #: which needs a controller with ``predict(state, u, duration_s)``
+    #: which needs a controller with ``predict(state, u, duration_s)``; none
+    #: measured better than "hold" over repeated runs (``docs/realtime.md``)
     latency: Literal["hold", "plan", "predict"] = "hold"
     #: the Diablo's start (x, y, yaw), which `gcmpc track` passes to the plant
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)

@@ -187,8 +187,10 @@ class MPPIConfig:
         nthread: worker threads of the rollout pool; None means ``os.cpu_count()``,
             0 runs the rollouts on the calling thread.
         chunk_size: rollouts per thread-pool task; None means
-            ``ceil(K / (4 * nthread))``: a few tasks per thread, so that a thread
-            the OS delays does not hold the whole cycle up.
+            ``max(1, K // (8 * nthread))``: many small tasks per thread, so that
+            rollouts that cost more, or a thread the OS delays, do not hold the
+            whole cycle up (K = 30 on 2 threads: 1; measured in
+            ``docs/realtime.md``: p99 13.3 ms against 16.5 ms with 4).
         u_min, u_max: control bounds (nu each); None takes
             ``model.actuator_ctrlrange`` where ``actuator_ctrllimited``, else
             unbounded.
@@ -403,7 +405,7 @@ class MPPI:
         self.chunk_size = (
             int(cfg.chunk_size)
             if cfg.chunk_size is not None
-            else max(1, math.ceil(K / (4 * max(1, nthread))))
+            else max(1, K // (8 * max(1, nthread)))
         )
 
         # Preallocated buffers, reused every cycle.

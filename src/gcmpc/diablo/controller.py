@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from gcmpc.diablo.cost import CostConfig
+from gcmpc.diablo.ground import DEFAULT_MPC_GROUND
 from gcmpc.diablo.task import DiabloTask
 from gcmpc.mppi import DIABLO_SIGMA
 from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
@@ -46,7 +47,7 @@ class ControllerConfig(ValueMPCConfig):
     #: grid, "plane" one plane through the ground
     #: under both wheels, "wheels" one tangent plane per wheel, posed every cycle
     #: (:mod:`gcmpc.diablo.ground`)
-    mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = "exact"
+    mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = DEFAULT_MPC_GROUND
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:

@@ -40,6 +40,10 @@ MpcGround = Literal["exact", "coarse", "plane", "wheels"]
 MPC_GROUNDS: tuple[str, ...] = ("exact", "coarse", "plane", "wheels")
 #: grid spacing (m) of the ``"coarse"`` heightfield
 COARSE_CELL = 0.2
+#: the controller's default: on the sloped field the cycle costs what it costs on
+#: flat ground, and the figure eight tracks as well as on the heightfield or
+#: better (``docs/realtime.md``)
+DEFAULT_MPC_GROUND = "plane"
 
 WHEELS = ("left_wheel", "right_wheel")
 #: collision bits of the per-wheel planes (left, right); a wheel's conaffinity
@@ -190,6 +194,7 @@ __all__ = [
     "LocalPlanes",
     "MpcGround",
     "COARSE_CELL",
+    "DEFAULT_MPC_GROUND",
     "is_local",
     "mpc_terrain",
     "plane_names",

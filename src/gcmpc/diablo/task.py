@@ -33,6 +33,7 @@ from gcmpc.diablo.cost import (
     yaw_rate,
 )
 from gcmpc.diablo.ground import (
+    DEFAULT_MPC_GROUND,
     MPC_GROUNDS,
     GroundRefresh,
     LocalPlanes,
@@ -131,7 +132,7 @@ class DiabloTask(Task):
     bump_height: float = 0.05
     obs_yaw: Literal["world", "none"] = "world"
     slope_goal: Literal["plane", "heading"] = "plane"
-    mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = "exact"
+    mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = DEFAULT_MPC_GROUND
 
     robot = "diablo"
 

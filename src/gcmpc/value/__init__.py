@@ -29,7 +29,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from gcmpc.value.buffer import ReplayBuffer, TargetsFn
+from gcmpc.value.buffer import ReplayBuffer, RunningStats, TargetsFn
 from gcmpc.value.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
@@ -75,6 +75,7 @@ __all__ = [
     "TRAINING_STATE_VERSION",
     "NumpyValue",
     "ReplayBuffer",
+    "RunningStats",
     "TargetsFn",
     "ValueNet",
     "ValueTrainConfig",
