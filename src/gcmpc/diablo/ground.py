@@ -40,10 +40,10 @@ MpcGround = Literal["exact", "coarse", "plane", "wheels"]
 MPC_GROUNDS: tuple[str, ...] = ("exact", "coarse", "plane", "wheels")
 #: grid spacing (m) of the ``"coarse"`` heightfield
 COARSE_CELL = 0.2
-#: the controller's default: on the sloped field the cycle costs what it costs on
-#: flat ground, and the figure eight tracks as well as on the heightfield or
-#: better (``docs/realtime.md``)
-DEFAULT_MPC_GROUND = "plane"
+#: the controller's default: on the sloped field the cycle costs 1.1 times what it
+#: costs on flat ground, and over 10 seeds of the figure eight it falls and spins
+#: no more than on the heightfield (``docs/realtime.md``)
+DEFAULT_MPC_GROUND = "wheels"
 
 WHEELS = ("left_wheel", "right_wheel")
 #: collision bits of the per-wheel planes (left, right); a wheel's conaffinity
