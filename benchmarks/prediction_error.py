@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from dataclasses import replace
@@ -184,14 +183,23 @@ def main(argv: list[str] | None = None) -> int:
                 exact_pred[dt] = preds
             if ground not in grounds:
                 continue
-            vs_plant = [errors(p, t, nq, knots) for p, t in zip(preds, truths)]
-            vs_exact = [errors(p, e, nq, knots) for p, e in zip(preds, exact_pred[dt])]
+            vs_plant = [
+                errors(p, t, nq, knots) for p, t in zip(preds, truths, strict=True)
+            ]
+            vs_exact = [
+                errors(p, e, nq, knots)
+                for p, e in zip(preds, exact_pred[dt], strict=True)
+            ]
             row = {
                 "ground": ground + (f" {opt}" if opt else ""),
                 "model_dt": dt,
                 "step_us": step_us(model, data, refresh, snaps, hold),
-                "vs_plant": {k: float(np.mean([e[k] for e in vs_plant])) for k in vs_plant[0]},
-                "vs_exact": {k: float(np.mean([e[k] for e in vs_exact])) for k in vs_exact[0]},
+                "vs_plant": {
+                    k: float(np.mean([e[k] for e in vs_plant])) for k in vs_plant[0]
+                },
+                "vs_exact": {
+                    k: float(np.mean([e[k] for e in vs_exact])) for k in vs_exact[0]
+                },
             }
             rows.append(row)
     report = {
@@ -217,7 +225,10 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         cells = [r["ground"], f"{r['model_dt'] * 1e3:g}", f"{r['step_us']:.1f}"]
         for k in knots:
-            cells += [f"{r['vs_plant'][f'pos_m@{k}']:.4f}", f"{r['vs_plant'][f'yaw_deg@{k}']:.2f}"]
+            cells += [
+                f"{r['vs_plant'][f'pos_m@{k}']:.4f}",
+                f"{r['vs_plant'][f'yaw_deg@{k}']:.2f}",
+            ]
         cells += [
             f"{r['vs_plant'][f'pitch_deg@{H}']:.2f}",
             f"{r['vs_exact'][f'pos_m@{H}']:.4f}",

@@ -187,7 +187,7 @@ def test_config_conflicts_name_the_keys():
     # a setting added since the run was saved: its default is what the run did
     new = {"task": "flat", "controller": {"horizon": 40, "mpc_ground": "exact"}}
     defaults = {"task": "flat", "controller": {"horizon": 40, "mpc_ground": "exact"}}
-    assert config_conflicts(a | {"episodes": 10}, new | {"episodes": 10}, defaults=defaults) == []
+    assert config_conflicts(a, new, defaults=defaults) == []
     changed = {"task": "flat", "controller": {"horizon": 40, "mpc_ground": "plane"}}
     assert config_conflicts(a, changed, defaults=defaults) == [
         "controller.mpc_ground: 'exact' (saved) vs 'plane' (now)"

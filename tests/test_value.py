@@ -611,7 +611,9 @@ def test_trainer_update_is_autograd_and_torch_adam():
         strict=True,
     ):
         assert float(st_f["step"]) == float(st_o["step"]) == 20 * 64
-        torch.testing.assert_close(st_f["exp_avg_sq"], st_o["exp_avg_sq"], rtol=1e-3, atol=1e-12)
+        torch.testing.assert_close(
+            st_f["exp_avg_sq"], st_o["exp_avg_sq"], rtol=1e-3, atol=1e-12
+        )
 
 
 def test_flushing_subnormal_moments_leaves_the_weights_bit_for_bit(monkeypatch):

@@ -79,7 +79,10 @@ def config_conflicts(
         if isinstance(a, dict) and isinstance(b, dict):
             d = defaults.get(k)
             out += config_conflicts(
-                a, b, defaults=d if isinstance(d, dict) else None, prefix=f"{prefix}{k}."
+                a,
+                b,
+                defaults=d if isinstance(d, dict) else None,
+                prefix=f"{prefix}{k}.",
             )
         elif a != b and not (isinstance(a, list) and list(a) == list(b or [])):
             out.append(f"{prefix}{k}: {a!r} (saved) vs {b!r} (now)")

@@ -227,7 +227,9 @@ class ValueMPC:
         info.compute_ms = info.compute_time * 1e3
         return u, info
 
-    def predict(self, state: np.ndarray, u: np.ndarray, duration_s: float) -> np.ndarray:
+    def predict(
+        self, state: np.ndarray, u: np.ndarray, duration_s: float
+    ) -> np.ndarray:
         """The state ``duration_s`` after ``state`` under the command ``u``, by the
         task's model of this MPC's scene at a fine step (``PREDICT_DT``, so that a
         few milliseconds of latency are more than zero steps): what real-time runs
