@@ -154,8 +154,8 @@ class GroundRefresh:
 
     def contact_points(self) -> tuple[np.ndarray, np.ndarray]:
         """(2,) x and y of the ground points under the two wheels (after
-        :meth:`__call__`'s kinematics): below each wheel centre along the local
-        normal, one fixed-point refinement."""
+        :meth:`__call__`'s kinematics): each wheel centre moved by its radius
+        along the ground's normal, the normal taken under the centre."""
         c = self.data.geom_xpos[self.wheels]
         x, y = c[:, 0].copy(), c[:, 1].copy()
         gx, gy = self.terrain.gradient(x, y)
