@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, Literal, Protocol
@@ -361,7 +362,8 @@ def run_episode(
             "duration_s); use 'plan' or 'hold' with this one"
         )
     prev_plan: np.ndarray | None = None  # the last plan (H, nu), knot 0 at its cycle
-    delays: list[int] = []  # the last cycles' delays, in plant steps
+    # the last cycles' delays, in plant steps
+    delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
     for k in range(n_cycles):
         if stop is not None and stop():
             interrupted = True
@@ -423,8 +425,6 @@ def run_episode(
             if delay < sub:
                 plant.step(sub - delay)
             delays.append(delay)
-            if len(delays) > LATENCY_WINDOW:
-                delays.pop(0)
             plan = getattr(info, "plan", None)
             prev_plan = None if plan is None else np.asarray(plan)
         else:

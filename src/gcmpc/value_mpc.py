@@ -133,16 +133,16 @@ class ValueMPC:
         self.task = task
         self.config = cfg
         self.scene = scene
-        self.model = task.mpc_model(scene, timestep=cfg.model_dt)
+        model = task.mpc_model(scene, timestep=cfg.model_dt)
         self._predictor = None  # built by predict() on first use
-        if len(cfg.sigma) not in (1, self.model.nu):
+        if len(cfg.sigma) not in (1, model.nu):
             raise ValueError(
                 f"controller.sigma has {len(cfg.sigma)} variances; the task "
-                f"{task.name!r} has {self.model.nu} actuators"
+                f"{task.name!r} has {model.nu} actuators"
             )
         self.value = value
         self.goal_dim = task.goal_space.dim
-        self._nominal = np.asarray(task.nominal_control(self.model), dtype=float)
+        self._nominal = np.asarray(task.nominal_control(model), dtype=float)
         K = cfg.num_samples
         self._obs = np.empty((K, task.obs_dim))
         self._goal_rows = np.empty((K, self.goal_dim))  # per-rollout goals for V
@@ -168,7 +168,7 @@ class ValueMPC:
         #: the largest discounted cost-to-go: c_max / (1 - gamma)
         self.value_max = task.max_stage_cost / max(1.0 - cfg.gamma, 1e-3)
         self.mppi = MPPI(
-            self.model,
+            model,
             task.running_cost,
             config=cfg.mppi_config(),
             terminal_cost=self._terminal if value is not None else None,

@@ -34,7 +34,15 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from gcmpc.diablo.terrain import CONAFFINITY, CONTYPE, FRICTION, PREFIX, Terrain
+from gcmpc.diablo.terrain import (
+    CONAFFINITY,
+    CONTYPE,
+    FRICTION,
+    PREFIX,
+    Bumpy,
+    SlopedField,
+    Terrain,
+)
 
 MpcGround = Literal["exact", "coarse", "plane", "wheels"]
 MPC_GROUNDS: tuple[str, ...] = ("exact", "coarse", "plane", "wheels")
@@ -77,8 +85,6 @@ def mpc_terrain(terrain: Terrain | None, mode: str) -> Terrain | None:
     """The terrain the MPC's model is built from under ``mode`` when it is not
     :func:`is_local`: the terrain itself, or for ``"coarse"`` its heightfield at
     ``COARSE_CELL``."""
-    from gcmpc.diablo.terrain import Bumpy, SlopedField
-
     if mode != "coarse" or terrain is None:
         return terrain
     if isinstance(terrain, Bumpy):  # the MPC sees the nominal (base) ground
