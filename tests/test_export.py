@@ -87,7 +87,8 @@ def test_onnx_equals_numpy_value(name, tmp_path):
     model = onnx.load(str(tmp_path / "v32.onnx"))
     ins = {i.name: i.type.tensor_type for i in model.graph.input}
     assert list(ins) == ["obs", "goal"]
-    assert [d.dim_param or d.dim_value for d in ins["obs"].shape.dim] == ["N", 20]
+    obs_dim = len(meta["obs_layout"])  # 20 with the world yaw, 19 without
+    assert [d.dim_param or d.dim_value for d in ins["obs"].shape.dim] == ["N", obs_dim]
     assert [d.dim_value for d in ins["goal"].shape.dim][1] == meta["goal_dim"]
     assert ins["obs"].elem_type == onnx.TensorProto.FLOAT
     assert [o.name for o in model.graph.output] == ["value"]
@@ -121,11 +122,14 @@ def test_onnx_equals_numpy_value(name, tmp_path):
         assert md["c_max"] == pytest.approx(c_max)
         assert md["value_clip"] == pytest.approx([0.0, c_max / (1 - meta["gamma"])])
         assert md["source_checkpoint"] == ck.name
-        assert side["inputs"] == {"obs": ["N", 20], "goal": ["N", meta["goal_dim"]]}
+        assert side["inputs"] == {
+            "obs": ["N", obs_dim],
+            "goal": ["N", meta["goal_dim"]],
+        }
         assert side["outputs"] == {"value": ["N"]}
 
 
-def test_cli_export(tmp_path, capsys):
+def test_cli_export(tmp_path, capsys, make_value):
     ck = CHECKPOINTS / "slope_dr.npz"
     out = tmp_path / "sub" / "slope.onnx"
     assert main(["export", str(ck), "--onnx", str(out)]) == 0
@@ -139,10 +143,16 @@ def test_cli_export(tmp_path, capsys):
     assert res["onnx"] == str(out) and res["metadata"]["dtype"] == "float64"
     assert res["metadata"]["goal_layout"] == ["v", "w", "alpha_deg"]
     assert res["metadata"]["value_clip"] == pytest.approx([0.0, 1800.0])
-    # the library alone knows no task's cost: no c_max, no clip range, the rest kept
+    # the library alone knows no task's cost: c_max and the clip range come from
+    # the checkpoint's own c_max (training records it), and only from there
+    _, meta = read_checkpoint(ck)
     bare = export_onnx(ck, tmp_path / "bare.onnx")["metadata"]
-    assert "c_max" not in bare and "value_clip" not in bare
+    assert bare["c_max"] == meta["c_max"] == pytest.approx(18.0)
+    assert bare["value_clip"] == pytest.approx([0.0, 1800.0])
     assert bare["horizon"] == 46 and bare["gamma"] == 0.99 and bare["task"] == "slope"
+    unknown = make_value(tmp_path / "old.npz", "slope", 46)  # no c_max recorded
+    old = export_onnx(unknown, tmp_path / "old.onnx")["metadata"]
+    assert "c_max" not in old and "value_clip" not in old
     obs, goal = _inputs(ck, seed=1)
     nv, _ = load_checkpoint(ck, numpy=True)
     np.testing.assert_allclose(

@@ -133,12 +133,13 @@ def _plant_states(plant: DiabloPlant, controller, goals, n: int):
 def test_value_mpc_on_the_diablo_task_is_the_diablo_mpc_bit_for_bit(kind):
     name = "flat" if kind == "flat" else "slope_dr"
     trained = load_value(shipped_value(name), kind=kind, max_batch=8)
-    cfg = ControllerConfig(horizon=12, num_samples=8, seed=7, nthread=0)
+    # the controller it was trained with (its observation form included)
+    cfg = replace(trained.controller, horizon=12, num_samples=8, seed=7, nthread=0)
     terrain = Slope(8.0) if kind == "slope" else None
     goal = [0.4, 0.2, 8.0][: trained.goal_dim]
     goals = np.tile(goal, (cfg.horizon + 1, 1))
-    task = DiabloTask(kind=kind)
-    assert task == cfg.task(kind)
+    task = cfg.task(kind)
+    assert list(task.obs_names) == list(trained.meta["obs_layout"])
     diablo = DiabloMPC(
         cfg, terrain=terrain, value=trained.value, goal_dim=trained.goal_dim
     )

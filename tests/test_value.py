@@ -406,7 +406,7 @@ def test_numpy_inference_does_not_import_torch():
         lazy_listed = "ValueNet" in dir(gcmpc.value)
         print(json.dumps({{
             "values": out.tolist(),
-            "slope": again(obs, np.zeros(3)).tolist(),
+            "slope": again(np.zeros((4, again.obs_dim)), np.zeros(3)).tolist(),
             "torch": sorted(m for m in sys.modules if m.split(".")[0] == "torch"),
             "lazy_listed": lazy_listed,
             "config": ValueTrainConfig().minibatches,
