@@ -487,6 +487,8 @@ def _pendulum_mppi(**overrides) -> MPPI:
         ({"nthread": -1}, r"nthread must be an integer >= 0"),
         ({"noise_knots": 1}, r"noise_knots must be None or an integer >= 2"),
         ({"noise_knots": True}, r"noise_knots must be None or an integer >= 2"),
+        ({"time_budget": 0.0}, r"time_budget must be a positive number of seconds"),
+        ({"budget_batches": 0}, r"budget_batches must be an integer >= 1"),
     ],
 )
 def test_bad_config_is_a_clear_value_error(overrides, match):
@@ -641,3 +643,77 @@ def test_noise_knots_beyond_the_horizon_mean_noise_at_every_knot():
                 c = np.corrcoef(eps[:, 0, 0], eps[:, 1, 0])[0, 1]
                 assert abs(c) < 0.5
             assert np.std(eps) == pytest.approx(np.sqrt(0.5), rel=0.25)
+
+
+# ---------------------------------------------------------------- time budget
+def _budget_pair(budget, batches=3):
+    """A plain MPPI and one with ``time_budget`` on the contact model, same seed."""
+    m = mujoco.MjModel.from_xml_string(SLIDING_BALL)
+    base = dict(
+        num_samples=30,
+        horizon=12,
+        control_period=0.02,
+        noise_sigma=0.5,
+        seed=3,
+        nthread=2,
+    )
+    plain = MPPI(m, _position_cost(m, 1.0, 0.01), config=MPPIConfig(**base))
+    timed = MPPI(
+        m,
+        _position_cost(m, 1.0, 0.01),
+        config=MPPIConfig(**base, time_budget=budget, budget_batches=batches),
+    )
+    return m, plain, timed
+
+
+def test_a_budget_that_is_never_reached_changes_nothing():
+    m, plain, timed = _budget_pair(1e6)
+    with plain, timed:
+        d1, d2 = mujoco.MjData(m), mujoco.MjData(m)
+        u1, i1, q1 = _closed_loop(m, plain, d1, 8)
+        u2, i2, q2 = _closed_loop(m, timed, d2, 8)
+    np.testing.assert_array_equal(u1, u2)
+    np.testing.assert_array_equal(q1, q2)
+    assert [i.samples for i in i1] == [i.samples for i in i2] == [30] * 8
+    for a, b in zip(i1, i2, strict=True):
+        np.testing.assert_array_equal(a.weights, b.weights)
+
+
+def test_a_budget_already_spent_keeps_the_first_batch():
+    # a budget far below one batch's time: every cycle stops after the first batch
+    m, plain, timed = _budget_pair(1e-9, batches=3)
+    with plain, timed:
+        x = _state(m, mujoco.MjData(m))
+        _, full = plain.step(x)
+        controls = plain.batch.controls.copy()
+        _, part = timed.step(x)
+    assert part.samples == 10 and part.sample_costs.shape == (10,)
+    # the same rollouts as the first ten of the full cycle, weighted among
+    # themselves only
+    np.testing.assert_allclose(part.sample_costs, full.sample_costs[:10], rtol=1e-12)
+    s = part.sample_costs
+    w = np.exp(-(s - s.min()) / timed.config.temperature)
+    w /= w.sum()
+    np.testing.assert_allclose(part.weights, w, rtol=1e-9)
+    np.testing.assert_allclose(part.plan, np.einsum("k,khu->hu", w, controls[:10]))
+    assert part.nominal_cost == full.nominal_cost  # sample 0 is in the first batch
+    assert not np.allclose(part.plan, full.plan)
+
+
+def test_budget_batches_split_k_evenly():
+    m = mujoco.MjModel.from_xml_string(SLIDING_BALL)
+    cost = _position_cost(m, 1.0, 0.01)
+    for k, n, first in ((30, 3, 10), (7, 3, 2), (4, 9, 1), (5, 1, 5)):
+        cfg = MPPIConfig(
+            num_samples=k,
+            horizon=4,
+            control_period=0.02,
+            noise_sigma=0.5,
+            nthread=0,
+            time_budget=1e-9,
+            budget_batches=n,
+        )
+        with MPPI(m, cost, config=cfg) as mppi:
+            _, info = mppi.step(_state(m, mujoco.MjData(m)))
+        assert info.samples == first, (k, n)
+        assert info.weights.sum() == pytest.approx(1.0)

@@ -287,6 +287,9 @@ class Episode:
     actual: np.ndarray  # (N, n) what was achieved (task.achieved; v, w)
     stage_cost: np.ndarray  # (N,)
     compute_ms: np.ndarray  # (N,)
+    #: rollouts each cycle's update used (``info.samples``; a time budget can
+    #: cut them), empty when the controller does not say
+    samples: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     extra: dict = field(default_factory=dict)
 
 
@@ -348,6 +351,7 @@ def run_episode(
     actual = None
     stage = np.zeros(n_cycles)
     comp = np.zeros(n_cycles)
+    used = np.zeros(n_cycles, dtype=int)
     fell, fall_time = False, None
     misses = 0
     push = sim.push
@@ -404,6 +408,7 @@ def run_episode(
         u, info = controller.act(plan_from, goals)
         # the whole control framework: state conversion, upper layer, MPPI
         comp[k] = (upper_s + time.perf_counter() - tic) * 1e3
+        used[k] = getattr(info, "samples", 0)
 
         # pushes
         if push is not None:
@@ -469,4 +474,5 @@ def run_episode(
         actual=actual[:n_log],
         stage_cost=stage,
         compute_ms=cm,
+        samples=used[:n_done] if used[:n_done].all() else np.zeros(0, dtype=int),
     )

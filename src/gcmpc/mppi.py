@@ -206,6 +206,16 @@ class MPPIConfig:
             correlated perturbations (Sigma is the variance at the knots; between
             them it is lower, down to Sigma / 2 halfway); with n >= H that is noise
             at every knot again.
+        time_budget: None (the paper's form): all K rollouts every cycle. A number
+            of seconds: the cycle's budget for real-time runs. The K rollouts run
+            in ``budget_batches`` batches, and no further batch starts once it
+            would end past the budget (judged by the slowest batch of this cycle
+            and the previous cycle's cost evaluation); the update uses the
+            rollouts done, at least the first batch (which holds the nominal
+            sample). A cycle's result then depends on the machine's speed: leave
+            it None for lock-step runs that must repeat exactly.
+        budget_batches: batches of the K rollouts under a ``time_budget``
+            (>= 1; K is split as evenly as it goes).
 
     The defaults of the warm start (repeat the last knot), the nominal sample (on)
     and the noise form (3 interpolated knots) are what measured best across the
@@ -234,6 +244,8 @@ class MPPIConfig:
     u_nominal: tuple[float, ...] | None = None
     include_nominal: bool = True
     noise_knots: int | None = 3
+    time_budget: float | None = None
+    budget_batches: int = 3
 
     def validate(self) -> None:
         """Check the fields that do not depend on the model; ValueError if bad."""
@@ -287,6 +299,16 @@ class MPPIConfig:
                 f"MPPIConfig.chunk_size must be an integer >= 1 or None (a few "
                 f"tasks per thread), got {self.chunk_size!r}"
             )
+        if self.time_budget is not None and not is_positive(self.time_budget):
+            raise ValueError(
+                f"MPPIConfig.time_budget must be a positive number of seconds or "
+                f"None (no budget), got {self.time_budget!r}"
+            )
+        bb = self.budget_batches
+        if isinstance(bb, bool) or not isinstance(bb, (int, np.integer)) or bb < 1:
+            raise ValueError(
+                f"MPPIConfig.budget_batches must be an integer >= 1, got {bb!r}"
+            )
         nk = self.noise_knots
         if nk is not None and (
             isinstance(nk, bool) or not isinstance(nk, (int, np.integer)) or nk < 2
@@ -320,6 +342,9 @@ class MPPIInfo:
         plan: (H, nu) the updated nominal sequence (before the warm-start shift).
         compute_time: seconds spent in :meth:`MPPI.step` (perf_counter).
         rollout_time: of which seconds in ``Rollout.rollout``.
+        samples: rollouts the update used: K, or fewer where a
+            ``MPPIConfig.time_budget`` stopped the cycle early (``sample_costs``
+            and ``weights`` have this many entries).
     """
 
     cost: float
@@ -330,6 +355,7 @@ class MPPIInfo:
     plan: np.ndarray
     compute_time: float
     rollout_time: float
+    samples: int = 0
 
 
 class MPPI:
@@ -438,6 +464,36 @@ class MPPI:
             nominal=self._U_prev,
             goals=self._no_goals,
         )
+        # Under a time budget: the batches' row ranges, and one view of the
+        # rollout batch per number of rollouts a cycle can stop at.
+        self.time_budget = cfg.time_budget
+        n_b = min(int(cfg.budget_batches), K) if cfg.time_budget is not None else 1
+        ends = [round(K * (b + 1) / n_b) for b in range(n_b)]
+        rows = [(a, e) for a, e in zip([0, *ends[:-1]], ends, strict=True) if e > a]
+        # each batch's arguments of Rollout.rollout (views of the full buffers)
+        self._batches = [
+            (
+                e,
+                self._models[a:e],
+                self._x0[a:e],
+                self._ctrl[a:e],
+                self._state_out[a:e],
+                self._sens_out[a:e],
+            )
+            for a, e in rows
+        ]
+        self._partial = {
+            e: RolloutBatch(
+                states=self._states[:e],
+                sensordata=self._sens_out[:e, :: self.hold],
+                controls=self._controls[:e],
+                noise=self._noise[:e],
+                nominal=self._U_prev,
+                goals=self._no_goals,
+            )
+            for _, e in rows[:-1]
+        }
+        self._post_s = 0.0  # the last cycle's cost evaluation and update (s)
         self.rng = np.random.default_rng(cfg.seed)
         self.reset()
 
@@ -553,21 +609,28 @@ class MPPI:
         self._x0[...] = x
 
         t_roll = time.perf_counter()
-        self._rollout()
-        rollout_time = time.perf_counter() - t_roll
-        self._states[:, 0] = x
-        self._states[:, 1:] = self._state_out[:, self.hold - 1 : -1 : self.hold]
+        if self.time_budget is None:
+            self._rollout()
+        else:
+            K = self._rollout_within(t_start + self.time_budget)
+        t_post = time.perf_counter()
+        rollout_time = t_post - t_roll
+        batch = self.batch if K == self.K else self._partial[K]
+        batch.goals = self.batch.goals
+        controls = controls[:K]
+        self._states[:K, 0] = x
+        self._states[:K, 1:] = self._state_out[:K, self.hold - 1 : -1 : self.hold]
 
         # Trajectory costs and weights.
-        S = self._S
-        c = self.running_cost(self.batch)
+        S = self._S[:K]
+        c = self.running_cost(batch)
         if np.shape(c) != (K, H):
             raise ValueError(
                 f"running_cost must return shape (K, H) = {(K, H)}, got {np.shape(c)}"
             )
         np.matmul(c, self.discount, out=S)
         if self.terminal_cost is not None:
-            v = self.terminal_cost(self.batch)
+            v = self.terminal_cost(batch)
             if np.shape(v) != (K,):
                 raise ValueError(
                     f"terminal_cost must return shape (K,) = {(K,)}, got {np.shape(v)}"
@@ -576,10 +639,10 @@ class MPPI:
         # MuJoCo resets a diverging simulation (mjWARN_BADQACC) to the model's
         # defaults, time 0 included, and carries on: such a rollout looks sane but
         # is not. Its clock falls behind; give it an infinite cost.
-        lagging = self._state_out[:, -1, 0] < x[0] + self._t_span
+        lagging = self._state_out[:K, -1, 0] < x[0] + self._t_span
         if lagging.any():
             S[lagging] = np.inf
-        w = self._w
+        w = self._w[:K]
         finite = np.isfinite(S)
         all_finite = bool(finite.all())
         if all_finite:
@@ -603,6 +666,8 @@ class MPPI:
         plan = U.copy()
         self._shift()
 
+        t_end = time.perf_counter()
+        self._post_s = t_end - t_post
         info = MPPIInfo(
             cost=cost,
             nominal_cost=float(S[0]) if self.config.include_nominal else None,
@@ -610,8 +675,9 @@ class MPPI:
             weights=w.copy(),
             ess=float(1.0 / (w @ w)),
             plan=plan,
-            compute_time=time.perf_counter() - t_start,
+            compute_time=t_end - t_start,
             rollout_time=rollout_time,
+            samples=K,
         )
         return u0, info
 
@@ -649,6 +715,32 @@ class MPPI:
             sensordata=self._sens_out,
             chunk_size=self.chunk_size,
         )
+
+    def _rollout_within(self, deadline: float) -> int:
+        """Roll the batches out in turn until the next one would end past
+        ``deadline`` (perf_counter seconds) less the cost evaluation's time;
+        returns the number of rollouts done (all of the first batch at least)."""
+        slowest = 0.0
+        done = 0
+        for e, models, x0, ctrl, state, sens in self._batches:
+            t0 = time.perf_counter()
+            if done and t0 + slowest + self._post_s > deadline:
+                break
+            self._pool.rollout(
+                models,
+                self._datas,
+                x0,
+                ctrl,
+                control_spec=_CTRL,
+                skip_checks=True,
+                nstep=self.nstep,
+                state=state,
+                sensordata=sens,
+                chunk_size=self.chunk_size,
+            )
+            slowest = max(slowest, time.perf_counter() - t0)
+            done = e
+        return done
 
     def _shift(self) -> None:
         """Warm start: drop the applied knot, append u_nominal or repeat the last."""

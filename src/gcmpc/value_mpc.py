@@ -63,6 +63,12 @@ class ValueMPCConfig:
     #: mean over the value's training data gets the largest value instead of V
     #: (0: off, the paper's form; needs a value with ``obs_support``)
     support_z: float = 0.0
+    #: seconds one cycle may take (real-time runs): the rollouts run in
+    #: ``budget_batches`` batches and the cycle stops early rather than run late
+    #: (:attr:`gcmpc.mppi.MPPIConfig.time_budget`); None: all rollouts every
+    #: cycle, the paper's form and what lock-step runs need to repeat exactly
+    time_budget: float | None = None
+    budget_batches: int = MPPIConfig.budget_batches
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -83,6 +89,15 @@ class ValueMPCConfig:
             raise ValueError(
                 f"controller.support_z must be >= 0 (0: off), got {self.support_z}"
             )
+        if self.time_budget is not None and not self.time_budget > 0:
+            raise ValueError(
+                f"controller.time_budget must be a positive number of seconds, or "
+                f"left out (no budget), got {self.time_budget}"
+            )
+        if self.budget_batches < 1:
+            raise ValueError(
+                f"controller.budget_batches must be >= 1, got {self.budget_batches}"
+            )
 
     @property
     def horizon_s(self) -> float:
@@ -102,6 +117,8 @@ class ValueMPCConfig:
             nthread=self.nthread,
             include_nominal=self.include_nominal,
             noise_knots=self.noise_knots,
+            time_budget=self.time_budget,
+            budget_batches=self.budget_batches,
         )
 
 

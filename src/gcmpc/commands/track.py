@@ -90,6 +90,13 @@ def register(subparsers) -> None:
         "data get the largest value (0: off; controller.support_z)",
     )
     p.add_argument(
+        "--time-budget-ms",
+        type=float,
+        default=None,
+        help="with --realtime: a cycle stops sampling rather than run past this "
+        "many ms (rollouts in batches; controller.time_budget)",
+    )
+    p.add_argument(
         "--mpc-ground",
         choices=("exact", "coarse", "plane", "wheels"),
         default=None,
@@ -199,6 +206,9 @@ def resolve(args: argparse.Namespace):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)
             set_ctrl.add(key)
+    if args.time_budget_ms is not None:
+        ctrl["time_budget"] = positive("--time-budget-ms", args.time_budget_ms) / 1e3
+        set_ctrl.add("time_budget")
     sim = {}
     if args.duration is not None:
         sim["duration_s"] = positive("--duration", args.duration)
@@ -355,10 +365,22 @@ def run_track(
         "num_samples": cfg.controller.num_samples,
         **m.to_dict(),
         "max_abs_yaw_rate": max_abs_yaw_rate(ep),
+        **_sample_counts(ep, cfg.controller.num_samples),
     }
     files["metrics"] = str(out / "metrics.json")
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics, files
+
+
+def _sample_counts(ep, num_samples: int) -> dict:
+    """What a time budget cut: the cycles that used fewer than K rollouts and
+    the mean rollouts per cycle (nothing when the controller does not say)."""
+    if ep.samples.size == 0:
+        return {}
+    return {
+        "cut_cycles": int(np.sum(ep.samples < num_samples)),
+        "mean_samples": float(np.mean(ep.samples)),
+    }
 
 
 def _recorder(cfg: TrackConfig, plant, path: Path, ref_path: np.ndarray):
@@ -431,6 +453,12 @@ def run(args: argparse.Namespace) -> int:
         f"{c['max']:.1f} ms; {metrics['deadline_misses']} of {metrics['cycles']} "
         f"cycles over {cfg.sim.control_period * 1e3:.0f} ms"
     )
+    if cfg.controller.time_budget is not None and "cut_cycles" in metrics:
+        print(
+            f"time budget {cfg.controller.time_budget * 1e3:.1f} ms: "
+            f"{metrics['cut_cycles']} cycles stopped early, "
+            f"{metrics['mean_samples']:.1f} rollouts per cycle on average"
+        )
     for k, v in files.items():
         print(f"{k}: {v}")
     return 130 if metrics["interrupted"] else 0

@@ -1,0 +1,54 @@
+"""A cycle's time budget on the Diablo's value MPC: a partial batch of rollouts
+runs through the task's running cost and the terminal value, and the CLI sets it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from gcmpc.cli import build_parser
+from gcmpc.commands.track import resolve
+from gcmpc.diablo.controller import ControllerConfig
+from gcmpc.diablo.plant import DiabloPlant
+from gcmpc.diablo.values import load_value, shipped_value
+from gcmpc.value_mpc import ValueMPC
+
+
+def test_a_spent_budget_runs_the_value_on_the_first_batch():
+    trained = load_value(shipped_value("flat"), kind="flat", max_batch=30)
+    base = replace(trained.controller, horizon=8, num_samples=12, seed=2, nthread=2)
+    plant = DiabloPlant()
+    plant.reset()
+    state = plant.mpc_state()
+    goals = np.tile([0.5, 0.0], (base.horizon + 1, 1))
+    task = base.task("flat")
+    full = ValueMPC(task, base, value=trained.value)
+    cut = ValueMPC(
+        task, replace(base, time_budget=1e-9, budget_batches=4), value=trained.value
+    )
+    with full, cut:
+        _, a = full.act(state, goals)
+        _, b = cut.act(state, goals)
+    assert a.samples == 12 and b.samples == 3
+    # the first three rollouts are the same in both, and so are their costs,
+    # the terminal value's included
+    np.testing.assert_allclose(b.sample_costs, a.sample_costs[:3], rtol=1e-12)
+    assert b.weights.shape == (3,) and b.weights.sum() == pytest.approx(1.0)
+
+
+def test_time_budget_flag_and_validation():
+    cfg = resolve(
+        build_parser().parse_args(
+            ["track", "--no-video", "--realtime", "--time-budget-ms", "8"]
+        )
+    )[0]
+    assert cfg.controller.time_budget == pytest.approx(0.008)
+    assert cfg.controller.mppi_config().time_budget == pytest.approx(0.008)
+    with pytest.raises(ValueError, match="time_budget"):
+        ControllerConfig(time_budget=0.0)
+    with pytest.raises(ValueError, match="budget_batches"):
+        ControllerConfig(budget_batches=0)
+    with pytest.raises(ValueError, match="--time-budget-ms"):
+        resolve(build_parser().parse_args(["track", "--time-budget-ms", "-1"]))
