@@ -1,0 +1,111 @@
+"""Real-time runs of ``gcmpc track`` side by side: late commands, tracking, spins.
+
+Each run is ``gcmpc track --task T --realtime --seed S --no-video --json`` plus a
+variant's flags (for example a cycle time budget, ``--time-budget-ms 8``, or a
+latency mode); the variants alternate within every task and seed, so that a change
+in the machine's load falls on all of them alike. Real-time runs do not repeat
+exactly (the delays are measured), so run several seeds, on an idle machine.
+
+    python benchmarks/realtime_runs.py --tasks flat,slope,ramps --seeds 0,1,2 \\
+        --variant base= --variant budget8=--time-budget-ms=8
+
+prints one row per task and variant (RMS per seed, late %, falls, spins, cycles
+cut by the budget) and with ``--out FILE`` writes every run's metrics as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from gcmpc.diablo.scenarios import SPIN_YAW_RATE
+
+
+def _variant(text: str) -> tuple[str, list[str]]:
+    name, _, flags = text.partition("=")
+    if not name:
+        raise argparse.ArgumentTypeError(
+            f"--variant {text!r}: give NAME=FLAGS, e.g. budget8=--time-budget-ms=8"
+        )
+    return name, [f for f in flags.split(",") if f]
+
+
+def run(task: str, seed: int, flags: list[str], tmp: Path) -> dict:
+    """One ``gcmpc track`` run's metrics."""
+    out = tmp / f"{task}-{seed}-{abs(hash(tuple(flags)))}"
+    cmd = [
+        sys.executable, "-m", "gcmpc.cli", "track", "--task", task, "--seed",
+        str(seed), "--realtime", "--no-video", "--json", "--out", str(out), *flags,
+    ]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{res.stderr[-2000:]}")
+    return json.loads(res.stdout)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", default="flat,slope,ramps")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument(
+        "--variant",
+        action="append",
+        type=_variant,
+        help="NAME=FLAGS (comma-separated gcmpc track flags; empty: the defaults)",
+    )
+    ap.add_argument("--duration", type=float, default=None, help="run length (s)")
+    ap.add_argument("--out", type=Path, default=None, help="write all runs as JSON")
+    args = ap.parse_args()
+    variants = args.variant or [("base", [])]
+    extra = [] if args.duration is None else ["--duration", str(args.duration)]
+    tasks = [t for t in args.tasks.split(",") if t]
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    rows: list[dict] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in seeds:
+            for task in tasks:
+                for name, flags in variants:
+                    m = run(task, seed, [*flags, *extra], Path(tmp))
+                    rows.append({"task": task, "seed": seed, "variant": name, **m})
+                    print(
+                        f"{task} seed {seed} {name}: RMS {m['rms_error_m']:.3f} m, "
+                        f"late {m['deadline_misses']}/{m['cycles']}, "
+                        f"p50 {m['compute_ms']['p50']:.2f} ms",
+                        file=sys.stderr,
+                    )
+    print(
+        "| task | variant | RMS (m) per seed | late % per seed | falls | spins "
+        "| cut cycles % | mean rollouts |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for task in tasks:
+        for name, _ in variants:
+            rs = [r for r in rows if r["task"] == task and r["variant"] == name]
+            rms = " / ".join(f"{r['rms_error_m']:.3f}" for r in rs)
+            late = ", ".join(
+                f"{100 * r['deadline_misses'] / max(r['cycles'], 1):.1f}" for r in rs
+            )
+            falls = sum(bool(r["fell"]) for r in rs)
+            spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
+            cut = ", ".join(
+                f"{100 * r['cut_cycles'] / max(r['cycles'], 1):.1f}"
+                if "cut_cycles" in r
+                else "-"
+                for r in rs
+            )
+            mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
+            mean_s = f"{sum(mean) / len(mean):.1f}" if mean else "-"
+            print(
+                f"| {task} | {name} | {rms} | {late} | {falls}/{len(rs)} | "
+                f"{spins}/{len(rs)} | {cut} | {mean_s} |"
+            )
+    if args.out is not None:
+        args.out.write_text(json.dumps(rows, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
