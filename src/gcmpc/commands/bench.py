@@ -18,7 +18,9 @@ pool, back to back:
 Reported per setting: p50/p99/max of ``step`` (ms), ``physics_ms`` (p50 of
 ``physics``), ``overhead_ratio = p50_ms / physics_ms``, and where the rest goes:
 ``rollout_in_step_ms`` (p50 of the rollout inside ``step``) and
-``python_ms`` (p50 of ``step`` minus its rollout: sampling, cost, update).
+``python_ms`` (p50 of ``step`` minus its rollout: sampling, cost, update), and
+``mean_samples``, the rollouts per cycle (K, less where a setting's time budget
+cut a cycle short; its ``physics`` is still all K).
 The machine's load average is recorded, since other processes share the cores.
 """
 
@@ -45,7 +47,8 @@ class BenchSetting:
     """One MPPI size: K rollouts of H knots (10 ms each) at internal step model_dt,
     on ``terrain`` ("flat" or "field": the E3 sloped field, which the controlled
     copy always sees exactly) with the MPC's ground model ``ground`` (None: the
-    controller's default ``mpc_ground``)."""
+    controller's default ``mpc_ground``), and optionally a cycle time budget
+    (``MPPIConfig.time_budget``, in ms: slow cycles use fewer rollouts)."""
 
     name: str
     num_samples: int
@@ -53,6 +56,7 @@ class BenchSetting:
     model_dt: float
     terrain: str = "flat"
     ground: str | None = None
+    time_budget_ms: float | None = None
 
 
 SETTINGS: dict[str, BenchSetting] = {
@@ -60,6 +64,7 @@ SETTINGS: dict[str, BenchSetting] = {
     for s in (
         BenchSetting("SH-5ms", 30, 40, 0.005),
         BenchSetting("SH-5ms-field", 30, 40, 0.005, terrain="field"),
+        BenchSetting("SH-5ms-budget10", 30, 40, 0.005, time_budget_ms=10.0),
         *(
             BenchSetting(f"SH-5ms-field-{g}", 30, 40, 0.005, "field", g)
             for g in ("exact", "coarse", "plane", "wheels")
@@ -182,6 +187,9 @@ def bench_mppi(
         # run of this bench timed it
         include_nominal=False,
         noise_knots=None,
+        time_budget=(
+            None if setting.time_budget_ms is None else setting.time_budget_ms / 1e3
+        ),
     )
     task = DiabloTask(
         sigma=DIABLO_SIGMA, temperature=cfg.temperature, mpc_ground=ground
@@ -206,6 +214,7 @@ def bench_mppi(
     phys_s = np.empty(total)
     roll_s = np.empty(total)
     ess = np.empty(total)
+    used = np.empty(total)
     resets = 0
     bar = None
     if progress:
@@ -229,6 +238,7 @@ def bench_mppi(
             step_s[i] = time.perf_counter() - t0
             roll_s[i] = info.rollout_time
             ess[i] = info.ess
+            used[i] = info.samples
             phys_s[i] = mppi.physics_only(state)
             simdata.ctrl[:] = u
             mujoco.mj_step(sim, simdata, nstep=hold)
@@ -272,6 +282,9 @@ def bench_mppi(
         "python_p99_ms": float(np.percentile(step - roll, 99)),
         "resets": resets,
         "mean_ess": float(ess[warmup:].mean()),
+        "time_budget_ms": setting.time_budget_ms,
+        "mean_samples": float(used[warmup:].mean()),
+        "cut_cycles": int(np.sum(used[warmup:] < setting.num_samples)),
     }
 
 
@@ -338,6 +351,7 @@ def run_mppi(args: argparse.Namespace) -> int:
         ("overhead_ratio", "{:>14.3f}"),
         ("python_ms", "{:>9.3f}"),
         ("resets", "{:>6d}"),
+        ("mean_samples", "{:>12.1f}"),
     )
     print(" ".join(f"{c:>{len(f.format(results[0][c]))}}" for c, f in cols))
     for r in results:
