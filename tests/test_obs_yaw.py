@@ -134,3 +134,34 @@ def test_a_heading_run_stores_the_goal_it_acted_on(tmp_path):
     want = np.degrees(np.arctan(np.tan(np.radians(draw.goal[2])) * np.cos(h)))
     assert g[0, 2] == pytest.approx(want, abs=1e-6)
     tr.close()
+
+
+def test_a_heading_value_is_evaluated_with_the_slope_along_the_heading(
+    tmp_path, make_value
+):
+    from gcmpc.diablo.planner import ArcSlopeGoal
+    from gcmpc.diablo.values import spec_from_checkpoint
+    from gcmpc.evaluate import run_point
+    from gcmpc.loop import ConstantGoal
+    from gcmpc.task import EpisodeDraw
+
+    ctrl = {"horizon": 5, "num_samples": 4, "model_dt": 0.01}
+    paper = make_value(
+        tmp_path / "p.npz", "slope", 5, train_config={"controller": ctrl}
+    )
+    heading = make_value(
+        tmp_path / "h.npz",
+        "slope",
+        5,
+        train_config={"controller": ctrl, "slope_goal": "heading"},
+    )
+    sp = spec_from_checkpoint(paper, episode_s=0.1)
+    sh = spec_from_checkpoint(heading, episode_s=0.1)
+    assert sp.task.slope_goal == "plane" and sh.task.slope_goal == "heading"
+    goal = np.array([0.5, 1.0, 15.0])
+    draw = EpisodeDraw(goal=goal, mpc_scene=sh.task.mpc_scene(goal))
+    assert isinstance(sp.task.goal_planner(draw), ConstantGoal)
+    assert isinstance(sh.task.goal_planner(draw), ArcSlopeGoal)
+    # the same point, the same weights: only what V is told of alpha differs
+    a, b = run_point(sp, tuple(goal), nthread=0), run_point(sh, tuple(goal), nthread=0)
+    assert a["seed"] == b["seed"] and a["reward"] != b["reward"]

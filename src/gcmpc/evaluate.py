@@ -29,8 +29,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gcmpc.loop import ConstantGoal, SimConfig, outcome, run_episode
-from gcmpc.task import Task
+from gcmpc.loop import SimConfig, outcome, run_episode
+from gcmpc.task import EpisodeDraw, Task
 from gcmpc.value import NumpyValue, load_checkpoint
 from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
 
@@ -128,6 +128,10 @@ def run_point(spec: EvalSpec, point: Point, *, nthread: int | None = 1) -> dict:
             max_batch=ccfg.num_samples,
         )[0]
     scene = task.mpc_scene(goal)
+    # the goals as the task's training episodes give them (a constant goal, or
+    # e.g. the Diablo's slope along the heading: DiabloTask.goal_planner)
+    draw = EpisodeDraw(goal=goal, mpc_scene=scene, plant_scene=scene)
+    planner = task.goal_planner(draw)
     plant = task.make_plant(scene, plant_dt=spec.plant_dt)
     mpc = ValueMPC(task, ccfg, scene=scene, value=value)
     sim = SimConfig(
@@ -137,7 +141,7 @@ def run_point(spec: EvalSpec, point: Point, *, nthread: int | None = 1) -> dict:
     )
     t0 = time.perf_counter()
     try:
-        ep = run_episode(plant, mpc, ConstantGoal(goal), task=task, sim=sim)
+        ep = run_episode(plant, mpc, planner, task=task, sim=sim)
     finally:
         mpc.close()
     m = ep.metrics

@@ -107,12 +107,14 @@ class DiabloTask(Task):
             "state" the ground's slope along the heading under each rollout's end.
         bump_height: bump heights ~ U(0, bump_height) m under the plant when
             training episodes are drawn with domain randomisation.
-        slope_goal: how training episodes on the slope task set alpha: "plane"
-            (the paper's: the goal's alpha is the inclination of a plane rising
-            along +x, constant while the robot turns on it) or "heading" (the plane
-            rises along a random direction, and each knot's alpha is the slope
-            along the robot's predicted heading, as the upper layer gives it at
-            inference: :class:`gcmpc.diablo.planner.ArcSlopeGoal`).
+        slope_goal: how training episodes and grid evaluations (``gcmpc
+            evaluate``, E1/E2) on the slope task set alpha: "plane" (the paper's:
+            the goal's alpha is the inclination of a plane rising along +x,
+            constant while the robot turns on it) or "heading" (each knot's alpha
+            is the slope along the robot's predicted heading, as the upper layer
+            gives it at inference: :class:`gcmpc.diablo.planner.ArcSlopeGoal`; in
+            training the plane rises along a random direction, on the grid along
+            +x). A value is evaluated in the form it was trained in.
         obs_yaw: "world" (the paper's o: the base's yaw in the world among its 20
             numbers) or "none" (o without it, 19 numbers: o no longer depends on
             the world heading at all).
@@ -298,7 +300,8 @@ class DiabloTask(Task):
 
     def goal_planner(self, draw: EpisodeDraw):
         """The drawn goal at every knot, or with ``slope_goal = "heading"`` on the
-        slope task its ``(v, w)`` with the slope along the predicted heading."""
+        slope task its ``(v, w)`` with the slope along the predicted heading (also
+        the goals of a grid evaluation, :func:`gcmpc.evaluate.run_point`)."""
         if self.kind == "slope" and self.slope_goal == "heading":
             from gcmpc.diablo.planner import ArcSlopeGoal
 

@@ -108,13 +108,23 @@ def load_value(
     return TrainedValue(path=Path(path), value=value, meta=meta, controller=controller)
 
 
-def eval_spec(kind: str, controller: ControllerConfig, **kwargs: Any):
+def eval_spec(
+    kind: str, controller: ControllerConfig, *, slope_goal: str = "plane", **kwargs: Any
+):
     """A grid evaluation (:class:`gcmpc.evaluate.EvalSpec`) of the Diablo task
     ``kind`` under ``controller`` (whose cost and terminal-goal settings make the
-    task)."""
+    task), the goals' alpha given as ``slope_goal`` says (the value's training
+    form: :class:`gcmpc.diablo.task.DiabloTask`)."""
     from gcmpc.evaluate import EvalSpec
 
-    return EvalSpec(task=controller.task(kind), controller=controller, **kwargs)
+    task = controller.task(kind, slope_goal=slope_goal)
+    return EvalSpec(task=task, controller=controller, **kwargs)
+
+
+def slope_goal_of(meta: dict[str, Any]) -> str:
+    """How a checkpoint's training run gave alpha ("plane" for runs before the
+    setting existed)."""
+    return str((meta.get("train_config") or {}).get("slope_goal") or "plane")
 
 
 def spec_from_checkpoint(
@@ -140,4 +150,10 @@ def spec_from_checkpoint(
     if num_samples is not None:
         overrides["num_samples"] = int(num_samples)
     ccfg = replace(trained.controller, **overrides) if overrides else trained.controller
-    return eval_spec(trained.kind, ccfg, value_path=str(path), **kwargs)
+    return eval_spec(
+        trained.kind,
+        ccfg,
+        slope_goal=slope_goal_of(trained.meta),
+        value_path=str(path),
+        **kwargs,
+    )
