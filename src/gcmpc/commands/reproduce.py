@@ -8,7 +8,7 @@ pushes the robot while it descends. The report (``report.md``, figures as PNG
 beside it, every number in ``report.json``) puts each of our numbers beside the
 paper's.
 
-Values: the package's ``gcmpc/checkpoints/{flat,slope_dr,slope_nodr}.npz``, or the
+Values: the package's ``gcmpc/diablo/checkpoints/{flat,slope_dr,slope_nodr}.npz``, or the
 paths given. A missing value is reported in its section with the command that makes
 it; the plain-MPC parts still run.
 
