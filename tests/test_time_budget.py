@@ -13,6 +13,7 @@ from gcmpc.commands.track import resolve
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.plant import DiabloPlant
 from gcmpc.diablo.values import load_value, shipped_value
+from gcmpc.loop import REALTIME_BUDGET_FRACTION
 from gcmpc.value_mpc import ValueMPC
 
 
@@ -52,3 +53,19 @@ def test_time_budget_flag_and_validation():
         ControllerConfig(budget_batches=0)
     with pytest.raises(ValueError, match="--time-budget-ms"):
         resolve(build_parser().parse_args(["track", "--time-budget-ms", "-1"]))
+
+
+def test_realtime_runs_get_a_budget_unless_told_otherwise(tmp_path):
+    def controller(*argv):
+        args = build_parser().parse_args(["track", "--no-video", *argv])
+        return resolve(args)[0].controller
+
+    period = controller().control_period
+    assert controller().time_budget is None  # lock-step: every rollout
+    assert controller("--realtime").time_budget == pytest.approx(
+        REALTIME_BUDGET_FRACTION * period
+    )
+    assert controller("--realtime", "--time-budget-ms", "0").time_budget is None
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[controller]\ntime_budget = 0.006\n[sim]\nrealtime = true\n")
+    assert controller("--config", str(cfg)).time_budget == pytest.approx(0.006)

@@ -62,6 +62,12 @@ class Push:
 LATENCY_MODES = ("hold", "plan", "predict")
 #: cycles whose delays set the expected latency of ``latency = "predict"``
 LATENCY_WINDOW = 20
+#: the cycle time budget of real-time runs, as a share of the control period,
+#: where the controller's own ``time_budget`` is not set (``gcmpc track
+#: --realtime``): 8 ms of a 10 ms cycle leaves the upper layer and a batch's
+#: overshoot their margin before the 9th millisecond, after which a command is
+#: late; it measured better than no budget on every task (``docs/realtime.md``)
+REALTIME_BUDGET_FRACTION = 0.8
 
 
 @dataclass(frozen=True)

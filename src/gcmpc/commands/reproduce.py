@@ -8,9 +8,9 @@ pushes the robot while it descends. The report (``report.md``, figures as PNG
 beside it, every number in ``report.json``) puts each of our numbers beside the
 paper's.
 
-Values: the package's ``gcmpc/diablo/checkpoints/{flat,slope_dr,slope_nodr}.npz``, or the
-paths given. A missing value is reported in its section with the command that makes
-it; the plain-MPC parts still run.
+Values: the package's ``gcmpc/diablo/checkpoints/{flat,slope_dr,slope_nodr}.npz``,
+or the paths given. A missing value is reported in its section with the command
+that makes it; the plain-MPC parts still run.
 
 ``--quick``: 1 trial per method, 2 grid points of 3 s, 4 s of lemniscate, the short
 ramp course (about 10-15 minutes on 2 cores). Without it: the paper's 10 trials,

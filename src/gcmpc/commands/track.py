@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from gcmpc.checks import positive
+from gcmpc.checks import nonnegative, positive
 from gcmpc.diablo.scenarios import (
     PLAIN_HORIZON,
     PLAIN_SAMPLES,
@@ -48,6 +48,7 @@ from gcmpc.diablo.scenarios import (
     scenario_value,
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller
+from gcmpc.loop import REALTIME_BUDGET_FRACTION
 
 
 def register(subparsers) -> None:
@@ -93,8 +94,9 @@ def register(subparsers) -> None:
         "--time-budget-ms",
         type=float,
         default=None,
-        help="with --realtime: a cycle stops sampling rather than run past this "
-        "many ms (rollouts in batches; controller.time_budget)",
+        help="a cycle stops sampling rather than run past this many ms (rollouts "
+        "in batches; controller.time_budget); with --realtime the default is 0.8 "
+        "of the control period; 0: no budget, every rollout every cycle",
     )
     p.add_argument(
         "--mpc-ground",
@@ -207,7 +209,8 @@ def resolve(args: argparse.Namespace):
             ctrl[key] = getattr(args, flag)
             set_ctrl.add(key)
     if args.time_budget_ms is not None:
-        ctrl["time_budget"] = positive("--time-budget-ms", args.time_budget_ms) / 1e3
+        ms = nonnegative("--time-budget-ms", args.time_budget_ms)
+        ctrl["time_budget"] = ms / 1e3 if ms > 0 else None
         set_ctrl.add("time_budget")
     sim = {}
     if args.duration is not None:
@@ -217,6 +220,11 @@ def resolve(args: argparse.Namespace):
         sim["realtime"] = True
     if args.latency is not None:
         sim["latency"] = args.latency
+    if sim.get("realtime", cfg.sim.realtime) and "time_budget" not in set_ctrl:
+        # real time: a cycle stops early rather than deliver a late command
+        period = float(ctrl.get("control_period", cfg.controller.control_period))
+        ctrl["time_budget"] = REALTIME_BUDGET_FRACTION * period
+        set_ctrl.add("time_budget")
     cfg = replace(cfg, **top)
 
     trained = scenario_value(cfg.task, cfg.value)
