@@ -615,14 +615,15 @@ class MPPI:
             K = self._rollout_within(t_start + self.time_budget)
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
-        batch = self.batch if K == self.K else self._partial[K]
-        batch.goals = self.batch.goals
-        controls = controls[:K]
+        S, w, batch = self._S, self._w, self.batch
+        if K < self.K:  # a time budget stopped the cycle early: the first K
+            batch = self._partial[K]
+            batch.goals = self.batch.goals
+            S, w, controls = S[:K], w[:K], controls[:K]
         self._states[:K, 0] = x
         self._states[:K, 1:] = self._state_out[:K, self.hold - 1 : -1 : self.hold]
 
         # Trajectory costs and weights.
-        S = self._S[:K]
         c = self.running_cost(batch)
         if np.shape(c) != (K, H):
             raise ValueError(
@@ -642,7 +643,6 @@ class MPPI:
         lagging = self._state_out[:K, -1, 0] < x[0] + self._t_span
         if lagging.any():
             S[lagging] = np.inf
-        w = self._w[:K]
         finite = np.isfinite(S)
         all_finite = bool(finite.all())
         if all_finite:
