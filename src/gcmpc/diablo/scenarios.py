@@ -26,7 +26,12 @@ import numpy as np
 from gcmpc.checks import nonnegative, one_of, positive
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.task import GOAL_RANGES, PLAIN_GOAL_RANGES
-from gcmpc.diablo.values import TrainedValue, first_shipped, load_value
+from gcmpc.diablo.values import (
+    TrainedValue,
+    first_shipped,
+    load_value,
+    slope_goal_of,
+)
 from gcmpc.loop import SimConfig
 from gcmpc.value_mpc import ValueMPC
 
@@ -188,7 +193,9 @@ def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
         v_range=v_range,
         w_range=w_range,
     )
-    task = cfg.controller.task(kind)
+    # the task the value was trained on (its slope-goal form included)
+    form = slope_goal_of(trained.meta) if trained is not None else "plane"
+    task = cfg.controller.task(kind, slope_goal=form)
     controller = ValueMPC(
         task,
         cfg.controller,

@@ -349,7 +349,8 @@ def _with_terminal_alpha(item: Any, mode: str) -> Any:
         return item
     ccfg = replace(spec.controller, terminal_alpha=mode)
     if isinstance(item, tuple):  # (EvalSpec, point): the task follows the controller
-        return (replace(spec, controller=ccfg, task=ccfg.task(kind)), *item[1:])
+        task = ccfg.task(kind, slope_goal=spec.task.slope_goal)
+        return (replace(spec, controller=ccfg, task=task), *item[1:])
     return replace(spec, controller=ccfg)
 
 
