@@ -646,24 +646,22 @@ def test_noise_knots_beyond_the_horizon_mean_noise_at_every_knot():
 
 
 # ---------------------------------------------------------------- time budget
-def _budget_pair(budget, batches=3):
-    """A plain MPPI and one with ``time_budget`` on the contact model, same seed."""
+def _ball_mppi(**overrides) -> MPPI:
+    """MPPI on the contact model, 30 rollouts unless ``overrides`` say otherwise."""
     m = mujoco.MjModel.from_xml_string(SLIDING_BALL)
     base = dict(
-        num_samples=30,
-        horizon=12,
-        control_period=0.02,
-        noise_sigma=0.5,
-        seed=3,
+        num_samples=30, horizon=12, control_period=0.02, noise_sigma=0.5, seed=3,
         nthread=2,
-    )
-    plain = MPPI(m, _position_cost(m, 1.0, 0.01), config=MPPIConfig(**base))
-    timed = MPPI(
-        m,
-        _position_cost(m, 1.0, 0.01),
-        config=MPPIConfig(**base, time_budget=budget, budget_batches=batches),
-    )
-    return m, plain, timed
+    )  # fmt: skip
+    base.update(overrides)
+    return MPPI(m, _position_cost(m, 1.0, 0.01), config=MPPIConfig(**base))
+
+
+def _budget_pair(budget, batches=3):
+    """A plain MPPI and one with ``time_budget`` on the contact model, same seed."""
+    plain = _ball_mppi()
+    timed = _ball_mppi(time_budget=budget, budget_batches=batches)
+    return plain.model, plain, timed
 
 
 def test_a_budget_that_is_never_reached_changes_nothing():
@@ -701,19 +699,9 @@ def test_a_budget_already_spent_keeps_the_first_batch():
 
 
 def test_budget_batches_split_k_evenly():
-    m = mujoco.MjModel.from_xml_string(SLIDING_BALL)
-    cost = _position_cost(m, 1.0, 0.01)
     for k, n, first in ((30, 3, 10), (7, 3, 2), (4, 9, 1), (5, 1, 5)):
-        cfg = MPPIConfig(
-            num_samples=k,
-            horizon=4,
-            control_period=0.02,
-            noise_sigma=0.5,
-            nthread=0,
-            time_budget=1e-9,
-            budget_batches=n,
-        )
-        with MPPI(m, cost, config=cfg) as mppi:
-            _, info = mppi.step(_state(m, mujoco.MjData(m)))
+        kw = dict(num_samples=k, horizon=4, nthread=0)
+        with _ball_mppi(**kw, time_budget=1e-9, budget_batches=n) as mppi:
+            _, info = mppi.step(_state(mppi.model, mujoco.MjData(mppi.model)))
         assert info.samples == first, (k, n)
         assert info.weights.sum() == pytest.approx(1.0)

@@ -466,22 +466,27 @@ class MPPI:
         )
         # Under a time budget: the batches' row ranges, and one view of the
         # rollout batch per number of rollouts a cycle can stop at.
-        self.time_budget = cfg.time_budget
         n_b = min(int(cfg.budget_batches), K) if cfg.time_budget is not None else 1
         ends = [round(K * (b + 1) / n_b) for b in range(n_b)]
         rows = [(a, e) for a, e in zip([0, *ends[:-1]], ends, strict=True) if e > a]
-        # each batch's arguments of Rollout.rollout (views of the full buffers)
+        # each batch's rows, as the end row and the arguments of _rollout (views
+        # of the full buffers; without a budget, one batch: all of them)
         self._batches = [
             (
                 e,
-                self._models[a:e],
-                self._x0[a:e],
-                self._ctrl[a:e],
-                self._state_out[a:e],
-                self._sens_out[a:e],
+                (
+                    self._models[a:e],
+                    self._x0[a:e],
+                    self._ctrl[a:e],
+                    self._state_out[a:e],
+                    self._sens_out[a:e],
+                ),
             )
             for a, e in rows
         ]
+        self._all_rows = (
+            self._models, self._x0, self._ctrl, self._state_out, self._sens_out
+        )  # fmt: skip
         self._partial = {
             e: RolloutBatch(
                 states=self._states[:e],
@@ -609,10 +614,10 @@ class MPPI:
         self._x0[...] = x
 
         t_roll = time.perf_counter()
-        if self.time_budget is None:
+        if self.config.time_budget is None:
             self._rollout()
         else:
-            K = self._rollout_within(t_start + self.time_budget)
+            K = self._rollout_within(t_start + self.config.time_budget)
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
         S, w, batch = self._S, self._w, self.batch
@@ -701,18 +706,20 @@ class MPPI:
         return time.perf_counter() - t0
 
     # ----------------------------------------------------------------- helpers
-    def _rollout(self) -> None:
-        """Roll the control buffer out from ``_x0`` into the output buffers."""
+    def _rollout(self, rows: tuple | None = None) -> None:
+        """Roll the control buffer out from ``_x0`` into the output buffers: all
+        K rows, or one batch's (``(models, x0, ctrl, state, sensordata)`` views)."""
+        models, x0, ctrl, state, sens = self._all_rows if rows is None else rows
         self._pool.rollout(
-            self._models,
+            models,
             self._datas,
-            self._x0,
-            self._ctrl,
+            x0,
+            ctrl,
             control_spec=_CTRL,
             skip_checks=True,
             nstep=self.nstep,
-            state=self._state_out,
-            sensordata=self._sens_out,
+            state=state,
+            sensordata=sens,
             chunk_size=self.chunk_size,
         )
 
@@ -722,22 +729,11 @@ class MPPI:
         returns the number of rollouts done (all of the first batch at least)."""
         slowest = 0.0
         done = 0
-        for e, models, x0, ctrl, state, sens in self._batches:
+        for e, rows in self._batches:
             t0 = time.perf_counter()
             if done and t0 + slowest + self._post_s > deadline:
                 break
-            self._pool.rollout(
-                models,
-                self._datas,
-                x0,
-                ctrl,
-                control_spec=_CTRL,
-                skip_checks=True,
-                nstep=self.nstep,
-                state=state,
-                sensordata=sens,
-                chunk_size=self.chunk_size,
-            )
+            self._rollout(rows)
             slowest = max(slowest, time.perf_counter() - t0)
             done = e
         return done

@@ -220,11 +220,6 @@ def resolve(args: argparse.Namespace):
         sim["realtime"] = True
     if args.latency is not None:
         sim["latency"] = args.latency
-    if sim.get("realtime", cfg.sim.realtime) and "time_budget" not in set_ctrl:
-        # real time: a cycle stops early rather than deliver a late command
-        period = float(ctrl.get("control_period", cfg.controller.control_period))
-        ctrl["time_budget"] = REALTIME_BUDGET_FRACTION * period
-        set_ctrl.add("time_budget")
     cfg = replace(cfg, **top)
 
     trained = scenario_value(cfg.task, cfg.value)
@@ -239,6 +234,10 @@ def resolve(args: argparse.Namespace):
         # what --config or a flag sets
         user = {k: ctrl.get(k, getattr(cfg.controller, k)) for k in set_ctrl}
         controller = trained_controller(trained.meta, **user)
+    if sim.get("realtime", cfg.sim.realtime) and "time_budget" not in set_ctrl:
+        # real time: a cycle stops early rather than deliver a late command
+        budget = REALTIME_BUDGET_FRACTION * controller.control_period
+        controller = replace(controller, time_budget=budget)
     if cfg.task == "ramps" and "duration_s" not in set_sim:
         sim["duration_s"] = ramp_duration(cfg)
     cfg = replace(
