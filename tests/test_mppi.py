@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import mujoco
 import numpy as np
@@ -489,6 +490,7 @@ def _pendulum_mppi(**overrides) -> MPPI:
         ({"noise_knots": True}, r"noise_knots must be None or an integer >= 2"),
         ({"time_budget": 0.0}, r"time_budget must be a positive number of seconds"),
         ({"budget_batches": 0}, r"budget_batches must be an integer >= 1"),
+        ({"budget_mode": "late"}, r"budget_mode must be one of"),
     ],
 )
 def test_bad_config_is_a_clear_value_error(overrides, match):
@@ -705,3 +707,27 @@ def test_budget_batches_split_k_evenly():
             _, info = mppi.step(_state(mppi.model, mujoco.MjData(mppi.model)))
         assert info.samples == first, (k, n)
         assert info.weights.sum() == pytest.approx(1.0)
+
+
+def test_a_sized_budget_runs_the_first_batch_then_what_the_time_allows():
+    # nothing measured yet: the first batch; a budget that is never reached then
+    # allows all K; a spent one, never more than the first batch
+    for budget, later in ((1e6, 30), (1e-9, 10)):
+        with _ball_mppi(time_budget=budget, budget_mode="sized") as mppi:
+            x = _state(mppi.model, mujoco.MjData(mppi.model))
+            samples = [mppi.step(x)[1].samples for _ in range(3)]
+        assert samples == [10, later, later], budget
+
+
+def test_a_sized_budget_fits_whole_rounds_of_rollouts_per_thread():
+    # one rollout per thread said to take 1 s, 7.5 s left: 7 rounds of 2 threads
+    with _ball_mppi(time_budget=1.0, budget_mode="sized") as mppi:
+        mppi._x0[...] = _state(mppi.model, mujoco.MjData(mppi.model))
+        mppi._post_s = 0.0
+        mppi._per_round.append(1.0)
+        assert mppi._rollout_sized(time.perf_counter() + 7.5) == 14
+        mppi._per_round.append(10.0)  # the slowest recent round sizes the next
+        assert mppi._rollout_sized(time.perf_counter() + 7.5) == 10  # first batch
+        mppi._per_round.clear()
+        mppi._per_round.append(0.1)
+        assert mppi._rollout_sized(time.perf_counter() + 7.5) == 30  # at most K

@@ -53,6 +53,12 @@ def test_time_budget_flag_and_validation():
         ControllerConfig(budget_batches=0)
     with pytest.raises(ValueError, match="--time-budget-ms"):
         resolve(build_parser().parse_args(["track", "--time-budget-ms", "-1"]))
+    sized = resolve(
+        build_parser().parse_args(["track", "--no-video", "--budget-mode", "sized"])
+    )[0].controller
+    assert sized.budget_mode == sized.mppi_config().budget_mode == "sized"
+    with pytest.raises(ValueError, match="budget_mode"):
+        ControllerConfig(budget_mode="late")
 
 
 def test_realtime_runs_get_a_budget_unless_told_otherwise(tmp_path):

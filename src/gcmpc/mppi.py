@@ -36,14 +36,16 @@ import copy
 import math
 import os
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from gcmpc.checks import is_positive
+from gcmpc.checks import is_positive, one_of
 
 #: Noise covariance of the paper's Diablo MPPI (wheel speeds, then leg commands).
 DIABLO_SIGMA: tuple[float, ...] = (16.0, 16.0, 1e-5, 1e-5, 1e-5, 1e-5)
@@ -55,6 +57,10 @@ DEFAULT_GAMMA: float = 0.99
 _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
 _HOLD_RTOL = 1e-9
+#: how a time budget cuts a cycle (:attr:`MPPIConfig.budget_mode`)
+BUDGET_MODES = ("batches", "sized")
+#: cycles whose slowest rollout per thread sizes a "sized" budget's next cycle
+SIZED_WINDOW = 10
 
 # Components of mjSTATE_FULLPHYSICS in the order mj_getState writes them.
 _STATE_PARTS: tuple[tuple[str, mujoco.mjtState], ...] = (
@@ -216,6 +222,12 @@ class MPPIConfig:
             it None for lock-step runs that must repeat exactly.
         budget_batches: batches of the K rollouts under a ``time_budget``
             (>= 1; K is split as evenly as it goes).
+        budget_mode: how a ``time_budget`` cuts a cycle. "batches": as above.
+            "sized": one rollout call per cycle, of as many rollouts as the time
+            left is expected to allow, judged by the slowest rollout per thread of
+            the last :data:`SIZED_WINDOW` cycles and the previous cycle's cost
+            evaluation; at least the first batch (``K / budget_batches``), at most
+            K, a whole number per thread where it can.
 
     The defaults of the warm start (repeat the last knot), the nominal sample (on)
     and the noise form (3 interpolated knots) are what measured best across the
@@ -246,6 +258,7 @@ class MPPIConfig:
     noise_knots: int | None = 3
     time_budget: float | None = None
     budget_batches: int = 3
+    budget_mode: Literal["batches", "sized"] = "batches"
 
     def validate(self) -> None:
         """Check the fields that do not depend on the model; ValueError if bad."""
@@ -309,6 +322,7 @@ class MPPIConfig:
             raise ValueError(
                 f"MPPIConfig.budget_batches must be an integer >= 1, got {bb!r}"
             )
+        one_of("MPPIConfig.budget_mode", self.budget_mode, BUDGET_MODES)
         nk = self.noise_knots
         if nk is not None and (
             isinstance(nk, bool) or not isinstance(nk, (int, np.integer)) or nk < 2
@@ -464,40 +478,19 @@ class MPPI:
             nominal=self._U_prev,
             goals=self._no_goals,
         )
-        # Under a time budget: the batches' row ranges, and one view of the
-        # rollout batch per number of rollouts a cycle can stop at.
+        # Under a time budget: the batches' end rows (without one, one batch: all
+        # K), and, made on first use, the rollout arguments and batch views of the
+        # first e rows for each number e of rollouts a cycle can stop at
         n_b = min(int(cfg.budget_batches), K) if cfg.time_budget is not None else 1
-        ends = [round(K * (b + 1) / n_b) for b in range(n_b)]
-        rows = [(a, e) for a, e in zip([0, *ends[:-1]], ends, strict=True) if e > a]
-        # each batch's rows, as the end row and the arguments of _rollout (views
-        # of the full buffers; without a budget, one batch: all of them)
-        self._batches = [
-            (
-                e,
-                (
-                    self._models[a:e],
-                    self._x0[a:e],
-                    self._ctrl[a:e],
-                    self._state_out[a:e],
-                    self._sens_out[a:e],
-                ),
-            )
-            for a, e in rows
-        ]
+        self._ends = sorted({round(K * (b + 1) / n_b) for b in range(n_b)} - {0})
+        self._first = self._ends[0]  # the rollouts a budgeted cycle always runs
         self._all_rows = (
             self._models, self._x0, self._ctrl, self._state_out, self._sens_out
         )  # fmt: skip
-        self._partial = {
-            e: RolloutBatch(
-                states=self._states[:e],
-                sensordata=self._sens_out[:e, :: self.hold],
-                controls=self._controls[:e],
-                noise=self._noise[:e],
-                nominal=self._U_prev,
-                goals=self._no_goals,
-            )
-            for _, e in rows[:-1]
-        }
+        self._rows: dict[tuple[int, int], tuple] = {}
+        self._partial: dict[int, RolloutBatch] = {}
+        # "sized": the slowest seconds per rollout per thread of recent cycles
+        self._per_round = deque(maxlen=SIZED_WINDOW)
         self._post_s = 0.0  # the last cycle's cost evaluation and update (s)
         self.rng = np.random.default_rng(cfg.seed)
         self.reset()
@@ -614,15 +607,18 @@ class MPPI:
         self._x0[...] = x
 
         t_roll = time.perf_counter()
-        if self.config.time_budget is None:
+        budget = self.config.time_budget
+        if budget is None:
             self._rollout()
+        elif self.config.budget_mode == "sized":
+            K = self._rollout_sized(t_start + budget)
         else:
-            K = self._rollout_within(t_start + self.config.time_budget)
+            K = self._rollout_within(t_start + budget)
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
         S, w, batch = self._S, self._w, self.batch
         if K < self.K:  # a time budget stopped the cycle early: the first K
-            batch = self._partial[K]
+            batch = self._partial_batch(K)
             batch.goals = self.batch.goals
             S, w, controls = S[:K], w[:K], controls[:K]
         self._states[:K, 0] = x
@@ -706,10 +702,22 @@ class MPPI:
         return time.perf_counter() - t0
 
     # ----------------------------------------------------------------- helpers
-    def _rollout(self, rows: tuple | None = None) -> None:
-        """Roll the control buffer out from ``_x0`` into the output buffers: all
-        K rows, or one batch's (``(models, x0, ctrl, state, sensordata)`` views)."""
-        models, x0, ctrl, state, sens = self._all_rows if rows is None else rows
+    def _rollout(self, a: int = 0, e: int | None = None) -> None:
+        """Roll rows ``a:e`` of the control buffer (all K by default) out from
+        ``_x0`` into the output buffers."""
+        if a == 0 and (e is None or e == self.K):
+            args = self._all_rows
+        else:
+            args = self._rows.get((a, e))
+            if args is None:  # views of the full buffers, made once
+                args = self._rows[(a, e)] = (
+                    self._models[a:e],
+                    self._x0[a:e],
+                    self._ctrl[a:e],
+                    self._state_out[a:e],
+                    self._sens_out[a:e],
+                )
+        models, x0, ctrl, state, sens = args
         self._pool.rollout(
             models,
             self._datas,
@@ -723,20 +731,49 @@ class MPPI:
             chunk_size=self.chunk_size,
         )
 
+    def _partial_batch(self, e: int) -> RolloutBatch:
+        """The rollout batch of the first ``e`` rows (views, made once)."""
+        b = self._partial.get(e)
+        if b is None:
+            b = self._partial[e] = RolloutBatch(
+                states=self._states[:e],
+                sensordata=self._sens_out[:e, :: self.hold],
+                controls=self._controls[:e],
+                noise=self._noise[:e],
+                nominal=self._U_prev,
+                goals=self._no_goals,
+            )
+        return b
+
     def _rollout_within(self, deadline: float) -> int:
         """Roll the batches out in turn until the next one would end past
         ``deadline`` (perf_counter seconds) less the cost evaluation's time;
         returns the number of rollouts done (all of the first batch at least)."""
         slowest = 0.0
         done = 0
-        for e, rows in self._batches:
+        for e in self._ends:
             t0 = time.perf_counter()
             if done and t0 + slowest + self._post_s > deadline:
                 break
-            self._rollout(rows)
+            self._rollout(done, e)
             slowest = max(slowest, time.perf_counter() - t0)
             done = e
         return done
+
+    def _rollout_sized(self, deadline: float) -> int:
+        """Roll out, in one call, as many rows as ``deadline`` (perf_counter
+        seconds) less the cost evaluation's time is expected to allow (the
+        first batch while nothing is measured yet); returns that number."""
+        threads = max(1, self.nthread)
+        rows = self._first
+        if self._per_round:
+            left = deadline - time.perf_counter() - self._post_s
+            rounds = int(left // max(self._per_round))
+            rows = min(self.K, max(self._first, rounds * threads))
+        t0 = time.perf_counter()
+        self._rollout(0, rows)
+        self._per_round.append((time.perf_counter() - t0) / -(-rows // threads))
+        return rows
 
     def _shift(self) -> None:
         """Warm start: drop the applied knot, append u_nominal or repeat the last."""

@@ -21,7 +21,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from gcmpc.mppi import MPPI, MPPIConfig, MPPIInfo, RolloutBatch
+from gcmpc.checks import one_of
+from gcmpc.mppi import BUDGET_MODES, MPPI, MPPIConfig, MPPIInfo, RolloutBatch
 from gcmpc.task import Task, check_goals
 from gcmpc.value import NumpyValue
 
@@ -69,6 +70,8 @@ class ValueMPCConfig:
     #: cycle, the paper's form and what lock-step runs need to repeat exactly
     time_budget: float | None = None
     budget_batches: int = MPPIConfig.budget_batches
+    #: "batches" or "sized" (:attr:`gcmpc.mppi.MPPIConfig.budget_mode`)
+    budget_mode: str = MPPIConfig.budget_mode
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -98,6 +101,7 @@ class ValueMPCConfig:
             raise ValueError(
                 f"controller.budget_batches must be >= 1, got {self.budget_batches}"
             )
+        one_of("controller.budget_mode", self.budget_mode, BUDGET_MODES)
 
     @property
     def horizon_s(self) -> float:
@@ -119,6 +123,7 @@ class ValueMPCConfig:
             noise_knots=self.noise_knots,
             time_budget=self.time_budget,
             budget_batches=self.budget_batches,
+            budget_mode=self.budget_mode,
         )
 
 

@@ -48,7 +48,8 @@ class BenchSetting:
     on ``terrain`` ("flat" or "field": the E3 sloped field, which the controlled
     copy always sees exactly) with the MPC's ground model ``ground`` (None: the
     controller's default ``mpc_ground``), and optionally a cycle time budget
-    (``MPPIConfig.time_budget``, in ms: slow cycles use fewer rollouts)."""
+    (``MPPIConfig.time_budget``, in ms: slow cycles use fewer rollouts) and how
+    it cuts a cycle (``MPPIConfig.budget_mode``)."""
 
     name: str
     num_samples: int
@@ -57,6 +58,7 @@ class BenchSetting:
     terrain: str = "flat"
     ground: str | None = None
     time_budget_ms: float | None = None
+    budget_mode: str = "batches"
 
 
 SETTINGS: dict[str, BenchSetting] = {
@@ -65,6 +67,9 @@ SETTINGS: dict[str, BenchSetting] = {
         BenchSetting("SH-5ms", 30, 40, 0.005),
         BenchSetting("SH-5ms-field", 30, 40, 0.005, terrain="field"),
         BenchSetting("SH-5ms-budget10", 30, 40, 0.005, time_budget_ms=10.0),
+        BenchSetting(
+            "SH-5ms-sized10", 30, 40, 0.005, time_budget_ms=10.0, budget_mode="sized"
+        ),
         *(
             BenchSetting(f"SH-5ms-field-{g}", 30, 40, 0.005, "field", g)
             for g in ("exact", "coarse", "plane", "wheels")
@@ -190,6 +195,7 @@ def bench_mppi(
         time_budget=(
             None if setting.time_budget_ms is None else setting.time_budget_ms / 1e3
         ),
+        budget_mode=setting.budget_mode,
     )
     task = DiabloTask(
         sigma=DIABLO_SIGMA, temperature=cfg.temperature, mpc_ground=ground
@@ -283,6 +289,7 @@ def bench_mppi(
         "resets": resets,
         "mean_ess": float(ess[warmup:].mean()),
         "time_budget_ms": setting.time_budget_ms,
+        "budget_mode": setting.budget_mode,
         "mean_samples": float(used[warmup:].mean()),
         "cut_cycles": int(np.sum(used[warmup:] < setting.num_samples)),
     }

@@ -49,6 +49,7 @@ from gcmpc.diablo.scenarios import (
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller
 from gcmpc.loop import REALTIME_BUDGET_FRACTION
+from gcmpc.mppi import BUDGET_MODES
 
 
 def register(subparsers) -> None:
@@ -97,6 +98,13 @@ def register(subparsers) -> None:
         help="a cycle stops sampling rather than run past this many ms (rollouts "
         "in batches; controller.time_budget); with --realtime the default is 0.8 "
         "of the control period; 0: no budget, every rollout every cycle",
+    )
+    p.add_argument(
+        "--budget-mode",
+        choices=BUDGET_MODES,
+        default=None,
+        help="how a time budget cuts a cycle: 'batches' of the rollouts, or one "
+        "call 'sized' to the time left (controller.budget_mode)",
     )
     p.add_argument(
         "--mpc-ground",
@@ -204,6 +212,7 @@ def resolve(args: argparse.Namespace):
         ("nthread", "nthread"),
         ("mpc_ground", "mpc_ground"),
         ("support_z", "support_z"),
+        ("budget_mode", "budget_mode"),
     ):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)
