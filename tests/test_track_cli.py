@@ -8,6 +8,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gcmpc.cli import build_parser, main
@@ -47,6 +48,11 @@ def test_tiny_run_writes_config_metrics_plot(tmp_path, capsys):
     assert set(metrics["compute_ms"]) == {"p50", "p99", "max"}
     assert metrics["cycles"] == 30 and not metrics["interrupted"]
     assert printed["files"]["plot"] == str(out / "track.png")
+    # the per-cycle traces: one row a cycle, the yaw-rate metric from them
+    with np.load(out / "episode.npz") as tr:
+        assert tr["t"].shape == (30,) and tr["pose"].shape == (30, 3)
+        assert tr["actual"].shape == (30, 2) and tr["compute_ms"].shape == (30,)
+        assert metrics["max_abs_yaw_rate"] == np.abs(tr["actual"][:, 1]).max()
     cfg = tomllib.loads((out / "config.toml").read_text())
     assert cfg["task"] == "flat" and cfg["value"] == "none"
     assert cfg["controller"]["horizon"] == 10

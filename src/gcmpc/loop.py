@@ -298,6 +298,20 @@ class Episode:
     samples: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     extra: dict = field(default_factory=dict)
 
+    def traces(self) -> dict[str, np.ndarray]:
+        """The per-cycle traces by name, e.g. for ``np.savez`` (``gcmpc track``
+        writes them as ``episode.npz``)."""
+        return {
+            "t": self.t,
+            "pose": self.pose,
+            "ref": self.ref,
+            "goals": self.goals,
+            "actual": self.actual,
+            "stage_cost": self.stage_cost,
+            "compute_ms": self.compute_ms,
+            "samples": self.samples,
+        }
+
 
 def _run_until_arrival(
     plant: Plant, delay: int, sub: int, plan: np.ndarray | None

@@ -17,13 +17,16 @@ trained with (:func:`gcmpc.diablo.values.trained_controller`) unless set.
 Settings resolve as defaults < ``--config FILE.toml`` < flags; the resolved config
 is written next to the results (``config.toml``) with ``metrics.json``, ``track.png``
 (path over the terrain map, goals vs velocities, compute time against the 10 ms
-cycle) and ``track.mp4`` (offscreen, unless ``--no-video``). Ctrl-C stops the run
+cycle), ``episode.npz`` (the per-cycle traces: time, pose, reference, goal,
+achieved (v, w), stage cost, compute time, rollouts used) and ``track.mp4``
+(offscreen, unless ``--no-video``). Ctrl-C stops the run
 after the current cycle and still writes what was done (``"interrupted": true``).
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import signal
 import sys
@@ -298,7 +301,7 @@ def run_track(
     """Run one tracking episode and write its files. Returns (metrics, files)."""
     from tqdm import tqdm
 
-    from gcmpc.config import atomic_write_text, write_config
+    from gcmpc.config import atomic_write_bytes, atomic_write_text, write_config
     from gcmpc.loop import run_episode
 
     out = Path(cfg.out_dir)
@@ -383,6 +386,10 @@ def run_track(
         "max_abs_yaw_rate": max_abs_yaw_rate(ep),
         **_sample_counts(ep, cfg.controller.num_samples),
     }
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **ep.traces())
+    atomic_write_bytes(out / "episode.npz", buf.getvalue())
+    files["episode"] = str(out / "episode.npz")
     files["metrics"] = str(out / "metrics.json")
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics, files
