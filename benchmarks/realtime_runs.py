@@ -9,8 +9,10 @@ exactly (the delays are measured), so run several seeds, on an idle machine.
     python benchmarks/realtime_runs.py --tasks flat,slope,ramps --seeds 0,1,2 \\
         --variant base= --variant budget8=--time-budget-ms=8
 
-prints one row per task and variant (RMS per seed, late %, falls, spins, cycles
-cut by the budget) and with ``--out FILE`` writes every run's metrics as JSON.
+prints one row per task and variant (RMS and max |yaw rate| per seed, late %,
+falls, spins, cycles cut by the budget) and with ``--out FILE`` writes every
+run's metrics as JSON. ``--lockstep`` runs without ``--realtime`` (the plant waits
+for the controller), as issue 12's tracking goal lines do.
 """
 
 from __future__ import annotations
@@ -34,12 +36,15 @@ def _variant(text: str) -> tuple[str, list[str]]:
     return name, [f for f in flags.split(",") if f]
 
 
-def run(task: str, seed: int, flags: list[str], tmp: Path) -> dict:
+def run(
+    task: str, seed: int, flags: list[str], tmp: Path, *, realtime: bool = True
+) -> dict:
     """One ``gcmpc track`` run's metrics."""
     out = tmp / f"{task}-{seed}-{abs(hash(tuple(flags)))}"
+    mode = ["--realtime"] if realtime else []
     cmd = [
         sys.executable, "-m", "gcmpc.cli", "track", "--task", task, "--seed",
-        str(seed), "--realtime", "--no-video", "--json", "--out", str(out), *flags,
+        str(seed), *mode, "--no-video", "--json", "--out", str(out), *flags,
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode != 0:
@@ -59,6 +64,11 @@ def main() -> None:
     )
     ap.add_argument("--duration", type=float, default=None, help="run length (s)")
     ap.add_argument("--out", type=Path, default=None, help="write all runs as JSON")
+    ap.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="run in lock-step (no --realtime): issue 12's tracking goal lines",
+    )
     args = ap.parse_args()
     variants = args.variant or [("base", [])]
     extra = [] if args.duration is None else ["--duration", str(args.duration)]
@@ -69,7 +79,13 @@ def main() -> None:
         for seed in seeds:
             for task in tasks:
                 for name, flags in variants:
-                    m = run(task, seed, [*flags, *extra], Path(tmp))
+                    m = run(
+                        task,
+                        seed,
+                        [*flags, *extra],
+                        Path(tmp),
+                        realtime=not args.lockstep,
+                    )
                     rows.append({"task": task, "seed": seed, "variant": name, **m})
                     print(
                         f"{task} seed {seed} {name}: RMS {m['rms_error_m']:.3f} m, "
@@ -78,14 +94,15 @@ def main() -> None:
                         file=sys.stderr,
                     )
     print(
-        "| task | variant | RMS (m) per seed | late % per seed | falls | spins "
-        "| cut cycles % | mean rollouts |"
+        "| task | variant | RMS (m) per seed | max |w| (rad/s) per seed "
+        "| late % per seed | falls | spins | cut cycles % | mean rollouts |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for task in tasks:
         for name, _ in variants:
             rs = [r for r in rows if r["task"] == task and r["variant"] == name]
             rms = " / ".join(f"{r['rms_error_m']:.3f}" for r in rs)
+            yaw = " / ".join(f"{r['max_abs_yaw_rate']:.2f}" for r in rs)
             late = ", ".join(
                 f"{100 * r['deadline_misses'] / max(r['cycles'], 1):.1f}" for r in rs
             )
@@ -100,7 +117,7 @@ def main() -> None:
             mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
             mean_s = f"{sum(mean) / len(mean):.1f}" if mean else "-"
             print(
-                f"| {task} | {name} | {rms} | {late} | {falls}/{len(rs)} | "
+                f"| {task} | {name} | {rms} | {yaw} | {late} | {falls}/{len(rs)} | "
                 f"{spins}/{len(rs)} | {cut} | {mean_s} |"
             )
     if args.out is not None:
