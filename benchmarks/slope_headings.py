@@ -15,8 +15,8 @@ Reports per case: falls, the largest |yaw rate| (rad/s; a spin is beyond
 12's goals: no fall and max |yaw rate| <= 3 rad/s everywhere, and on flat ground a
 cost within 20 % of the flat value's.
 
-    python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH]
-        [--seeds 3] [--workers 2] [--json]
+    python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH[,PATH..]]
+        [--seeds 3] [--workers 2] [--ensemble-kappa 1] [--json]
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ FLAT_COST_MARGIN = 0.20
 
 
 def run_case(job: tuple) -> dict:
-    """One episode: (value path, ground, heading in degrees, seed[, support_z])."""
+    """One episode: (value spec, ground, heading in degrees, seed[, support_z[,
+    ensemble_kappa]]); a spec of comma-separated paths is an ensemble."""
     from gcmpc.diablo.planner import GoalPlanner, StraightLine
     from gcmpc.diablo.terrain import Flat, Slope
     from gcmpc.loop import SimConfig, run_episode
@@ -55,6 +56,7 @@ def run_case(job: tuple) -> dict:
 
     path, ground, heading, seed, *rest = job
     support_z = float(rest[0]) if rest else 0.0
+    kappa = float(rest[1]) if len(rest) > 1 else 1.0
     trained = load_value(path)
     alpha = GROUNDS[ground]
     terrain = Slope(alpha, heading_deg=heading) if alpha else Flat()
@@ -68,7 +70,13 @@ def run_case(job: tuple) -> dict:
         v_range=tuple(lo_hi[0]),
         w_range=tuple(lo_hi[1]),
     )
-    ccfg = replace(trained.controller, seed=seed, nthread=1, support_z=support_z)
+    ccfg = replace(
+        trained.controller,
+        seed=seed,
+        nthread=1,
+        support_z=support_z,
+        ensemble_kappa=kappa,
+    )
     task = ccfg.task(trained.kind)
     plant = task.make_plant(terrain, plant_dt=0.001)
     with ValueMPC(
@@ -85,7 +93,7 @@ def run_case(job: tuple) -> dict:
         )
     m = ep.metrics
     return {
-        "value": Path(path).name,
+        "value": _name(path),
         "ground": ground,
         "heading_deg": heading,
         "seed": seed,
@@ -97,12 +105,19 @@ def run_case(job: tuple) -> dict:
 
 
 def _resolve(spec: str) -> str:
-    p = shipped_value(spec)
-    if p is not None:
-        return str(p)
-    if not Path(spec).is_file():
-        raise SystemExit(f"--value {spec}: neither a shipped value nor a file")
-    return spec
+    """Shipped names and paths, comma-separated for an ensemble, as paths."""
+    out = []
+    for part in spec.split(","):
+        p = shipped_value(part)
+        if p is None and not Path(part).is_file():
+            raise SystemExit(f"--value {part}: neither a shipped value nor a file")
+        out.append(str(p) if p is not None else part)
+    return ",".join(out)
+
+
+def _name(spec: str) -> str:
+    """A value's name in the table: its file name (an ensemble's joined by +)."""
+    return "+".join(Path(p).name for p in spec.split(","))
 
 
 def summarise(rows: list[dict], value: str) -> dict:
@@ -160,12 +175,18 @@ def main(argv: list[str] | None = None) -> int:
         default=0.0,
         help="controller.support_z of the value under test (0: off)",
     )
+    p.add_argument(
+        "--ensemble-kappa",
+        type=float,
+        default=1.0,
+        help="with an ensemble (--value a.npz,b.npz): mean + KAPPA x std",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     value = _resolve(args.value)
     flat = str(shipped_value("flat"))
     jobs = [
-        (value, g, h, s, args.support_z)
+        (value, g, h, s, args.support_z, args.ensemble_kappa)
         for g in GROUNDS
         for h in HEADINGS_DEG
         for s in range(args.seeds)
@@ -174,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         jobs += [(flat, "flat", h, s) for h in HEADINGS_DEG for s in range(args.seeds)]
     with LocalExecutor(args.workers) as ex:
         rows = ex.map(run_case, jobs)
-    doc = summarise(rows, Path(value).name)
+    doc = summarise(rows, _name(value))
     if args.json:
         print(json.dumps({**doc, "rows": rows}, indent=2))
         return 0

@@ -64,6 +64,10 @@ class ValueMPCConfig:
     #: mean over the value's training data gets the largest value instead of V
     #: (0: off, the paper's form; needs a value with ``obs_support``)
     support_z: float = 0.0
+    #: with an ensemble of values (``ValueMPC(value=[V_1, ..., V_n])``): the
+    #: terminal cost is mean + ``ensemble_kappa`` x std over the members, a
+    #: penalty on their disagreement (0: their mean)
+    ensemble_kappa: float = 1.0
     #: seconds one cycle may take (real-time runs): the rollouts run in
     #: ``budget_batches`` batches and the cycle stops early rather than run late
     #: (:attr:`gcmpc.mppi.MPPIConfig.time_budget`); None: all rollouts every
@@ -88,6 +92,10 @@ class ValueMPCConfig:
             )
         if self.value_weight < 0:
             raise ValueError("controller.value_weight must be >= 0")
+        if not self.ensemble_kappa >= 0:
+            raise ValueError(
+                f"controller.ensemble_kappa must be >= 0, got {self.ensemble_kappa}"
+            )
         if not self.support_z >= 0:
             raise ValueError(
                 f"controller.support_z must be >= 0 (0: off), got {self.support_z}"
@@ -127,6 +135,14 @@ class ValueMPCConfig:
         )
 
 
+def _evaluate(value, obs: np.ndarray, goal: np.ndarray, out: np.ndarray) -> None:
+    """``value(obs, goal)`` into ``out`` (a NumPy value writes there itself)."""
+    if isinstance(value, NumpyValue):
+        value(obs, goal, out=out)
+    else:
+        out[...] = np.asarray(value(obs, goal), dtype=float)
+
+
 class ValueMPC:
     """MPPI on a task's internal model with an optional terminal value.
 
@@ -136,7 +152,9 @@ class ValueMPC:
         scene: the scene the internal model is built for (the Diablo's terrain).
         value: optional terminal value ``value(obs (K, obs_dim), goal) -> (K,)``,
             ``goal`` (goal_dim,) or (K, goal_dim); a
-            :class:`gcmpc.value.NumpyValue` writes into a buffer of this MPC's.
+            :class:`gcmpc.value.NumpyValue` writes into a buffer of this MPC's. A
+            list or tuple of them is an ensemble: V = mean + ``ensemble_kappa`` x
+            std over the members.
         support: the value's training observations as ``{"mean", "std"}`` per
             feature (a checkpoint's ``obs_support`` metadata), for
             ``config.support_z``.
@@ -163,12 +181,22 @@ class ValueMPC:
                 f"{task.name!r} has {model.nu} actuators"
             )
         self.value = value
+        if isinstance(value, (list, tuple)):
+            if not value:
+                raise ValueError("an ensemble of values needs at least one member")
+            self._members = tuple(value)
+        else:
+            self._members = () if value is None else (value,)
         self.goal_dim = task.goal_space.dim
         self._nominal = np.asarray(task.nominal_control(model), dtype=float)
         K = cfg.num_samples
         self._obs = np.empty((K, task.obs_dim))
         self._goal_rows = np.empty((K, self.goal_dim))  # per-rollout goals for V
-        self._value_out = np.empty(K) if isinstance(value, NumpyValue) else None
+        self._value_out = np.empty(K)
+        # an ensemble's member values and their spread, per rollout
+        n = len(self._members)
+        self._member_out = np.empty((n, K)) if n > 1 else None
+        self._spread = np.empty(K) if n > 1 else None
         self._support = None
         if value is not None and cfg.support_z > 0:
             if not support:
@@ -212,10 +240,20 @@ class ValueMPC:
         goal = self.task.value_goals(
             sd, o, batch.goals[-1], self.scene, self._goal_rows[: sd.shape[0]]
         )
-        if self._value_out is not None:
-            v = self.value(o, goal, out=self._value_out[: sd.shape[0]])
-        else:
-            v = np.array(self.value(o, goal), dtype=float)
+        k = sd.shape[0]
+        v = self._value_out[:k]
+        if self._member_out is None:
+            _evaluate(self._members[0], o, goal, v)
+        else:  # an ensemble: mean + kappa std over its few members
+            vals = self._member_out[:, :k]
+            for member, row in zip(self._members, vals, strict=True):
+                _evaluate(member, o, goal, row)
+            np.mean(vals, axis=0, out=v)
+            if self.config.ensemble_kappa > 0:
+                spread = self._spread[:k]
+                np.std(vals, axis=0, out=spread)
+                spread *= self.config.ensemble_kappa
+                v += spread
         np.nan_to_num(v, copy=False, nan=self.value_max)  # an undefined V: the worst
         np.clip(v, 0.0, self.value_max, out=v)
         v[self.task.fallen(sd)] = self.value_max

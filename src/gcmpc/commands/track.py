@@ -66,7 +66,8 @@ def register(subparsers) -> None:
     p.add_argument(
         "--value",
         default=None,
-        help="value checkpoint (.npz), 'none' for plain MPC, or 'auto' (default)",
+        help="value checkpoint (.npz), several comma-separated (an ensemble), "
+        "'none' for plain MPC, or 'auto' (default)",
     )
     p.add_argument("--horizon", type=int, default=None, help="MPC horizon (steps)")
     p.add_argument("--samples", type=int, default=None, help="MPPI rollouts K")
@@ -93,6 +94,13 @@ def register(subparsers) -> None:
         default=None,
         help="terminal states more than this many training stds from the value's "
         "data get the largest value (0: off; controller.support_z)",
+    )
+    p.add_argument(
+        "--ensemble-kappa",
+        type=float,
+        default=None,
+        help="with an ensemble of values: terminal cost = mean + KAPPA x std over "
+        "the members (controller.ensemble_kappa, 1)",
     )
     p.add_argument(
         "--time-budget-ms",
@@ -216,6 +224,7 @@ def resolve(args: argparse.Namespace):
         ("mpc_ground", "mpc_ground"),
         ("support_z", "support_z"),
         ("budget_mode", "budget_mode"),
+        ("ensemble_kappa", "ensemble_kappa"),
     ):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)
@@ -254,7 +263,7 @@ def resolve(args: argparse.Namespace):
         sim["duration_s"] = ramp_duration(cfg)
     cfg = replace(
         cfg,
-        value=str(trained.path) if trained is not None else "none",
+        value=trained.spec if trained is not None else "none",
         controller=controller,
         sim=replace(cfg.sim, **sim),
     )
@@ -360,7 +369,7 @@ def run_track(
 
     m = ep.metrics
     title = (
-        f"{cfg.task}: {'value ' + Path(cfg.value).name if trained else 'MPC'}"
+        f"{cfg.task}: {'value ' + _value_names(cfg.value) if trained else 'MPC'}"
         f", H={cfg.controller.horizon}, K={cfg.controller.num_samples}"
     )
     fig = track_figure(
@@ -393,6 +402,11 @@ def run_track(
     files["metrics"] = str(out / "metrics.json")
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics, files
+
+
+def _value_names(spec: str) -> str:
+    """The checkpoint file names of a ``--value`` (an ensemble's joined by +)."""
+    return "+".join(Path(p).name for p in spec.split(","))
 
 
 def _sample_counts(ep, num_samples: int) -> dict:

@@ -18,7 +18,6 @@ carry the slope column (``[v, w, alpha]``) only when the value was trained with 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -125,8 +124,9 @@ def spins(results: list[dict]) -> int:
 
 def scenario_value(task: str, spec: str) -> TrainedValue | None:
     """The value ``--value`` names for tracking task ``task``: "none" (plain MPC),
-    "auto" (the first shipped value for the task, if any) or a checkpoint path
-    (refused if it was trained for another task)."""
+    "auto" (the first shipped value for the task, if any), a checkpoint path
+    (refused if it was trained for another task), or several comma-separated (an
+    ensemble, :func:`gcmpc.diablo.values.load_value`)."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
     if spec == "none":
@@ -136,7 +136,7 @@ def scenario_value(task: str, spec: str) -> TrainedValue | None:
         if path is None:
             return None
     else:
-        path = Path(spec)
+        path = spec
     return load_value(path, kind=VALUE_TASK[task])
 
 
@@ -178,9 +178,15 @@ def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
     else:
         v_range, w_range = PLAIN_GOAL_RANGES["v"], PLAIN_GOAL_RANGES["w"]
     rc = cfg.reference
-    if cfg.task == "ramps":
+    if cfg.task == "ramps":  # from where the robot starts (sim.start_pose)
+        x0, y0, psi0 = cfg.sim.start_pose
         reference = StraightLine(
-            v=rc.v, length_s=cfg.sim.duration_s, start_s=rc.start_s
+            v=rc.v,
+            x0=x0,
+            y0=y0,
+            psi0=psi0,
+            length_s=cfg.sim.duration_s,
+            start_s=rc.start_s,
         )
     else:
         reference = Lemniscate(r=rc.r, T=rc.T)

@@ -11,6 +11,7 @@ except for what the caller sets explicitly.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from importlib.resources import files
 from pathlib import Path
@@ -61,9 +62,16 @@ class TrainedValue:
     was trained with and the task it is for."""
 
     path: Path
-    value: NumpyValue
+    #: the forward pass, or a tuple of them for an ensemble
+    value: NumpyValue | tuple[NumpyValue, ...]
     meta: dict[str, Any]
     controller: ControllerConfig
+
+    @property
+    def spec(self) -> str:
+        """The checkpoint path, or an ensemble's paths joined by commas (what
+        ``--value`` takes back)."""
+        return ",".join(self.meta.get("ensemble") or [str(self.path)])
 
     @property
     def kind(self) -> str:
@@ -82,17 +90,68 @@ class TrainedValue:
 
 
 def load_value(
-    path: str | os.PathLike, *, kind: str | None = None, max_batch: int = 64
+    path: str | os.PathLike | Sequence[str | os.PathLike],
+    *,
+    kind: str | None = None,
+    max_batch: int = 64,
 ) -> TrainedValue:
     """Load a Diablo value checkpoint (torch is not imported; once per process and
-    file version, :func:`gcmpc.evaluate.cached_value`).
+    file version, :func:`gcmpc.evaluate.cached_value`), or an ensemble of them.
 
     Args:
-        path: the ``.npz`` of ``gcmpc train`` (``<run>/value.npz``).
+        path: the ``.npz`` of ``gcmpc train`` (``<run>/value.npz``); several, as a
+            sequence or comma-separated (``a.npz,b.npz``), are an ensemble whose
+            terminal cost is mean + ``controller.ensemble_kappa`` x std over the
+            members: checkpoints with one task, observation, goal, horizon and
+            controller (training seeds of one config, say); the first member's
+            metadata and controller stand for all.
         kind: the task it must be for ("flat" or "slope"); a checkpoint of another
             task is refused with an error that says which task it is for.
         max_batch: the most rollouts the forward pass evaluates at once.
     """
+    paths = value_paths(path)
+    members = [_load_one(p, kind=kind, max_batch=max_batch) for p in paths]
+    first = members[0]
+    if len(members) == 1:
+        return first
+    for other in members[1:]:
+        for key in ("task", "obs_layout", "goal_layout", "horizon"):
+            if first.meta.get(key) != other.meta.get(key):
+                raise ValueError(
+                    f"value ensemble: {other.path} has {key} "
+                    f"{other.meta.get(key)!r}, {first.path} {first.meta.get(key)!r}; "
+                    "an ensemble's members must share the task, observation, "
+                    "goals, horizon and controller"
+                )
+        if replace(other.controller, seed=0) != replace(first.controller, seed=0):
+            raise ValueError(
+                f"value ensemble: {other.path} was trained with another controller "
+                f"than {first.path}; an ensemble's members must share the task, "
+                "observation, goals, horizon and controller"
+            )
+    return TrainedValue(
+        path=first.path,
+        value=tuple(m.value for m in members),
+        meta={**first.meta, "ensemble": [str(p) for p in paths]},
+        controller=first.controller,
+    )
+
+
+def value_paths(spec: str | os.PathLike | Sequence[str | os.PathLike]) -> list[Path]:
+    """The checkpoint paths of a value spec: one path, several comma-separated, or
+    a sequence of paths."""
+    if isinstance(spec, (str, os.PathLike)):
+        parts = [p.strip() for p in os.fspath(spec).split(",")]
+    else:
+        parts = [os.fspath(p) for p in spec]
+    if not parts or any(not p for p in parts):
+        raise ValueError(
+            f"value {spec!r}: give a checkpoint path, or several separated by commas"
+        )
+    return [Path(p) for p in parts]
+
+
+def _load_one(path: Path, *, kind: str | None, max_batch: int) -> TrainedValue:
     expect = {"robot": "diablo"}
     if kind is not None:
         expect["task"] = kind

@@ -112,11 +112,16 @@ def ramp_trials(
     duration_s: float,
     push: Push | None = None,
     seed: int = 0,
+    start_x: float = 0.0,
 ) -> list[Trial]:
-    """``trials`` ramp-course trials of one method (shared with E5)."""
+    """``trials`` ramp-course trials of one method (shared with E5), the robot
+    and the reference starting at ``start_x`` along the course."""
     ccfg = controller(value_path, horizon=horizon, samples=samples)
     sim = SimConfig(
-        duration_s=duration_s, control_period=ccfg.control_period, push=push
+        duration_s=duration_s,
+        control_period=ccfg.control_period,
+        push=push,
+        start_pose=(float(start_x), 0.0, 0.0),
     )
     return [
         Trial(

@@ -14,8 +14,10 @@ came back, which is what the paper's figures describe ("pushed and rotates,
 regains its posture").
 
 Conditions: H = 0.4 s (40 steps) at 20 N and 40 N, and H = 0.24 s (24 steps) with
-the same value at 40 N (the paper's three), plus H = 0.24 s at 20 N unless told
-otherwise. Each is run ``trials`` times (MPPI seeds).
+the same value at 40 N (the paper's three), plus, unless told otherwise, H = 0.24 s
+at 20 N and H = 0.24 s at 40 N started at rest on the plateau (0.5 m past its
+start, the reference too), so that a controller that does not get up the first
+ramp is still pushed on the descent. Each is run ``trials`` times (MPPI seeds).
 
 Recovered: the robot did not fall and, over the episode's last second, its forward
 speed is within 0.3 m/s of the goal speed of the upper layer (it is back to
@@ -31,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmpc.checks import one_of
 from gcmpc.diablo.scenarios import spins
 from gcmpc.experiments import e4
 from gcmpc.experiments.trials import Trial
@@ -41,15 +44,33 @@ RECOVER_WINDOW_S = 1.0
 RECOVER_TOL = 0.3
 
 
+#: where a condition's trials start: the course's start (the paper's), or at
+#: rest on the plateau, PLATEAU_START_M past its start, for a controller that
+#: does not get up the first ramp (``docs/results.md``)
+STARTS = ("course", "plateau")
+PLATEAU_START_M = 0.5
+
+
 @dataclass(frozen=True)
 class Condition:
     horizon: int
     force_n: float
     paper: str
+    start: str = "course"
+
+    def __post_init__(self) -> None:
+        one_of("E5 condition start", self.start, STARTS)
 
     @property
     def name(self) -> str:
-        return f"H={self.horizon * 0.01:g} s, {self.force_n:g} N"
+        where = "" if self.start == "course" else f", from the {self.start}"
+        return f"H={self.horizon * 0.01:g} s, {self.force_n:g} N{where}"
+
+    def start_x(self, course) -> float:
+        """x (m) along ``course`` where this condition's trials start."""
+        if self.start == "course":
+            return 0.0
+        return course.segment_starts["plateau"] + PLATEAU_START_M
 
 
 CONDITIONS: tuple[Condition, ...] = (
@@ -57,6 +78,9 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition(40, 40.0, "recovers (pushed and rotated, regains posture)"),
     Condition(24, 40.0, "falls"),
     Condition(24, 20.0, "not reported"),
+    # the paper's H = 0.24 s at 40 N, pushed where the paper pushes it, for a
+    # value that at H = 0.24 s does not climb the first ramp
+    Condition(24, 40.0, "falls", start="plateau"),
 )
 PAPER_CONDITIONS = CONDITIONS[:3]
 PAPER = "H=0.4 s recovers from 20 N and 40 N; H=0.24 s at 40 N falls"
@@ -76,10 +100,12 @@ def plan(
     if path is None:
         return [], {c.name: "no slope_dr value checkpoint" for c in conditions}
     c = e4.course(short=short)
-    dur = float(duration_s or e4.course_duration(c))
     start_x = c.segment_starts["ramp_down"]
     out = []
     for cond in conditions:
+        x0 = cond.start_x(c)
+        # the rest of the course from the start, at the reference speed, + 2 s
+        dur = float(duration_s or e4.course_duration(c) - x0 / e4.SPEED)
         push = Push(force=(cond.force_n, 0.0, 0.0), duration_s=PUSH_S, start_x=start_x)
         out += e4.ramp_trials(
             "e5",
@@ -92,6 +118,7 @@ def plan(
             duration_s=dur,
             push=push,
             seed=seed,
+            start_x=x0,
         )
     return out, {}
 
@@ -231,4 +258,13 @@ def report(summary: dict, missing: dict[str, str]) -> list[str]:
     return lines
 
 
-__all__ = ["CONDITIONS", "PAPER", "PAPER_CONDITIONS", "draw", "plan", "report"]
+__all__ = [
+    "CONDITIONS",
+    "PAPER",
+    "PAPER_CONDITIONS",
+    "PLATEAU_START_M",
+    "STARTS",
+    "draw",
+    "plan",
+    "report",
+]

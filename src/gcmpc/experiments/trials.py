@@ -113,6 +113,7 @@ def run_trial(trial: Trial) -> dict[str, Any]:
             task=task,
             sim=cfg.sim,
             tracking=planar_tracking(reference),
+            start=cfg.sim.start_pose,
         )
     finally:
         controller.close()
