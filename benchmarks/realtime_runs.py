@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -33,7 +34,7 @@ def _variant(text: str) -> tuple[str, list[str]]:
         raise argparse.ArgumentTypeError(
             f"--variant {text!r}: give NAME=FLAGS, e.g. budget8=--time-budget-ms=8"
         )
-    return name, [f for f in flags.split(",") if f]
+    return name, shlex.split(flags)
 
 
 def run(
@@ -60,7 +61,8 @@ def main() -> None:
         "--variant",
         action="append",
         type=_variant,
-        help="NAME=FLAGS (comma-separated gcmpc track flags; empty: the defaults)",
+        help="NAME=FLAGS (gcmpc track flags as a shell would split them, e.g. "
+        "'ens=--value a.npz,b.npz --ensemble-kappa 1'; empty: the defaults)",
     )
     ap.add_argument("--duration", type=float, default=None, help="run length (s)")
     ap.add_argument("--out", type=Path, default=None, help="write all runs as JSON")
