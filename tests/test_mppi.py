@@ -11,6 +11,7 @@ import pytest
 from mujoco import rollout as mj_rollout
 
 from gcmpc.mppi import (
+    BUDGET_MODES,
     DIABLO_SIGMA,
     MPPI,
     MPPIConfig,
@@ -659,15 +660,16 @@ def _ball_mppi(**overrides) -> MPPI:
     return MPPI(m, _position_cost(m, 1.0, 0.01), config=MPPIConfig(**base))
 
 
-def _budget_pair(budget, batches=3):
+def _budget_pair(budget, batches=3, mode="sized"):
     """A plain MPPI and one with ``time_budget`` on the contact model, same seed."""
     plain = _ball_mppi()
-    timed = _ball_mppi(time_budget=budget, budget_batches=batches)
+    timed = _ball_mppi(time_budget=budget, budget_batches=batches, budget_mode=mode)
     return plain.model, plain, timed
 
 
-def test_a_budget_that_is_never_reached_changes_nothing():
-    m, plain, timed = _budget_pair(1e6)
+@pytest.mark.parametrize("mode", BUDGET_MODES)
+def test_a_budget_that_is_never_reached_changes_nothing(mode):
+    m, plain, timed = _budget_pair(1e6, mode=mode)
     with plain, timed:
         d1, d2 = mujoco.MjData(m), mujoco.MjData(m)
         u1, i1, q1 = _closed_loop(m, plain, d1, 8)
@@ -679,13 +681,16 @@ def test_a_budget_that_is_never_reached_changes_nothing():
         np.testing.assert_array_equal(a.weights, b.weights)
 
 
-def test_a_budget_already_spent_keeps_the_first_batch():
+@pytest.mark.parametrize("mode", BUDGET_MODES)
+def test_a_budget_already_spent_keeps_the_first_batch(mode):
     # a budget far below one batch's time: every cycle stops after the first batch
-    m, plain, timed = _budget_pair(1e-9, batches=3)
+    m, plain, timed = _budget_pair(1e-9, batches=3, mode=mode)
     with plain, timed:
         x = _state(m, mujoco.MjData(m))
         _, full = plain.step(x)
         controls = plain.batch.controls.copy()
+        timed.step(x)  # measured: the second cycle is sized
+        timed.reset(seed=3)
         _, part = timed.step(x)
     assert part.samples == 10 and part.sample_costs.shape == (10,)
     # the same rollouts as the first ten of the full cycle, weighted among
@@ -700,23 +705,28 @@ def test_a_budget_already_spent_keeps_the_first_batch():
     assert not np.allclose(part.plan, full.plan)
 
 
-def test_budget_batches_split_k_evenly():
+@pytest.mark.parametrize("mode", BUDGET_MODES)
+def test_budget_batches_split_k_evenly(mode):
     for k, n, first in ((30, 3, 10), (7, 3, 2), (4, 9, 1), (5, 1, 5)):
-        kw = dict(num_samples=k, horizon=4, nthread=0)
+        kw = dict(num_samples=k, horizon=4, nthread=0, budget_mode=mode)
         with _ball_mppi(**kw, time_budget=1e-9, budget_batches=n) as mppi:
-            _, info = mppi.step(_state(mppi.model, mujoco.MjData(mppi.model)))
-        assert info.samples == first, (k, n)
-        assert info.weights.sum() == pytest.approx(1.0)
-
-
-def test_a_sized_budget_runs_the_first_batch_then_what_the_time_allows():
-    # nothing measured yet: the first batch; a budget that is never reached then
-    # allows all K; a spent one, never more than the first batch
-    for budget, later in ((1e6, 30), (1e-9, 10)):
-        with _ball_mppi(time_budget=budget, budget_mode="sized") as mppi:
             x = _state(mppi.model, mujoco.MjData(mppi.model))
-            samples = [mppi.step(x)[1].samples for _ in range(3)]
-        assert samples == [10, later, later], budget
+            infos = [mppi.step(x)[1] for _ in range(2)]
+        assert [i.samples for i in infos] == [first, first], (k, n)
+        assert infos[1].weights.sum() == pytest.approx(1.0)
+
+
+def test_a_sized_budget_measures_with_batches_then_sizes_one_call():
+    # nothing measured yet: the batches, each measured; then one sized call
+    with _ball_mppi(time_budget=1e6, budget_mode="sized") as mppi:
+        x = _state(mppi.model, mujoco.MjData(mppi.model))
+        mppi.step(x)
+        assert len(mppi._per_round) == 3  # one per batch
+        mppi.step(x)
+        assert len(mppi._per_round) == 4  # one call
+    with _ball_mppi(time_budget=1e6, budget_mode="batches") as mppi:
+        mppi.step(_state(mppi.model, mujoco.MjData(mppi.model)))
+        assert not mppi._per_round  # the batches mode keeps no estimate
 
 
 def test_a_sized_budget_fits_whole_rounds_of_rollouts_per_thread():

@@ -59,7 +59,7 @@ _CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
 _HOLD_RTOL = 1e-9
 #: how a time budget cuts a cycle (:attr:`MPPIConfig.budget_mode`)
 BUDGET_MODES = ("batches", "sized")
-#: cycles whose slowest rollout per thread sizes a "sized" budget's next cycle
+#: rollout calls whose slowest rollout per thread sizes a "sized" budget's cycles
 SIZED_WINDOW = 10
 
 # Components of mjSTATE_FULLPHYSICS in the order mj_getState writes them.
@@ -213,21 +213,25 @@ class MPPIConfig:
             them it is lower, down to Sigma / 2 halfway); with n >= H that is noise
             at every knot again.
         time_budget: None (the paper's form): all K rollouts every cycle. A number
-            of seconds: the cycle's budget for real-time runs. The K rollouts run
-            in ``budget_batches`` batches, and no further batch starts once it
-            would end past the budget (judged by the slowest batch of this cycle
-            and the previous cycle's cost evaluation); the update uses the
-            rollouts done, at least the first batch (which holds the nominal
-            sample). A cycle's result then depends on the machine's speed: leave
-            it None for lock-step runs that must repeat exactly.
+            of seconds: the cycle's budget for real-time runs, which runs fewer
+            rollouts rather than end past it (``budget_mode``); the update uses
+            the rollouts done, at least the first batch (``K / budget_batches``,
+            which holds the nominal sample). A cycle's result then depends on the
+            machine's speed: leave it None for lock-step runs that must repeat
+            exactly.
         budget_batches: batches of the K rollouts under a ``time_budget``
-            (>= 1; K is split as evenly as it goes).
-        budget_mode: how a ``time_budget`` cuts a cycle. "batches": as above.
-            "sized": one rollout call per cycle, of as many rollouts as the time
-            left is expected to allow, judged by the slowest rollout per thread of
-            the last :data:`SIZED_WINDOW` cycles and the previous cycle's cost
-            evaluation; at least the first batch (``K / budget_batches``), at most
-            K, a whole number per thread where it can.
+            (>= 1; K is split as evenly as it goes); the first is the least a
+            cycle runs.
+        budget_mode: how a ``time_budget`` cuts a cycle. "sized" (measured best,
+            ``docs/realtime.md``): one rollout call per cycle, of as many
+            rollouts as the time left is expected to allow, judged by the slowest
+            rollout per thread of the last :data:`SIZED_WINDOW` calls and the
+            previous cycle's cost evaluation; at least the first batch, at most
+            K, a whole number per thread where it can; before anything is
+            measured, as "batches" (so a budget never reached changes nothing).
+            "batches": the batches in turn, and no further batch starts once it
+            would end past the budget (judged by the slowest batch of this cycle
+            and the previous cycle's cost evaluation).
 
     The defaults of the warm start (repeat the last knot), the nominal sample (on)
     and the noise form (3 interpolated knots) are what measured best across the
@@ -258,7 +262,7 @@ class MPPIConfig:
     noise_knots: int | None = 3
     time_budget: float | None = None
     budget_batches: int = 3
-    budget_mode: Literal["batches", "sized"] = "batches"
+    budget_mode: Literal["batches", "sized"] = "sized"
 
     def validate(self) -> None:
         """Check the fields that do not depend on the model; ValueError if bad."""
@@ -756,24 +760,32 @@ class MPPI:
             if done and t0 + slowest + self._post_s > deadline:
                 break
             self._rollout(done, e)
-            slowest = max(slowest, time.perf_counter() - t0)
+            took = time.perf_counter() - t0
+            slowest = max(slowest, took)
+            self._note_rounds(took, e - done)
             done = e
         return done
 
     def _rollout_sized(self, deadline: float) -> int:
         """Roll out, in one call, as many rows as ``deadline`` (perf_counter
-        seconds) less the cost evaluation's time is expected to allow (the
-        first batch while nothing is measured yet); returns that number."""
+        seconds) less the cost evaluation's time is expected to allow; before
+        anything is measured, the batches in turn. Returns the rows done."""
+        if not self._per_round:
+            return self._rollout_within(deadline)
         threads = max(1, self.nthread)
-        rows = self._first
-        if self._per_round:
-            left = deadline - time.perf_counter() - self._post_s
-            rounds = int(left // max(self._per_round))
-            rows = min(self.K, max(self._first, rounds * threads))
+        left = deadline - time.perf_counter() - self._post_s
+        rounds = int(left // max(self._per_round))
+        rows = min(self.K, max(self._first, rounds * threads))
         t0 = time.perf_counter()
         self._rollout(0, rows)
-        self._per_round.append((time.perf_counter() - t0) / -(-rows // threads))
+        self._note_rounds(time.perf_counter() - t0, rows)
         return rows
+
+    def _note_rounds(self, seconds: float, rows: int) -> None:
+        """Record, for a "sized" budget, the seconds per rollout per thread of a
+        rollout call of ``rows`` rows."""
+        if self.config.budget_mode == "sized":
+            self._per_round.append(seconds / -(-rows // max(1, self.nthread)))
 
     def _shift(self) -> None:
         """Warm start: drop the applied knot, append u_nominal or repeat the last."""

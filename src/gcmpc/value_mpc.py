@@ -68,10 +68,10 @@ class ValueMPCConfig:
     #: terminal cost is mean + ``ensemble_kappa`` x std over the members, a
     #: penalty on their disagreement (0: their mean)
     ensemble_kappa: float = 1.0
-    #: seconds one cycle may take (real-time runs): the rollouts run in
-    #: ``budget_batches`` batches and the cycle stops early rather than run late
-    #: (:attr:`gcmpc.mppi.MPPIConfig.time_budget`); None: all rollouts every
-    #: cycle, the paper's form and what lock-step runs need to repeat exactly
+    #: seconds one cycle may take (real-time runs): the cycle runs fewer
+    #: rollouts rather than run late (:attr:`gcmpc.mppi.MPPIConfig.time_budget`,
+    #: ``budget_mode``); None: all rollouts every cycle, the paper's form and
+    #: what lock-step runs need to repeat exactly
     time_budget: float | None = None
     budget_batches: int = MPPIConfig.budget_batches
     #: "batches" or "sized" (:attr:`gcmpc.mppi.MPPIConfig.budget_mode`)

@@ -106,16 +106,17 @@ def register(subparsers) -> None:
         "--time-budget-ms",
         type=float,
         default=None,
-        help="a cycle stops sampling rather than run past this many ms (rollouts "
-        "in batches; controller.time_budget); with --realtime the default is 0.8 "
-        "of the control period; 0: no budget, every rollout every cycle",
+        help="a cycle runs fewer rollouts rather than run past this many ms "
+        "(controller.time_budget); with --realtime the default is 0.8 of the "
+        "control period; 0: no budget, every rollout every cycle",
     )
     p.add_argument(
         "--budget-mode",
         choices=BUDGET_MODES,
         default=None,
-        help="how a time budget cuts a cycle: 'batches' of the rollouts, or one "
-        "call 'sized' to the time left (controller.budget_mode)",
+        help="how a time budget cuts a cycle: one rollout call 'sized' to the time "
+        "left (default), or whole 'batches' of the rollouts in turn "
+        "(controller.budget_mode)",
     )
     p.add_argument(
         "--mpc-ground",
