@@ -741,3 +741,14 @@ def test_a_sized_budget_fits_whole_rounds_of_rollouts_per_thread():
         mppi._per_round.clear()
         mppi._per_round.append(0.1)
         assert mppi._rollout_sized(time.perf_counter() + 7.5) == 30  # at most K
+
+
+@pytest.mark.parametrize("mode", BUDGET_MODES)
+def test_a_budget_counts_from_the_cycle_start(mode):
+    # a 1 s budget is never reached from this call, but is spent from a cycle
+    # that began 10 s ago
+    with _ball_mppi(time_budget=1.0, budget_mode=mode) as mppi:
+        x = _state(mppi.model, mujoco.MjData(mppi.model))
+        assert mppi.step(x)[1].samples == 30
+        late = mppi.step(x, started=time.perf_counter() - 10.0)[1]
+    assert late.samples == 10

@@ -167,3 +167,33 @@ def test_value_mpc_predicts_the_state_after_the_latency():
         moved = np.abs(after - state).max()
         assert moved > 0
         assert np.abs(ahead - after).max() < 0.5 * moved
+
+
+def test_the_loop_tells_the_controller_when_its_cycle_began():
+    import time
+
+    class Recording:
+        horizon = 5
+
+        def __init__(self):
+            self.lead = []
+
+        def reset(self):
+            pass
+
+        def act(self, state, goals, *, started=None):
+            self.lead.append(time.perf_counter() - started)
+            return np.zeros(6), None
+
+    rec = Recording()
+    ep = run_episode(
+        DiabloPlant(None),
+        rec,
+        ConstantGoal(np.zeros(2)),
+        task=ControllerConfig().task("flat"),
+        sim=SimConfig(duration_s=0.05),
+    )
+    # the state conversion and the upper layer ran before act, inside the cycle
+    # the loop times: act sees them as already spent, no more than that
+    assert len(rec.lead) == ep.metrics.cycles == 5
+    assert all(0.0 < lead < 1e-3 * c for lead, c in zip(rec.lead, ep.compute_ms))

@@ -17,6 +17,7 @@ and per-cycle compute time against the control period.
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections import deque
@@ -385,6 +386,8 @@ def run_episode(
             "sim.latency = 'predict' needs a controller with predict(state, u, "
             "duration_s); use 'plan' or 'hold' with this one"
         )
+    # a controller that takes the cycle's start counts its time budget from there
+    timed = "started" in inspect.signature(controller.act).parameters
     prev_plan: np.ndarray | None = None  # the last plan (H, nu), knot 0 at its cycle
     # the last cycles' delays, in plant steps
     delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
@@ -425,7 +428,10 @@ def run_episode(
                 plan_from = controller.predict(
                     state, prev_plan[min(1, len(prev_plan) - 1)], lead * sim.plant_dt
                 )
-        u, info = controller.act(plan_from, goals)
+        if timed:  # as if the cycle's counted work so far had run just now
+            u, info = controller.act(plan_from, goals, started=tic - upper_s)
+        else:
+            u, info = controller.act(plan_from, goals)
         # the whole control framework: state conversion, upper layer, MPPI
         comp[k] = (upper_s + time.perf_counter() - tic) * 1e3
         used[k] = getattr(info, "samples", 0)

@@ -541,6 +541,7 @@ class MPPI:
         goals: np.ndarray | None = None,
         *,
         nominal: np.ndarray | None = None,
+        started: float | None = None,
     ) -> tuple[np.ndarray, MPPIInfo]:
         """Run one MPPI cycle from ``state``.
 
@@ -551,6 +552,10 @@ class MPPI:
                 constant over the horizon, or None (goal_dim 0).
             nominal: optional (H, nu) sequence that replaces U before sampling
                 (a warm start from elsewhere, e.g. after a plan switch).
+            started: when the control cycle began (``time.perf_counter()``
+                seconds): a ``time_budget`` counts from then, so that the work
+                before this call (state estimate, upper layer) is inside it;
+                None: from this call.
 
         Returns:
             u0: (nu,) the control to apply now.
@@ -615,9 +620,9 @@ class MPPI:
         if budget is None:
             self._rollout()
         elif self.config.budget_mode == "sized":
-            K = self._rollout_sized(t_start + budget)
+            K = self._rollout_sized((t_start if started is None else started) + budget)
         else:
-            K = self._rollout_within(t_start + budget)
+            K = self._rollout_within((t_start if started is None else started) + budget)
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
         S, w, batch = self._S, self._w, self.batch

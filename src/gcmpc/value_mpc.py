@@ -15,6 +15,7 @@ value hold for every task:
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -277,13 +278,19 @@ class ValueMPC:
         """
         self.mppi.reset(np.tile(self._nominal, (self.config.horizon, 1)), seed=seed)
 
-    def act(self, state: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, MPPIInfo]:
+    def act(
+        self, state: np.ndarray, goals: np.ndarray, *, started: float | None = None
+    ) -> tuple[np.ndarray, MPPIInfo]:
         """One control cycle from ``state`` (the internal model's full physics state)
         towards ``goals`` (H + 1, goal_dim). Returns the command (nu,) and MPPI's
-        diagnostics with ``info.compute_ms`` added."""
+        diagnostics with ``info.compute_ms`` added. ``started``: when the control
+        cycle began (``time.perf_counter()``), from which a ``time_budget``
+        counts (None: from this call)."""
         goals = check_goals(goals, self.goal_dim)
+        if started is None:
+            started = time.perf_counter()
         self.prepare(state)
-        u, info = self.mppi.step(state, goals)
+        u, info = self.mppi.step(state, goals, started=started)
         info.compute_ms = info.compute_time * 1e3
         return u, info
 
