@@ -196,4 +196,5 @@ def test_the_loop_tells_the_controller_when_its_cycle_began():
     # the state conversion and the upper layer ran before act, inside the cycle
     # the loop times: act sees them as already spent, no more than that
     assert len(rec.lead) == ep.metrics.cycles == 5
-    assert all(0.0 < lead < 1e-3 * c for lead, c in zip(rec.lead, ep.compute_ms))
+    spent = zip(rec.lead, ep.compute_ms, strict=True)
+    assert all(0.0 < lead < 1e-3 * c for lead, c in spent)
