@@ -26,7 +26,6 @@ import json
 import math
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
@@ -35,7 +34,7 @@ from gcmpc.diablo.scenarios import (
     max_abs_yaw_rate,
     planar_tracking,
 )
-from gcmpc.diablo.values import load_value, shipped_value
+from gcmpc.diablo.values import load_value, shipped_value, value_label, value_paths
 from gcmpc.executor import LocalExecutor
 
 HEADINGS_DEG = (0.0, 90.0, 45.0)
@@ -93,7 +92,7 @@ def run_case(job: tuple) -> dict:
         )
     m = ep.metrics
     return {
-        "value": _name(path),
+        "value": value_label(path),
         "ground": ground,
         "heading_deg": heading,
         "seed": seed,
@@ -107,17 +106,12 @@ def run_case(job: tuple) -> dict:
 def _resolve(spec: str) -> str:
     """Shipped names and paths, comma-separated for an ensemble, as paths."""
     out = []
-    for part in spec.split(","):
-        p = shipped_value(part)
-        if p is None and not Path(part).is_file():
+    for part in value_paths(spec):
+        p = shipped_value(str(part))
+        if p is None and not part.is_file():
             raise SystemExit(f"--value {part}: neither a shipped value nor a file")
-        out.append(str(p) if p is not None else part)
+        out.append(str(p or part))
     return ",".join(out)
-
-
-def _name(spec: str) -> str:
-    """A value's name in the table: its file name (an ensemble's joined by +)."""
-    return "+".join(Path(p).name for p in spec.split(","))
 
 
 def summarise(rows: list[dict], value: str) -> dict:
@@ -195,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         jobs += [(flat, "flat", h, s) for h in HEADINGS_DEG for s in range(args.seeds)]
     with LocalExecutor(args.workers) as ex:
         rows = ex.map(run_case, jobs)
-    doc = summarise(rows, _name(value))
+    doc = summarise(rows, value_label(value))
     if args.json:
         print(json.dumps({**doc, "rows": rows}, indent=2))
         return 0

@@ -619,10 +619,12 @@ class MPPI:
         budget = self.config.time_budget
         if budget is None:
             self._rollout()
-        elif self.config.budget_mode == "sized":
-            K = self._rollout_sized((t_start if started is None else started) + budget)
         else:
-            K = self._rollout_within((t_start if started is None else started) + budget)
+            deadline = (t_start if started is None else started) + budget
+            if self.config.budget_mode == "sized":
+                K = self._rollout_sized(deadline)
+            else:
+                K = self._rollout_within(deadline)
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
         S, w, batch = self._S, self._w, self.batch

@@ -58,7 +58,8 @@ class BenchSetting:
     terrain: str = "flat"
     ground: str | None = None
     time_budget_ms: float | None = None
-    budget_mode: str = "batches"
+    #: None: MPPIConfig's default
+    budget_mode: str | None = None
 
 
 SETTINGS: dict[str, BenchSetting] = {
@@ -66,7 +67,9 @@ SETTINGS: dict[str, BenchSetting] = {
     for s in (
         BenchSetting("SH-5ms", 30, 40, 0.005),
         BenchSetting("SH-5ms-field", 30, 40, 0.005, terrain="field"),
-        BenchSetting("SH-5ms-budget10", 30, 40, 0.005, time_budget_ms=10.0),
+        BenchSetting(
+            "SH-5ms-budget10", 30, 40, 0.005, time_budget_ms=10.0, budget_mode="batches"
+        ),
         BenchSetting(
             "SH-5ms-sized10", 30, 40, 0.005, time_budget_ms=10.0, budget_mode="sized"
         ),
@@ -195,7 +198,7 @@ def bench_mppi(
         time_budget=(
             None if setting.time_budget_ms is None else setting.time_budget_ms / 1e3
         ),
-        budget_mode=setting.budget_mode,
+        budget_mode=setting.budget_mode or MPPIConfig.budget_mode,
     )
     task = DiabloTask(
         sigma=DIABLO_SIGMA, temperature=cfg.temperature, mpc_ground=ground
@@ -289,7 +292,7 @@ def bench_mppi(
         "resets": resets,
         "mean_ess": float(ess[warmup:].mean()),
         "time_budget_ms": setting.time_budget_ms,
-        "budget_mode": setting.budget_mode,
+        "budget_mode": cfg.budget_mode,
         "mean_samples": float(used[warmup:].mean()),
         "cut_cycles": int(np.sum(used[warmup:] < setting.num_samples)),
     }

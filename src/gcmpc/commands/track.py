@@ -50,7 +50,7 @@ from gcmpc.diablo.scenarios import (
     reference_path,
     scenario_value,
 )
-from gcmpc.diablo.values import TrainedValue, trained_controller
+from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
 from gcmpc.loop import REALTIME_BUDGET_FRACTION
 from gcmpc.mppi import BUDGET_MODES
 
@@ -370,7 +370,7 @@ def run_track(
 
     m = ep.metrics
     title = (
-        f"{cfg.task}: {'value ' + _value_names(cfg.value) if trained else 'MPC'}"
+        f"{cfg.task}: {'value ' + value_label(cfg.value) if trained else 'MPC'}"
         f", H={cfg.controller.horizon}, K={cfg.controller.num_samples}"
     )
     fig = track_figure(
@@ -403,11 +403,6 @@ def run_track(
     files["metrics"] = str(out / "metrics.json")
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics, files
-
-
-def _value_names(spec: str) -> str:
-    """The checkpoint file names of a ``--value`` (an ensemble's joined by +)."""
-    return "+".join(Path(p).name for p in spec.split(","))
 
 
 def _sample_counts(ep, num_samples: int) -> dict:

@@ -151,6 +151,12 @@ def value_paths(spec: str | os.PathLike | Sequence[str | os.PathLike]) -> list[P
     return [Path(p) for p in parts]
 
 
+def value_label(spec: str | os.PathLike | Sequence[str | os.PathLike]) -> str:
+    """A value spec's name in titles and tables: its file name, an ensemble's
+    joined by +."""
+    return "+".join(p.name for p in value_paths(spec))
+
+
 def _load_one(path: Path, *, kind: str | None, max_batch: int) -> TrainedValue:
     expect = {"robot": "diablo"}
     if kind is not None:
