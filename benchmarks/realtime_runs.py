@@ -10,7 +10,8 @@ exactly (the delays are measured), so run several seeds, on an idle machine.
         --variant base= --variant budget8=--time-budget-ms=8
 
 prints one row per task and variant (RMS and max |yaw rate| per seed, late %,
-falls, spins, cycles cut by the budget) and with ``--out FILE`` writes every
+the age of the plan followed with ``--latency async``, falls, spins, cycles cut
+by the budget) and with ``--out FILE`` writes every
 run's metrics as JSON. ``--lockstep`` runs without ``--realtime`` (the plant waits
 for the controller), as issue 12's tracking goal lines do.
 """
@@ -97,16 +98,27 @@ def main() -> None:
                     )
     print(
         "| task | variant | RMS (m) per seed | max |w| (rad/s) per seed "
-        "| late % per seed | falls | spins | cut cycles % | mean rollouts |"
+        "| late % per seed | plan age p50/p99 ms | falls | spins | cut cycles % "
+        "| mean rollouts |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for task in tasks:
         for name, _ in variants:
             rs = [r for r in rows if r["task"] == task and r["variant"] == name]
             rms = " / ".join(f"{r['rms_error_m']:.3f}" for r in rs)
             yaw = " / ".join(f"{r['max_abs_yaw_rate']:.2f}" for r in rs)
+            # late: the controller calls that took a period or more (with
+            # --latency async the planner's plans, else one per cycle)
+            calls = [max(r.get("plans") or r["cycles"], 1) for r in rs]
             late = ", ".join(
-                f"{100 * r['deadline_misses'] / max(r['cycles'], 1):.1f}" for r in rs
+                f"{100 * r['deadline_misses'] / n:.1f}"
+                for r, n in zip(rs, calls, strict=True)
+            )
+            age = ", ".join(
+                f"{r['plan_age_ms']['p50']:.0f}/{r['plan_age_ms']['p99']:.0f}"
+                if r.get("plan_age_ms")
+                else "-"
+                for r in rs
             )
             falls = sum(bool(r["fell"]) for r in rs)
             spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
@@ -119,8 +131,8 @@ def main() -> None:
             mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
             mean_s = f"{sum(mean) / len(mean):.1f}" if mean else "-"
             print(
-                f"| {task} | {name} | {rms} | {yaw} | {late} | {falls}/{len(rs)} | "
-                f"{spins}/{len(rs)} | {cut} | {mean_s} |"
+                f"| {task} | {name} | {rms} | {yaw} | {late} | {age} | "
+                f"{falls}/{len(rs)} | {spins}/{len(rs)} | {cut} | {mean_s} |"
             )
     if args.out is not None:
         args.out.write_text(json.dumps(rows, indent=2) + "\n")

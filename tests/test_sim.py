@@ -140,16 +140,19 @@ def test_realtime_latency_modes():
         )
     # "plan" and "predict" run with the value MPC (its plan, its predict)
     cfg = ControllerConfig(horizon=10, num_samples=8, nthread=0, seed=0)
-    for latency in ("plan", "predict"):
+    for latency in ("plan", "predict", "async"):
+        plant = DiabloPlant(None)
         with DiabloMPC(cfg) as mpc:
             ep = run_episode(
-                DiabloPlant(None),
+                plant,
                 mpc,
                 ConstantGoal(np.array([0.3, 0.0])),
                 task=mpc.task,
                 sim=replace(SimConfig(duration_s=0.3), realtime=True, latency=latency),
             )
-        assert not ep.metrics.fell and ep.metrics.cycles == 30
+        assert not ep.metrics.fell
+        # the plant ran the episode's time (late cycles make fewer of them)
+        assert plant.time >= 0.3 - 1e-9 and 0 < ep.metrics.cycles <= 30
 
 
 def test_value_mpc_predicts_the_state_after_the_latency():
@@ -198,3 +201,97 @@ def test_the_loop_tells_the_controller_when_its_cycle_began():
     assert len(rec.lead) == ep.metrics.cycles == 5
     spent = zip(rec.lead, ep.compute_ms, strict=True)
     assert all(0.0 < lead < 1e-3 * c for lead, c in spent)
+
+
+class LabelledPlant:
+    """The Diablo plant, standing on zero torques, that logs per plant step the
+    label (entry 0) of the command the loop gave it."""
+
+    def __init__(self):
+        self.inner = DiabloPlant(None)
+        self.label = None
+        self.log = []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def set_command(self, u):
+        self.label = float(u[0])
+        self.inner.set_command(np.zeros(6))
+
+    def step(self, n):
+        self.log += [self.label] * n
+        self.inner.step(n)
+
+
+class Labelled:
+    """A controller whose every call costs ``ms`` on the loop's clock and returns
+    the plan [100 n + j for knots j], n counting the calls."""
+
+    horizon = 5
+
+    def __init__(self, now: list, ms: float):
+        self.now, self.ms, self.n = now, ms, 0
+
+    def reset(self):
+        self.n = 0
+
+    def act(self, state, goals):
+        from types import SimpleNamespace
+
+        self.now[0] += self.ms * 1e-3
+        plan = np.repeat(100.0 * self.n + np.arange(5.0)[:, None], 6, axis=1)
+        self.n += 1
+        return plan[0], SimpleNamespace(plan=plan, samples=8)
+
+
+def _labelled_run(latency: str, ms: float):
+    now = [0.0]
+    plant = LabelledPlant()
+    ep = run_episode(
+        plant,
+        Labelled(now, ms),
+        ConstantGoal(np.zeros(2)),
+        task=ControllerConfig().task("flat"),
+        sim=SimConfig(duration_s=0.06, realtime=True, latency=latency),
+        clock=lambda: now[0],
+    )
+    return plant.log, ep
+
+
+def test_async_planner_plans_back_to_back_and_the_plant_follows_its_newest_plan():
+    log, ep = _labelled_run("async", 13.0)
+    # plan n starts from the state at 13 n ms and arrives 13 ms later, at knot 1
+    # of its own clock; knot 2 follows a period after the plan's start
+    assert log == (
+        [None] * 13
+        + [1.0] * 7 + [2.0] * 6
+        + [101.0] * 7 + [102.0] * 6
+        + [201.0] * 7 + [202.0] * 6
+        + [301.0] * 7 + [302.0]
+    )  # fmt: skip
+    m = ep.metrics
+    assert m.cycles == 6 and len(ep.t) == 6  # the loop itself never waits
+    np.testing.assert_allclose(ep.t, np.arange(6) * 0.01)
+    assert m.plans == 5 and m.deadline_misses == 5  # plans that took >= a period
+    # the plan followed at the cycles at 20, 30, 40 and 50 ms: made 20, 17, 14
+    # and 24 ms before
+    assert m.plan_age_ms == pytest.approx({"p50": 18.5, "p99": 23.88, "max": 24.0})
+    assert len(ep.compute_ms) == 5 and np.allclose(ep.compute_ms, 13.0)
+
+    log, ep = _labelled_run("async", 4.0)  # on time: knot 0 at once
+    assert log[:8] == [None] * 4 + [0.0] * 4
+    assert ep.metrics.deadline_misses == 0
+
+
+def test_late_commands_delay_the_next_cycle_on_the_plants_clock():
+    log, ep = _labelled_run("hold", 13.0)
+    # each command arrives 13 ms after its cycle's start, which starts the next
+    # cycle then, its goals and log at the plant's time
+    assert log == [None] * 13 + [0.0] * 13 + [100.0] * 13 + [200.0] * 13 + [300.0] * 13
+    assert ep.metrics.cycles == 5 and ep.metrics.deadline_misses == 5
+    np.testing.assert_allclose(ep.t, np.arange(5) * 0.013)
+    assert len(ep.stage_cost) == 5
+    log, ep = _labelled_run("hold", 4.0)
+    assert ep.metrics.cycles == 6 and ep.metrics.deadline_misses == 0
+    assert log[:14] == [None] * 4 + [0.0] * 10

@@ -5,7 +5,8 @@ layer (a planner) emits the goal sequence over the MPC horizon, the controller
 returns a command, and the plant runs its own (finer) timestep until the next
 cycle. Optional: a force on a body over a time window (pushes), a real-time mode in
 which the controller's compute time delays its command (a late command misses the
-deadline and the previous one holds, as on a robot), a per-cycle callback (video
+deadline and the previous one holds, as on a robot, or the planner plans back to
+back while the plant follows its newest plan), a per-cycle callback (video
 frames, progress bars).
 
 Metrics per episode (:class:`EpisodeMetrics`): fall and its time, tracking error to
@@ -60,7 +61,7 @@ class Push:
             raise ValueError("push.duration_s must be > 0")
 
 
-LATENCY_MODES = ("hold", "plan", "predict")
+LATENCY_MODES = ("hold", "plan", "predict", "async")
 #: cycles whose delays set the expected latency of ``latency = "predict"``
 LATENCY_WINDOW = 20
 #: the cycle time budget of real-time runs, as a share of the control period,
@@ -84,9 +85,11 @@ class SimConfig:
     #: "hold" the previous command; "plan" the previous plan, knot by knot in
     #: time; "predict" as "plan", and the controller plans from the state it
     #: predicts at the expected latency (the median of the last 20 cycles'),
-    #: which needs a controller with ``predict(state, u, duration_s)``; none
-    #: measured better than "hold" over repeated runs (``docs/realtime.md``)
-    latency: Literal["hold", "plan", "predict"] = "hold"
+    #: which needs a controller with ``predict(state, u, duration_s)``;
+    #: "async" the planner plans back to back, as on a thread of its own, and
+    #: every cycle the plant follows the newest plan that has arrived, knot by
+    #: knot in time from the state it was planned from (MuJoCo MPC's agent)
+    latency: Literal["hold", "plan", "predict", "async"] = "hold"
     #: the Diablo's start (x, y, yaw), which `gcmpc track` passes to the plant
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     push: Push | None = None
@@ -266,6 +269,13 @@ class EpisodeMetrics:
     cycles: int
     #: the episode was stopped (``stop``) before ``duration_s``
     interrupted: bool = False
+    #: controller calls (one per cycle, except with ``sim.latency = "async"``,
+    #: where the planner plans back to back: ``compute_ms`` and the misses, plans
+    #: that took a period or more, count these)
+    plans: int = 0
+    #: ``sim.latency = "async"``: the age of the plan the plant follows at each
+    #: cycle's start (ms since the state it was planned from); None otherwise
+    plan_age_ms: dict[str, float] | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -330,6 +340,23 @@ def _run_until_arrival(
         done = end
 
 
+def _plan_of(u: np.ndarray, info: Any) -> np.ndarray:
+    """The (H, nu) plan a controller returned (``info.plan``), or its command as a
+    one-knot plan when it gives none."""
+    plan = getattr(info, "plan", None)
+    return np.asarray(u)[None] if plan is None else np.asarray(plan)
+
+
+def _percentiles(x: np.ndarray) -> dict[str, float]:
+    if len(x) == 0:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    return {
+        "p50": float(np.percentile(x, 50)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(np.max(x)),
+    }
+
+
 def run_episode(
     plant: Plant,
     controller,
@@ -341,6 +368,7 @@ def run_episode(
     on_cycle: Callable[[int, Plant], None] | None = None,
     stop: Callable[[], bool] | None = None,
     start: Any = None,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> Episode:
     """Run one closed-loop episode.
 
@@ -357,6 +385,8 @@ def run_episode(
         stop: checked before each cycle; True ends the episode early (e.g. on
             Ctrl-C) with the cycles done so far and ``metrics.interrupted`` set.
         start: the plant's start (``Plant.reset``; None: the plant's default).
+        clock: the seconds clock that times the controller in real-time runs
+            (``time.perf_counter``; tests pass a clock of their own).
     """
     plant.reset(start)
     controller.reset()
@@ -365,14 +395,16 @@ def run_episode(
     H = controller.horizon
     dt = sim.control_period
     c_max = task.max_stage_cost
+    asynchronous = sim.realtime and sim.latency == "async"
 
     t_log = np.zeros(n_cycles)
     pose_log = None
     goal_log = None
     actual = None
     stage = np.zeros(n_cycles)
-    comp = np.zeros(n_cycles)
-    used = np.zeros(n_cycles, dtype=int)
+    comp: list[float] = []  # per controller call (ms)
+    used: list[int] = []
+    ages: list[float] = []  # "async": the age of the plan in use at each tick (ms)
     fell, fall_time = False, None
     misses = 0
     push = sim.push
@@ -388,24 +420,31 @@ def run_episode(
         )
     # a controller that takes the cycle's start counts its time budget from there
     timed = "started" in inspect.signature(controller.act).parameters
-    prev_plan: np.ndarray | None = None  # the last plan (H, nu), knot 0 at its cycle
-    # the last cycles' delays, in plant steps
-    delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
-    for k in range(n_cycles):
-        if stop is not None and stop():
-            interrupted = True
-            break
-        t = k * dt
-        pose = plant.pose()
-        tic = time.perf_counter()
-        state = plant.mpc_state()
+
+    def plan_now(t: float, pose: Any, state: np.ndarray | None = None):
+        """Goals and a command from the plant's state now; the compute time (s)
+        of the whole framework: state conversion, upper layer, controller."""
+        tic = clock()
+        if state is None:
+            state = plant.mpc_state()
         goals = planner.goals(t, pose, H=H, dt=dt)
-        upper_s = time.perf_counter() - tic
-        sd = plant.sensors(state)  # metrics and the fall test, not timed
-        g0 = goals[0]
+        return state, goals, tic
+
+    def act(state: np.ndarray, goals: np.ndarray, tic: float):
+        if timed:
+            u, info = controller.act(state, goals, started=tic)
+        else:
+            u, info = controller.act(state, goals)
+        comp.append((clock() - tic) * 1e3)
+        used.append(int(getattr(info, "samples", 0)))
+        return u, info
+
+    def record(k: int, t: float, pose: Any, sd: np.ndarray, g0: np.ndarray) -> bool:
+        """Log cycle ``k``; True when the plant has fallen (the rest is charged)."""
+        nonlocal pose_log, goal_log, actual, fell, fall_time
         got = task.achieved(sd)
         if goal_log is None:
-            goal_log = np.zeros((n_cycles, goals.shape[1]))
+            goal_log = np.zeros((n_cycles, len(g0)))
             pose_log = np.zeros((n_cycles, len(pose)))
             actual = np.zeros((n_cycles, got.shape[-1]))
         t_log[k] = t
@@ -416,53 +455,119 @@ def run_episode(
         if task.fallen(sd):
             fell, fall_time = True, t
             stage[k:] = c_max
-            t_log[k:] = np.arange(k, n_cycles) * dt
-            break
+            t_log[k:] = t + np.arange(n_cycles - k) * dt
+        return fell
 
-        tic = time.perf_counter()
-        plan_from = state
-        if predict and prev_plan is not None and delays:
-            # plan from where the plant will be when the command arrives
-            lead = int(np.median(delays))
-            if lead > 0:
-                plan_from = controller.predict(
-                    state, prev_plan[min(1, len(prev_plan) - 1)], lead * sim.plant_dt
-                )
-        if timed:  # as if the cycle's counted work so far had run just now
-            u, info = controller.act(plan_from, goals, started=tic - upper_s)
-        else:
-            u, info = controller.act(plan_from, goals)
-        # the whole control framework: state conversion, upper layer, MPPI
-        comp[k] = (upper_s + time.perf_counter() - tic) * 1e3
-        used[k] = getattr(info, "samples", 0)
+    def push_at(t: float, pose: Any) -> None:
+        nonlocal push_t0
+        if push is None:
+            return
+        if push_t0 is None and push.start_x is not None and pose[0] >= push.start_x:
+            push_t0 = t
+        on = push_t0 is not None and push_t0 <= t < push_t0 + push.duration_s
+        plant.apply_force(np.asarray(push.force) if on else None)
 
-        # pushes
-        if push is not None:
-            if push_t0 is None and push.start_x is not None and pose[0] >= push.start_x:
-                push_t0 = t
-            on = push_t0 is not None and push_t0 <= t < push_t0 + push.duration_s
-            plant.apply_force(np.asarray(push.force) if on else None)
+    def delay_of(ms: float) -> int:
+        """Plant steps until a command computed in ``ms`` arrives."""
+        return int(math.ceil(ms * 1e-3 / sim.plant_dt - 1e-9))
 
-        if sim.realtime:
-            # the command computed from this cycle's state arrives after the compute
-            # time; until then the plant runs on the previous command ("hold") or
-            # the previous plan's knots in time ("plan", "predict"); a command
-            # later than the period misses the deadline and delays the next cycle
-            delay = int(math.ceil(comp[k] * 1e-3 / sim.plant_dt))
-            if delay >= sub:
-                misses += 1
-            _run_until_arrival(plant, delay, sub, prev_plan if follow else None)
-            plant.set_command(u)
-            if delay < sub:
-                plant.step(sub - delay)
-            delays.append(delay)
-            plan = getattr(info, "plan", None)
-            prev_plan = None if plan is None else np.asarray(plan)
-        else:
-            plant.set_command(u)
-            plant.step(sub)
-        if on_cycle is not None:
-            on_cycle(k, plant)
+    total = n_cycles * sub  # plant steps of the episode
+    steps = 0  # plant steps done
+    if asynchronous:
+        # the planner plans back to back (as on a thread of its own): a plan made
+        # from the state at step s arrives after its compute time; the control
+        # loop runs every period and the plant follows the newest plan that has
+        # arrived, knot by knot in time from the state it was planned from
+        active: tuple[np.ndarray, int] | None = None  # (plan, its start step)
+        pending: tuple[np.ndarray, int, int] | None = None  # + its arrival step
+        for k in range(n_cycles):
+            if stop is not None and stop():
+                interrupted = True
+                break
+            t = k * dt
+            pose = plant.pose()
+            state = plant.mpc_state()
+            sd = plant.sensors(state)
+            g0 = planner.goals(t, pose, H=1, dt=dt)[0]  # the goal now, for the log
+            if record(k, t, pose, sd, g0):
+                break
+            push_at(t, pose)
+            if active is not None:
+                ages.append((steps - active[1]) * sim.plant_dt * 1e3)
+            end = steps + sub
+            while steps < end:
+                if pending is None:  # the planner starts its next plan now
+                    t_s = steps * sim.plant_dt
+                    x, goals, tic = plan_now(t_s, plant.pose())
+                    u, info = act(x, goals, tic)
+                    d = max(1, delay_of(comp[-1]))  # a plan takes a step at least
+                    misses += d >= sub
+                    pending = (_plan_of(u, info), steps, steps + d)
+                if pending[2] <= steps:  # it arrives
+                    active = (pending[0], pending[1])
+                    pending = None
+                    continue
+                seg = min(end, pending[2])
+                if active is not None:
+                    plan, s0 = active
+                    j = (steps - s0) // sub
+                    plant.set_command(plan[min(j, len(plan) - 1)])
+                    seg = min(seg, s0 + (j + 1) * sub)
+                plant.step(seg - steps)
+                steps = seg
+            if on_cycle is not None:
+                on_cycle(k, plant)
+    else:
+        prev_plan: np.ndarray | None = None  # the last plan (H, nu)
+        # the last cycles' delays, in plant steps
+        delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
+        for k in range(n_cycles):
+            if steps >= total:  # late cycles took the episode's time
+                k -= 1
+                break
+            if stop is not None and stop():
+                interrupted = True
+                break
+            # the plant's clock: a late command delays the cycles after it
+            t = (steps // sub) * dt + (steps % sub) * sim.plant_dt
+            pose = plant.pose()
+            state, goals, tic = plan_now(t, pose)
+            upper = clock()
+            sd = plant.sensors(state)  # metrics and the fall test, not timed
+            if record(k, t, pose, sd, goals[0]):
+                break
+            tic += clock() - upper  # as if the counted work had run just now
+            plan_from = state
+            if predict and prev_plan is not None and delays:
+                # plan from where the plant will be when the command arrives
+                lead = int(np.median(delays))
+                if lead > 0:
+                    nxt = prev_plan[min(1, len(prev_plan) - 1)]
+                    plan_from = controller.predict(state, nxt, lead * sim.plant_dt)
+            u, info = act(plan_from, goals, tic)
+            push_at(t, pose)
+            if sim.realtime:
+                # the command computed from this cycle's state arrives after the
+                # compute time; until then the plant runs on the previous command
+                # ("hold") or the previous plan's knots in time ("plan",
+                # "predict"); a command later than the period misses the deadline
+                # and delays the next cycle
+                delay = delay_of(comp[-1])
+                if delay >= sub:
+                    misses += 1
+                _run_until_arrival(plant, delay, sub, prev_plan if follow else None)
+                plant.set_command(u)
+                if delay < sub:
+                    plant.step(sub - delay)
+                steps += max(delay, sub)
+                delays.append(delay)
+                prev_plan = _plan_of(u, info)
+            else:
+                plant.set_command(u)
+                plant.step(sub)
+                steps += sub
+            if on_cycle is not None:
+                on_cycle(k, plant)
     n_done = k if (fell or interrupted) else k + 1
     n_log = max(n_done, 1)
     if pose_log is None:  # stopped before the first cycle
@@ -474,22 +579,23 @@ def run_episode(
     err = np.zeros(n_log)
     if tracking is not None:
         ref, err = tracking(t_log[:n_log], pose_log)
-    cm = comp[:n_log]
+    cm = np.asarray(comp if comp else [0.0])
+    n_used = np.asarray(used, dtype=int)
+    if not fell:  # late cycles can leave the last entries unused
+        stage = stage[:n_done]
     metrics = EpisodeMetrics(
         fell=fell,
         fall_time_s=fall_time,
         duration_s=sim.duration_s,
         rms_error_m=float(np.sqrt(np.mean(err**2))),
         max_error_m=float(np.max(err)),
-        cumulative_cost=float(np.sum(stage[: n_done if interrupted else None])),
-        compute_ms={
-            "p50": float(np.percentile(cm, 50)),
-            "p99": float(np.percentile(cm, 99)),
-            "max": float(np.max(cm)),
-        },
+        cumulative_cost=float(np.sum(stage)),
+        compute_ms=_percentiles(cm),
         deadline_misses=int(misses if sim.realtime else np.sum(cm > dt * 1e3)),
         cycles=n_done,
         interrupted=interrupted,
+        plans=len(comp),
+        plan_age_ms=_percentiles(np.asarray(ages)) if asynchronous else None,
     )
     return Episode(
         metrics=metrics,
@@ -500,5 +606,5 @@ def run_episode(
         actual=actual[:n_log],
         stage_cost=stage,
         compute_ms=cm,
-        samples=used[:n_done] if used[:n_done].all() else np.zeros(0, dtype=int),
+        samples=n_used if len(n_used) and n_used.all() else np.zeros(0, dtype=int),
     )

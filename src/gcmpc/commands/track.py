@@ -51,7 +51,7 @@ from gcmpc.diablo.scenarios import (
     scenario_value,
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
-from gcmpc.loop import REALTIME_BUDGET_FRACTION
+from gcmpc.loop import LATENCY_MODES, REALTIME_BUDGET_FRACTION
 from gcmpc.mppi import BUDGET_MODES
 
 
@@ -82,11 +82,12 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--latency",
-        choices=("hold", "plan", "predict"),
+        choices=LATENCY_MODES,
         default=None,
         help="with --realtime, until a command arrives: hold the previous one, "
         "follow the previous plan in time, or that and plan from the state "
-        "predicted at the expected latency (default: sim.latency)",
+        "predicted at the expected latency; or 'async': plan back to back while "
+        "the plant follows the newest plan in time (default: sim.latency)",
     )
     p.add_argument(
         "--support-z",
@@ -481,16 +482,26 @@ def run(args: argparse.Namespace) -> int:
         f"{metrics['max_error_m']:.3f} m; cumulative cost "
         f"{metrics['cumulative_cost']:.1f}"
     )
-    print(
-        f"compute per cycle p50 {c['p50']:.1f} ms, p99 {c['p99']:.1f} ms, max "
-        f"{c['max']:.1f} ms; {metrics['deadline_misses']} of {metrics['cycles']} "
-        f"cycles over {cfg.sim.control_period * 1e3:.0f} ms"
-    )
+    age = metrics.get("plan_age_ms")
+    if age is None:
+        print(
+            f"compute per cycle p50 {c['p50']:.1f} ms, p99 {c['p99']:.1f} ms, max "
+            f"{c['max']:.1f} ms; {metrics['deadline_misses']} of {metrics['cycles']} "
+            f"cycles over {cfg.sim.control_period * 1e3:.0f} ms"
+        )
+    else:  # the planner ran back to back
+        print(
+            f"compute per plan p50 {c['p50']:.1f} ms, p99 {c['p99']:.1f} ms, max "
+            f"{c['max']:.1f} ms; {metrics['deadline_misses']} of {metrics['plans']} "
+            f"plans over {cfg.sim.control_period * 1e3:.0f} ms; the plan followed "
+            f"was p50 {age['p50']:.1f} ms, p99 {age['p99']:.1f} ms old"
+        )
+    calls = "cycles" if age is None else "plans"
     if cfg.controller.time_budget is not None and "cut_cycles" in metrics:
         print(
             f"time budget {cfg.controller.time_budget * 1e3:.1f} ms: "
-            f"{metrics['cut_cycles']} cycles stopped early, "
-            f"{metrics['mean_samples']:.1f} rollouts per cycle on average"
+            f"{metrics['cut_cycles']} {calls} stopped early, "
+            f"{metrics['mean_samples']:.1f} rollouts per {calls[:-1]} on average"
         )
     for k, v in files.items():
         print(f"{k}: {v}")
