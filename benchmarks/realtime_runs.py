@@ -54,6 +54,50 @@ def run(
     return json.loads(res.stdout)
 
 
+def table(rows: list[dict]) -> str:
+    """The markdown table of runs: one row per task and variant, in first-seen order."""
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    names = list(dict.fromkeys(r["variant"] for r in rows))
+    lines = []
+    lines.append(
+        "| task | variant | RMS (m) per seed | max |w| (rad/s) per seed "
+        "| late % per seed | plan age p50/p99 ms | falls | spins | cut cycles % "
+        "| mean rollouts |"
+    )
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
+    for task in tasks:
+        for name in names:
+            rs = [r for r in rows if r["task"] == task and r["variant"] == name]
+            rms = " / ".join(f"{r['rms_error_m']:.3f}" for r in rs)
+            yaw = " / ".join(f"{r['max_abs_yaw_rate']:.2f}" for r in rs)
+            # late: the controller calls that took a period or more (with
+            # --latency async the planner's plans, else one per cycle)
+            calls = [max(r.get("plans") or r["cycles"], 1) for r in rs]
+            late = ", ".join(
+                f"{100 * r['deadline_misses'] / n:.1f}"
+                for r, n in zip(rs, calls, strict=True)
+            )
+            age = ", ".join(
+                f"{r['plan_age_ms']['p50']:.0f}/{r['plan_age_ms']['p99']:.0f}"
+                if r.get("plan_age_ms")
+                else "-"
+                for r in rs
+            )
+            falls = sum(bool(r["fell"]) for r in rs)
+            spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
+            cut = ", ".join(
+                f"{100 * r['cut_cycles'] / n:.1f}" if "cut_cycles" in r else "-"
+                for r, n in zip(rs, calls, strict=True)
+            )
+            mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
+            mean_s = f"{sum(mean) / len(mean):.1f}" if mean else "-"
+            lines.append(
+                f"| {task} | {name} | {rms} | {yaw} | {late} | {age} | "
+                f"{falls}/{len(rs)} | {spins}/{len(rs)} | {cut} | {mean_s} |"
+            )
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default="flat,slope,ramps")
@@ -72,7 +116,17 @@ def main() -> None:
         action="store_true",
         help="run in lock-step (no --realtime): issue 12's tracking goal lines",
     )
+    ap.add_argument(
+        "--table",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="print the table of runs written earlier with --out, and run nothing",
+    )
     args = ap.parse_args()
+    if args.table is not None:
+        print(table(json.loads(args.table.read_text())))
+        return
     variants = args.variant or [("base", [])]
     extra = [] if args.duration is None else ["--duration", str(args.duration)]
     tasks = [t for t in args.tasks.split(",") if t]
@@ -96,44 +150,7 @@ def main() -> None:
                         f"p50 {m['compute_ms']['p50']:.2f} ms",
                         file=sys.stderr,
                     )
-    print(
-        "| task | variant | RMS (m) per seed | max |w| (rad/s) per seed "
-        "| late % per seed | plan age p50/p99 ms | falls | spins | cut cycles % "
-        "| mean rollouts |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for task in tasks:
-        for name, _ in variants:
-            rs = [r for r in rows if r["task"] == task and r["variant"] == name]
-            rms = " / ".join(f"{r['rms_error_m']:.3f}" for r in rs)
-            yaw = " / ".join(f"{r['max_abs_yaw_rate']:.2f}" for r in rs)
-            # late: the controller calls that took a period or more (with
-            # --latency async the planner's plans, else one per cycle)
-            calls = [max(r.get("plans") or r["cycles"], 1) for r in rs]
-            late = ", ".join(
-                f"{100 * r['deadline_misses'] / n:.1f}"
-                for r, n in zip(rs, calls, strict=True)
-            )
-            age = ", ".join(
-                f"{r['plan_age_ms']['p50']:.0f}/{r['plan_age_ms']['p99']:.0f}"
-                if r.get("plan_age_ms")
-                else "-"
-                for r in rs
-            )
-            falls = sum(bool(r["fell"]) for r in rs)
-            spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
-            cut = ", ".join(
-                f"{100 * r['cut_cycles'] / max(r['cycles'], 1):.1f}"
-                if "cut_cycles" in r
-                else "-"
-                for r in rs
-            )
-            mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
-            mean_s = f"{sum(mean) / len(mean):.1f}" if mean else "-"
-            print(
-                f"| {task} | {name} | {rms} | {yaw} | {late} | {age} | "
-                f"{falls}/{len(rs)} | {spins}/{len(rs)} | {cut} | {mean_s} |"
-            )
+    print(table(rows))
     if args.out is not None:
         args.out.write_text(json.dumps(rows, indent=2) + "\n")
 
