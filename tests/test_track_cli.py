@@ -85,6 +85,8 @@ def test_defaults_and_precedence(tmp_path):
     cfg, value = resolve(_args(*args))
     assert value is not None and cfg.value.endswith("slope_dr.npz")
     assert cfg.controller.horizon == 25 and cfg.controller.num_samples == 30
+    cfg, _ = resolve(_args("--budget-batches", "5", "--latency", "async"))
+    assert cfg.controller.budget_batches == 5 and cfg.sim.latency == "async"
 
 
 @pytest.mark.parametrize(
@@ -93,6 +95,7 @@ def test_defaults_and_precedence(tmp_path):
         (["--duration", "-1"], "--duration must be > 0"),
         (["--value", "/nonexistent/v.npz"], "does not exist"),
         (["--horizon", "0"], "horizon must be >= 1"),
+        (["--budget-batches", "0"], "budget_batches must be >= 1"),
     ],
 )
 def test_bad_values_give_one_line_errors(tmp_path, capsys, argv, needle):

@@ -120,6 +120,14 @@ def register(subparsers) -> None:
         "(controller.budget_mode)",
     )
     p.add_argument(
+        "--budget-batches",
+        type=int,
+        default=None,
+        help="under a time budget a cycle runs at least K / N rollouts, the first "
+        "of N batches (controller.budget_batches, 3): a larger N trades rollouts "
+        "for punctuality",
+    )
+    p.add_argument(
         "--mpc-ground",
         choices=("exact", "coarse", "plane", "wheels"),
         default=None,
@@ -226,6 +234,7 @@ def resolve(args: argparse.Namespace):
         ("mpc_ground", "mpc_ground"),
         ("support_z", "support_z"),
         ("budget_mode", "budget_mode"),
+        ("budget_batches", "budget_batches"),
         ("ensemble_kappa", "ensemble_kappa"),
     ):
         if getattr(args, flag) is not None:
