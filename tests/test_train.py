@@ -143,7 +143,15 @@ def test_resume_continues_exactly(tmp_path):
         assert np.array_equal(resumed.net.state_dict()[k].numpy(), v.numpy()), k
     assert resumed.trainer.updates == full.trainer.updates
     assert resumed.global_step == full.global_step
+    # the threads, and a time budget's form where there is no budget, change
+    # nothing a run computes: such a run resumes
+    inert = replace(cfg.controller, nthread=1, budget_mode="batches", budget_batches=5)
+    same = replace(cfg, controller=inert)
+    assert train(same.make_task(), same, tmp_path / "part", resume=True).episode == 4
     # refusals
+    timed = replace(cfg, controller=replace(inert, time_budget=0.008))
+    with pytest.raises(ValueError, match="controller.time_budget"):
+        train(timed.make_task(), timed, tmp_path / "part", resume=True)
     other = replace(cfg, controller=replace(cfg.controller, horizon=12))
     with pytest.raises(ValueError, match="controller.horizon"):
         train(other.make_task(), other, tmp_path / "part", resume=True)

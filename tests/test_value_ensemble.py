@@ -69,6 +69,21 @@ def test_checkpoints_of_different_training_configs_make_no_ensemble():
         load_value([slope, flat])
 
 
+def test_members_may_differ_in_their_runs_seed_threads_and_budget(tmp_path, make_value):
+    ctrl = {"horizon": 8, "num_samples": 6, "seed": 0, "budget_mode": "sized"}
+    a = make_value(tmp_path / "a.npz", "slope", 8, train_config={"controller": ctrl})
+    run = {**ctrl, "seed": 1, "nthread": 1, "budget_mode": "batches"}
+    b = make_value(tmp_path / "b.npz", "slope", 8, train_config={"controller": run})
+    both = load_value(f"{a},{b}", kind="slope")
+    assert len(both.value) == 2
+    # the budget is the run's that uses the value, not the training run's
+    assert both.controller.budget_mode == ControllerConfig.budget_mode
+    other = {**ctrl, "temperature": 3.0}
+    c = make_value(tmp_path / "c.npz", "slope", 8, train_config={"controller": other})
+    with pytest.raises(ValueError, match="temperature 3.0 vs 10.0"):
+        load_value(f"{a},{c}", kind="slope")
+
+
 def test_track_takes_an_ensemble_and_writes_it_back(tmp_path):
     from gcmpc.cli import build_parser
     from gcmpc.commands.track import resolve

@@ -90,7 +90,7 @@ from gcmpc.value import (
     load_training_state,
     save_checkpoint,
 )
-from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
+from gcmpc.value_mpc import ValueMPC, ValueMPCConfig, inert_settings
 
 
 @dataclass(frozen=True)
@@ -346,9 +346,12 @@ class Trainer:
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         saved = json.loads(d["config"])
-        conflicts = config_conflicts(
-            saved, to_dict(self.cfg), defaults=to_dict(type(self.cfg)())
-        )
+        now = to_dict(self.cfg)
+        conflicts = config_conflicts(saved, now, defaults=to_dict(type(self.cfg)()))
+        if isinstance(saved.get("controller"), dict):  # threads, an unused budget form
+            inert = inert_settings(saved["controller"], now["controller"])
+            named = {f"controller.{k}" for k in inert}
+            conflicts = [c for c in conflicts if c.split(":")[0] not in named]
         if conflicts:
             raise ConfigConflictError(
                 "the saved training state was made with a different config: "

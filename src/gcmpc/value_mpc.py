@@ -136,6 +136,18 @@ class ValueMPCConfig:
         )
 
 
+def inert_settings(a: dict[str, Any], b: dict[str, Any]) -> frozenset[str]:
+    """The settings of two value MPC configs (as dicts, e.g. ``asdict``) whose
+    values do not change what the MPC computes: the rollout threads (the rollouts
+    are the same bit for bit on any count) and, where neither has a time budget,
+    the budget's form. A resumed training run and an ensemble's members may differ
+    in these."""
+    out = {"nthread"}
+    if a.get("time_budget") is None and b.get("time_budget") is None:
+        out |= {"budget_mode", "budget_batches"}
+    return frozenset(out)
+
+
 def _evaluate(value, obs: np.ndarray, goal: np.ndarray, out: np.ndarray) -> None:
     """``value(obs, goal)`` into ``out`` (a NumPy value writes there itself)."""
     if isinstance(value, NumpyValue):

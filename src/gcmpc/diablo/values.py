@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -24,8 +24,10 @@ from gcmpc.value import NumpyValue
 
 #: the values shipped in ``gcmpc/diablo/checkpoints/``
 SHIPPED: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
-#: settings of a training run that belong to the run, not to the controller
-RUN_KEYS = ("seed", "nthread")
+#: settings of a training run that belong to the run, not to the controller: its
+#: seed, threads and time budget (training runs none), which a checkpoint's
+#: controller leaves at their defaults, for the run that uses it to set
+RUN_KEYS = ("seed", "nthread", "time_budget", "budget_mode", "budget_batches")
 
 
 def shipped_value(name: str) -> Path | None:
@@ -46,7 +48,8 @@ def first_shipped(names: tuple[str, ...]) -> Path | None:
 def trained_controller(meta: dict[str, Any], **overrides: Any) -> ControllerConfig:
     """The controller a checkpoint was trained with: its training run's MPC
     settings, at the checkpoint's horizon, with ``overrides`` on top (the run's
-    seed and thread count are left at their defaults)."""
+    seed, thread count and time budget, :data:`RUN_KEYS`, are left at their
+    defaults)."""
     tc = dict(meta.get("train_config", {}).get("controller") or {})
     for key in RUN_KEYS:
         tc.pop(key, None)
@@ -123,11 +126,15 @@ def load_value(
                     "an ensemble's members must share the task, observation, "
                     "goals, horizon and controller"
                 )
-        if replace(other.controller, seed=0) != replace(first.controller, seed=0):
+        # (their runs' seeds, threads and budgets are not the controller's)
+        mine, theirs = asdict(first.controller), asdict(other.controller)
+        differ = [k for k in mine if mine[k] != theirs.get(k)]
+        if differ:
+            said = ", ".join(f"{k} {theirs.get(k)!r} vs {mine[k]!r}" for k in differ)
             raise ValueError(
                 f"value ensemble: {other.path} was trained with another controller "
-                f"than {first.path}; an ensemble's members must share the task, "
-                "observation, goals, horizon and controller"
+                f"than {first.path} ({said}); an ensemble's members must share the "
+                "task, observation, goals, horizon and controller"
             )
     return TrainedValue(
         path=first.path,
