@@ -88,7 +88,9 @@ class SimConfig:
     #: which needs a controller with ``predict(state, u, duration_s)``;
     #: "async" the planner plans back to back, as on a thread of its own, and
     #: every cycle the plant follows the newest plan that has arrived, knot by
-    #: knot in time from the state it was planned from (MuJoCo MPC's agent)
+    #: knot in time from the state it was planned from (MuJoCo MPC's agent);
+    #: none measured better than "hold" beyond the run-to-run spread
+    #: (``docs/realtime.md``)
     latency: Literal["hold", "plan", "predict", "async"] = "hold"
     #: the Diablo's start (x, y, yaw), which `gcmpc track` passes to the plant
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
