@@ -105,6 +105,10 @@ class EpisodeDraw:
     plant_scene: Any = None
     #: the plant's start, passed to ``Plant.reset`` (None: the task's default)
     start: Any = None
+    #: the episode's disturbances: ``disturb(plant)`` after every control cycle,
+    #: on the plant's clock (``plant.time``), e.g. the Diablo's spin kicks
+    #: (:class:`gcmpc.diablo.task.SpinKicks`); None: none
+    disturb: Callable[[Any], None] | None = None
 
 
 class Task(abc.ABC):

@@ -492,11 +492,14 @@ class Trainer:
         timed = _TimedPlant(plant)
         agent = _LearningAgent(self, mpc, timed, e)
         on_cycle = None
-        if self.on_cycle is not None:
-            user_cb = self.on_cycle
+        if self.on_cycle is not None or draw.disturb is not None:
+            user_cb, disturb = self.on_cycle, draw.disturb
 
             def on_cycle(k: int, _timed: Plant) -> None:
-                user_cb(k, plant)  # the plant itself, not the timing wrapper
+                if disturb is not None:
+                    disturb(plant)
+                if user_cb is not None:
+                    user_cb(k, plant)  # the plant itself, not the timing wrapper
 
         sim = SimConfig(
             duration_s=cfg.episode_s,

@@ -96,5 +96,28 @@ class DiabloPlant(MujocoPlant):
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         return float(q[0]), float(q[1]), yaw
 
+    def spin(self, yaw_rate: float) -> None:
+        """Add ``yaw_rate`` (rad/s, about the world's z) to the robot's spin, as an
+        impulse would: the base turns faster about the vertical and each wheel's
+        speed changes by what rolling along its new path needs, so that the wheels
+        neither slip nor skid at the kick (a spin on the spot on top of the
+        motion). Training's spin kicks (:class:`gcmpc.diablo.task.SpinKicks`)."""
+        m, d = self.model, self.data
+        rot = d.xmat[self._body].reshape(3, 3)
+        # the free joint's angular velocity is in the base's frame
+        d.qvel[3:6] += yaw_rate * rot[2, :]
+        heading = math.atan2(rot[1, 0], rot[0, 0])
+        fwd = np.array([math.cos(heading), math.sin(heading)])
+        base = d.xpos[self._body, :2]
+        for side in ("left", "right"):
+            wheel = m.body(f"{side}_wheel").id
+            off = d.xpos[wheel, :2] - base
+            # the wheel centre's extra velocity w z x off, along the heading
+            v_fwd = yaw_rate * float(-off[1] * fwd[0] + off[0] * fwd[1])
+            d.qvel[m.jnt_dofadr[m.joint(f"{side}_wheel").id]] += (
+                v_fwd / kinematics.WHEEL_RADIUS
+            )
+        mujoco.mj_forward(m, d)
+
     def set_command(self, u_surrogate: np.ndarray) -> None:
         self.data.ctrl[:] = kinematics.surrogate_to_plant_ctrl(u_surrogate)

@@ -11,6 +11,7 @@ randomisation. Cost, observation and tip-over test are those of
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Any, Literal
@@ -118,6 +119,13 @@ class DiabloTask(Task):
         obs_yaw: "world" (the paper's o: the base's yaw in the world among its 20
             numbers) or "none" (o without it, 19 numbers: o no longer depends on
             the world heading at all).
+        spin_kick: the largest spin kick of a training episode (rad/s; 0, the
+            paper's form: none): the plant's yaw rate jumps by
+            ``U(-spin_kick, spin_kick)`` at random times (:class:`SpinKicks`), so
+            that the buffer holds spinning states and what it cost to leave them;
+            without it V never sees the yaw rates MPPI's rollouts reach when they
+            spin.
+        spin_kick_every_s: the mean time between spin kicks (s).
         mpc_ground: the MPC's model of a terrain that is not one plane:
             "exact" (the terrain itself, as the plant has it), "coarse" (its
             heightfield at a coarser grid) or planes posed each
@@ -135,6 +143,8 @@ class DiabloTask(Task):
     obs_yaw: Literal["world", "none"] = "world"
     slope_goal: Literal["plane", "heading"] = "plane"
     mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = DEFAULT_MPC_GROUND
+    spin_kick: float = 0.0
+    spin_kick_every_s: float = 3.0
 
     robot = "diablo"
 
@@ -146,6 +156,15 @@ class DiabloTask(Task):
         one_of("controller.mpc_ground", self.mpc_ground, MPC_GROUNDS)
         if self.bump_height < 0:
             raise ValueError("train.bump_height must be >= 0")
+        if not (math.isfinite(self.spin_kick) and self.spin_kick >= 0):
+            raise ValueError(
+                "train.spin_kick must be >= 0 rad/s (0: no kicks), got "
+                f"{self.spin_kick}"
+            )
+        if not (math.isfinite(self.spin_kick_every_s) and self.spin_kick_every_s > 0):
+            raise ValueError(
+                f"train.spin_kick_every_s must be > 0 s, got {self.spin_kick_every_s}"
+            )
         object.__setattr__(self, "_sigma_inv", 1.0 / np.asarray(self.sigma, float))
         object.__setattr__(self, "_precision", np.diag(self._sigma_inv))
 
@@ -284,7 +303,8 @@ class DiabloTask(Task):
     def draw_episode(self, seed: int, episode: int, *, dr: bool = False) -> EpisodeDraw:
         """The goal uniform in the ranges (stream 0); the plant on the goal's smooth
         terrain, or with ``dr`` on ``Bumpy(base, max_height=bump_height)`` seeded
-        from stream 2."""
+        from stream 2; with ``spin_kick`` the episode's :class:`SpinKicks` from
+        stream 4."""
         from gcmpc.diablo.terrain import Bumpy, Slope
 
         goal = self.goal_space.sample(episode_rng(seed, episode, 0))
@@ -296,7 +316,12 @@ class DiabloTask(Task):
         if dr:
             bump_seed = int_seed(episode_rng(seed, episode, 2))
             plant = Bumpy(base, max_height=self.bump_height, seed=bump_seed)
-        return EpisodeDraw(goal=goal, mpc_scene=base, plant_scene=plant)
+        kicks = None
+        if self.spin_kick > 0:
+            kicks = SpinKicks(
+                episode_rng(seed, episode, 4), self.spin_kick, self.spin_kick_every_s
+            )
+        return EpisodeDraw(goal=goal, mpc_scene=base, plant_scene=plant, disturb=kicks)
 
     def goal_planner(self, draw: EpisodeDraw):
         """The drawn goal at every knot, or with ``slope_goal = "heading"`` on the
@@ -318,3 +343,27 @@ class DiabloTask(Task):
         if self.kind == "flat":
             return [(v, w, 0.0) for v in E1_V for w in E1_W]
         return [(v, w, a) for a in E2_ALPHA for v in E1_V for w in E1_W]
+
+
+class SpinKicks:
+    """Spin kicks of a training episode (``DiabloTask.spin_kick``): at the times of
+    a Poisson process of mean interval ``every_s``, starting after the first
+    ``every_s``, the plant's yaw rate jumps by ``U(-max_rate, max_rate)``
+    (:meth:`gcmpc.diablo.plant.DiabloPlant.spin`). Called after every control
+    cycle (:attr:`gcmpc.task.EpisodeDraw.disturb`); the kicks are a function of
+    ``rng`` alone, drawn one ahead, so an episode's are the same however often it
+    is called. ``kicks`` lists those given, as (time s, yaw rate rad/s)."""
+
+    def __init__(self, rng: np.random.Generator, max_rate: float, every_s: float):
+        self.rng = rng
+        self.max_rate = float(max_rate)
+        self.every_s = float(every_s)
+        self.kicks: list[tuple[float, float]] = []
+        self._next_t = self.every_s + float(rng.exponential(self.every_s))
+
+    def __call__(self, plant) -> None:
+        while plant.time >= self._next_t:
+            w = float(self.rng.uniform(-self.max_rate, self.max_rate))
+            plant.spin(w)
+            self.kicks.append((float(plant.time), w))
+            self._next_t += float(self.rng.exponential(self.every_s))

@@ -32,6 +32,10 @@ class DiabloTrainConfig(TrainConfig):
     #: how the slope task's training goals set alpha: "plane" (the paper's) or
     #: "heading" (see :class:`gcmpc.diablo.task.DiabloTask`)
     slope_goal: Literal["plane", "heading"] = "plane"
+    #: spin kicks while training (rad/s, 0: none; see
+    #: :class:`gcmpc.diablo.task.DiabloTask`)
+    spin_kick: float = 0.0
+    spin_kick_every_s: float = 3.0
     controller: ControllerConfig = field(
         default_factory=lambda: ControllerConfig(model_dt=TRAIN_MODEL_DT)
     )
@@ -43,7 +47,11 @@ class DiabloTrainConfig(TrainConfig):
     def make_task(self) -> DiabloTask:
         """The task this run trains on."""
         return self.controller.task(
-            self.task, bump_height=self.bump_height, slope_goal=self.slope_goal
+            self.task,
+            bump_height=self.bump_height,
+            slope_goal=self.slope_goal,
+            spin_kick=self.spin_kick,
+            spin_kick_every_s=self.spin_kick_every_s,
         )
 
 
