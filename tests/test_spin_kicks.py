@@ -98,17 +98,18 @@ def test_draws_carry_kicks_only_when_asked():
 def test_training_kicks_the_plant(tmp_path):
     """Same seed, same episode: the kicked run's yaw rate follows the plain run's
     until the first kick, and jumps by the first drawn kick there."""
-    traces = {}
+    traces, rows = {}, {}
     for name, kick in (("plain", 0.0), ("kicked", 5.0)):
         cfg = tiny(episodes=1, episode_s=0.6, spin_kick=kick, spin_kick_every_s=0.1)
         rates: list[float] = []
-        train(
+        tr = train(
             cfg.make_task(),
             cfg,
             tmp_path / name,
             on_cycle=lambda k, p, rates=rates: rates.append(_world_yaw_rate(p)),
         )
         traces[name] = np.array(rates)
+        rows[name] = tr.log[0]
     # the schedule the kicked episode drew (the same stream, the same cycle times)
     expect = SpinKicks(episode_rng(cfg.seed, 0, 4), 5.0, 0.1)
     fake = _FakePlant()
@@ -122,3 +123,7 @@ def test_training_kicks_the_plant(tmp_path):
     t1, w1 = expect.kicks[0]
     assert first == round(t1 / cfg.controller.control_period) - 1
     assert diff[first] == pytest.approx(w1, abs=0.05)
+    # the training log says what was given
+    assert "spin_kicks" not in rows["plain"]
+    assert rows["kicked"]["spin_kicks"] == len(expect.kicks)
+    assert rows["kicked"]["max_spin_kick"] == max(abs(w) for _, w in expect.kicks)

@@ -107,7 +107,8 @@ class EpisodeDraw:
     start: Any = None
     #: the episode's disturbances: ``disturb(plant)`` after every control cycle,
     #: on the plant's clock (``plant.time``), e.g. the Diablo's spin kicks
-    #: (:class:`gcmpc.diablo.task.SpinKicks`); None: none
+    #: (:class:`gcmpc.diablo.task.SpinKicks`); None: none. If it has a
+    #: ``summary() -> dict``, the episode's row of the training log gets its items
     disturb: Callable[[Any], None] | None = None
 
 

@@ -544,6 +544,9 @@ class Trainer:
             "mpc_wall_s": agent.mpc_s,
             "plant_wall_s": timed.step_s,
         }
+        summary = getattr(draw.disturb, "summary", None)
+        if summary is not None:
+            row.update(summary())
         self.log.append(row)
         self.episode += 1
         return row

@@ -367,3 +367,8 @@ class SpinKicks:
             plant.spin(w)
             self.kicks.append((float(plant.time), w))
             self._next_t += float(self.rng.exponential(self.every_s))
+
+    def summary(self) -> dict[str, float | int]:
+        """The kicks given, for the episode's row of the training log."""
+        rates = [abs(w) for _, w in self.kicks]
+        return {"spin_kicks": len(rates), "max_spin_kick": max(rates, default=0.0)}
