@@ -48,6 +48,15 @@ Targets (``targets``):
   batch_size)`` rows from the freshly solved ones and the rest uniformly from the
   whole buffer (stored targets).
 
+End-state targets (``end_state_targets``, off in the paper's form): at every
+update, the end states of that cycle's MPPI rollouts, where V is asked to be right
+but which the plant seldom visits (a V that is wrong there is what MPPI exploits:
+a spin that V thinks cheap), join the buffer: the end state of the rollout of
+lowest cost and ``end_state_targets - 1`` others drawn at random, each with the
+rollout's last goal and a target solved by MPPI from it with the current V (as
+``"resolve"`` solves, from the task's nominal), in the episode's MPC scene.
+Fallen end states are left out (V is the largest value there anyway).
+
 The run directory (files, lock, atomic saves, resume) is :mod:`gcmpc.rundir`.
 """
 
@@ -108,6 +117,9 @@ class TrainConfig:
         resolve_fraction: share of each minibatch taken from the re-solved entries.
         resolve_iterations: MPPI iterations per re-solve.
         resolve_warm_start: re-solve around the nominal the acting MPC used there.
+        end_state_targets: MPPI rollout end states added to the buffer at every
+            update, each with a target solved from it (0, the paper's form: none;
+            see the module docstring).
         buffer_size: replay buffer capacity (paper: 3000).
         update_every: Z, control steps between updates (paper: 16).
         value_before_first_update: use the untrained net as V before the first
@@ -132,6 +144,7 @@ class TrainConfig:
     resolve_fraction: float = 0.5
     resolve_iterations: int = 1
     resolve_warm_start: bool = True
+    end_state_targets: int = 0
     buffer_size: int = 3000
     update_every: int = 16
     value_before_first_update: bool = False
@@ -157,6 +170,11 @@ class TrainConfig:
                 )
         if self.resolve_iterations < 1:
             raise ValueError("train.resolve_iterations must be >= 1")
+        if not 0 <= self.end_state_targets <= self.controller.num_samples:
+            raise ValueError(
+                "train.end_state_targets must lie in [0, controller.num_samples = "
+                f"{self.controller.num_samples}], got {self.end_state_targets}"
+            )
         if not 0.0 <= self.resolve_fraction <= 1.0:
             raise ValueError("train.resolve_fraction must lie in [0, 1]")
         if not self.episode_s > 0 or not self.eval_episode_s > 0:
@@ -406,9 +424,11 @@ class Trainer:
         goal."""
         e = int(self.row_episode[row])
         if e >= 0:
-            scene = self.draw(e).mpc_scene
-        else:
-            scene = self.task.mpc_scene(self.buffer.goal[row])
+            return self._resolver_in(self.draw(e).mpc_scene)
+        return self._resolver_in(self.task.mpc_scene(self.buffer.goal[row]))
+
+    def _resolver_in(self, scene: Any) -> ValueMPC:
+        """The value MPC that solves targets in ``scene`` (one kept per scene)."""
         key = repr(scene)
         mpc = self._resolvers.get(key)
         if mpc is None:
@@ -443,6 +463,52 @@ class Trainer:
                 seed=int(seeds[j]),
             )
         return out
+
+    def add_end_states(self, mpc: ValueMPC, info: Any, episode: int) -> int:
+        """Buffer ``end_state_targets`` end states of the cycle ``mpc`` just ran
+        (``info``: its MPPIInfo), each with a target solved from it; returns how
+        many were added (see the module docstring)."""
+        n = self.cfg.end_state_targets
+        k = int(info.samples) or len(info.sample_costs)
+        costs = np.asarray(info.sample_costs[:k])
+        ok = np.flatnonzero(np.isfinite(costs))
+        if n == 0 or ok.size == 0:
+            return 0
+        batch = mpc.mppi.batch
+        rng = np.random.default_rng([self.cfg.seed, self.global_step, 9])
+        best = int(ok[np.argmin(costs[ok])])
+        rest = rng.permutation(ok[ok != best])[: n - 1]
+        picks = np.concatenate([[best], rest]).astype(int)
+        ends = batch.states[picks, -1].copy()
+        sensors = batch.sensordata[picks, -1].copy()
+        goal = np.array(batch.goals[-1], dtype=float)
+        standing = ~np.asarray(self.task.fallen(sensors), dtype=bool)
+        if not standing.any():
+            return 0
+        obs = self.task.observation(sensors[standing])
+        H = self.cfg.controller.horizon
+        solver = self._resolver_in(mpc.scene)
+        nominal = np.tile(solver._nominal, (H, 1))
+        seeds = rng.integers(0, 2**31 - 1, size=len(obs))
+        added = 0
+        for x, o, seed in zip(ends[standing], obs, seeds, strict=True):
+            solver.prepare(x)
+            y = solve_target(
+                solver.mppi,
+                x,
+                np.tile(goal, (H + 1, 1)),
+                nominal=nominal,
+                iterations=self.cfg.resolve_iterations,
+                seed=int(seed),
+            )
+            if not math.isfinite(y):
+                continue
+            row = self.buffer.add(o, goal, x, y)
+            self.obs_stats.add(o)
+            self.nominals[row] = nominal
+            self.row_episode[row] = episode
+            added += 1
+        return added
 
     def update(self) -> UpdateStats:
         """One value update (64 minibatches), then refresh the MPC's V."""
@@ -527,7 +593,8 @@ class Trainer:
         tm["mpc"] += agent.mpc_s
         tm["plant"] += timed.step_s
         tm["updates"] += update_s
-        tm["loop"] += wall - agent.mpc_s - timed.step_s - update_s
+        tm["end_states"] += agent.end_state_s
+        tm["loop"] += wall - agent.mpc_s - timed.step_s - update_s - agent.end_state_s
         tm["cycles"] += agent.cycles
         tm["minibatches"] += len(ups) * cfg.value.minibatches
         row = {
@@ -544,6 +611,9 @@ class Trainer:
             "mpc_wall_s": agent.mpc_s,
             "plant_wall_s": timed.step_s,
         }
+        if cfg.end_state_targets:
+            row["end_states"] = agent.end_states
+            row["end_state_wall_s"] = agent.end_state_s
         summary = getattr(draw.disturb, "summary", None)
         if summary is not None:
             row.update(summary())
@@ -575,6 +645,8 @@ class _LearningAgent:
         self.skipped = 0
         self.mpc_s = 0.0  # wall time in the MPC's act (not the value updates)
         self.cycles = 0
+        self.end_states = 0  # end states buffered (``end_state_targets``)
+        self.end_state_s = 0.0  # wall time solving their targets
 
     def reset(self) -> None:
         self.mpc.reset()
@@ -596,11 +668,13 @@ class _LearningAgent:
         else:
             self.skipped += 1
         t.global_step += 1
-        if (
-            t.global_step % t.cfg.update_every == 0
-            and t.buffer.size >= t.cfg.value.batch_size
-        ):
-            t.update()
+        if t.global_step % t.cfg.update_every == 0:
+            if t.cfg.end_state_targets:
+                tic = time.perf_counter()
+                self.end_states += t.add_end_states(self.mpc, info, self.episode)
+                self.end_state_s += time.perf_counter() - tic
+            if t.buffer.size >= t.cfg.value.batch_size:
+                t.update()
         return u, info
 
 
@@ -622,7 +696,9 @@ class _TimedPlant:
 
 #: the parts of :attr:`Trainer.timing` (seconds, but ``cycles`` and ``minibatches``
 #: are counts)
-TIMING_PARTS = ("mpc", "plant", "updates", "loop", "save", "cycles", "minibatches")
+TIMING_PARTS = (
+    "mpc", "plant", "updates", "end_states", "loop", "save", "cycles", "minibatches"
+)  # fmt: skip
 
 
 def time_report(timing: dict[str, float], wall_s: float) -> str:
@@ -644,6 +720,8 @@ def time_report(timing: dict[str, float], wall_s: float) -> str:
         ),
         ("saves (state, value, log, curve)", timing["save"], ""),
     ]
+    if timing["end_states"]:
+        parts.insert(3, ("end-state targets", timing["end_states"], ""))
     rest = wall_s - sum(p[1] for p in parts)
     lines = [f"time: {wall_s:.1f} s wall, {int(timing['cycles'])} control cycles"]
     for name, sec, per in parts + [("other (setup, evaluations)", rest, "")]:

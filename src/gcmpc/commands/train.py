@@ -79,6 +79,20 @@ def register(subparsers) -> None:
         help="entries re-solved per update with --targets resolve (default 32)",
     )
     p.add_argument(
+        "--end-state-targets",
+        type=int,
+        default=None,
+        help="MPPI rollout end states buffered per update, each with a target "
+        "solved from it (default 0: none, the paper's form)",
+    )
+    p.add_argument(
+        "--spin-kick",
+        type=float,
+        default=None,
+        help="largest spin kick of the plant's yaw rate in training episodes, "
+        "rad/s (default 0: none)",
+    )
+    p.add_argument(
         "--eval-every",
         type=int,
         default=None,
@@ -122,6 +136,8 @@ def resolve_config(args: argparse.Namespace):
         "dr": args.dr,
         "targets": args.targets,
         "resolve_states": args.resolve_states,
+        "end_state_targets": args.end_state_targets,
+        "spin_kick": args.spin_kick,
         "eval_every": args.eval_every,
         "seed": args.seed,
     }
