@@ -22,7 +22,9 @@ from gcmpc.diablo.cost import OBS_NAMES_NO_YAW
 from gcmpc.diablo.values import load_value
 from gcmpc.loop import run_episode
 
-SPINS = (-12.0, -6.0, -3.0, -1.0, 1.0, 3.0, 6.0, 12.0)
+SPINS = (-36.0, -24.0, -12.0, -6.0, -3.0, -1.0, 1.0, 3.0, 6.0, 12.0, 24.0, 36.0)
+#: spins at least this fast (rad/s) make the summary line
+FAST = 12.0
 
 
 def states(value: str, duration: float):
@@ -77,9 +79,21 @@ def main() -> None:
                 "mean": float(np.mean(d)),
                 "below_zero": float(np.mean(d < 0)),
             }
+        fast = [w for w in SPINS if abs(w) >= FAST]
+        # the least a fast spin is charged per rad/s, and the largest share of
+        # states at which one is preferred
+        row["fast_min_charge_per_rad_s"] = min(
+            row[f"{w:+g}"]["mean"] / abs(w) for w in fast
+        )
+        row["fast_max_preferred"] = max(row[f"{w:+g}"]["below_zero"] for w in fast)
         out["values"][spec] = row
         cells = "  ".join(f"{w:+g}: {row[f'{w:+g}']['mean']:+.0f}" for w in SPINS)
         print(f"{spec}: V mean {row['V_mean']:.0f}; V(spun) - V by w: {cells}")
+        print(
+            f"  fast spins (|w| >= {FAST:g}): charged at least "
+            f"{row['fast_min_charge_per_rad_s']:+.1f} per rad/s, preferred at up to "
+            f"{100 * row['fast_max_preferred']:.0f} % of the states"
+        )
     print(f"{len(obs)} states; wheel speed difference {k:.2f} rad/s per rad/s of yaw")
     if args.json:
         with open(args.json, "w") as f:
