@@ -20,7 +20,12 @@ def test_end_states_join_the_buffer_with_their_solved_targets(monkeypatch):
     def spy_add(mpc, info, episode):
         b = mpc.mppi.batch
         seen.append(
-            (b.states[:, -1].copy(), np.asarray(info.sample_costs).copy(), b.goals[-1])
+            (
+                b.states[:, -1].copy(),
+                np.asarray(info.sample_costs).copy(),
+                b.goals[-1].copy(),
+                b.controls[:, -1].copy(),
+            )
         )
         return add(mpc, info, episode)
 
@@ -38,17 +43,18 @@ def test_end_states_join_the_buffer_with_their_solved_targets(monkeypatch):
     assert len(seen) == 2 and len(solves) == 6
     assert row["end_states"] == 6 and tr.buffer.size == 32 + 6
     H = cfg.controller.horizon
-    solver = tr._resolver_in(tr.draw(0).mpc_scene)
-    for u, (ends, costs, goal) in enumerate(seen):
+    for u, (ends, costs, goal, last) in enumerate(seen):
         rows = [16 + u * 19 + j for j in range(3)]  # after that cycle's own row
         calls = solves[3 * u : 3 * u + 3]
         # the first is the end of the cheapest rollout; all are rollout ends
         np.testing.assert_array_equal(calls[0][0], ends[np.argmin(costs)])
         picked = [int(np.flatnonzero((ends == c[0]).all(axis=1))[0]) for c in calls]
         assert len(set(picked)) == 3
-        for r, (x, goals, nominal, y) in zip(rows, calls, strict=True):
+        for r, p, (x, goals, nominal, y) in zip(rows, picked, calls, strict=True):
             np.testing.assert_array_equal(goals, np.tile(goal, (H + 1, 1)))
-            np.testing.assert_array_equal(nominal, np.tile(solver._nominal, (H, 1)))
+            # sampled around that rollout's last command, held
+            np.testing.assert_array_equal(nominal, np.tile(last[p], (H, 1)))
+            np.testing.assert_array_equal(tr.nominals[r], nominal)
             # the buffer row: that state, its goal, the solved target, its episode
             np.testing.assert_array_equal(tr.buffer.state[r], x)
             np.testing.assert_array_equal(tr.buffer.goal[r], goal)

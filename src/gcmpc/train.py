@@ -54,7 +54,8 @@ but which the plant seldom visits (a V that is wrong there is what MPPI exploits
 a spin that V thinks cheap), join the buffer: the end state of the rollout of
 lowest cost and ``end_state_targets - 1`` others drawn at random, each with the
 rollout's last goal and a target solved by MPPI from it with the current V (as
-``"resolve"`` solves, from the task's nominal), in the episode's MPC scene.
+``"resolve"`` solves, around the rollout's last command held), in the episode's
+MPC scene.
 Fallen end states are left out (V is the largest value there anyway).
 
 The run directory (files, lock, atomic saves, resume) is :mod:`gcmpc.rundir`.
@@ -486,12 +487,16 @@ class Trainer:
         if not standing.any():
             return 0
         obs = self.task.observation(sensors[standing])
+        # each solve samples around its rollout's last command held (the warm
+        # start's convention): the task's nominal (standing still) would brake a
+        # moving end state and charge it a fall
+        last = batch.controls[picks, -1].copy()[standing]
         H = self.cfg.controller.horizon
         solver = self._resolver_in(mpc.scene)
-        nominal = np.tile(solver._nominal, (H, 1))
         seeds = rng.integers(0, 2**31 - 1, size=len(obs))
         added = 0
-        for x, o, seed in zip(ends[standing], obs, seeds, strict=True):
+        for x, o, u, seed in zip(ends[standing], obs, last, seeds, strict=True):
+            nominal = np.tile(u, (H, 1))
             solver.prepare(x)
             y = solve_target(
                 solver.mppi,
