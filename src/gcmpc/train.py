@@ -121,7 +121,9 @@ class TrainConfig:
         end_state_targets: MPPI rollout end states added to the buffer at every
             update, each with a target solved from it (0, the paper's form: none;
             see the module docstring).
-        buffer_size: replay buffer capacity (paper: 3000).
+        buffer_size: replay buffer capacity (paper: 3000, one entry per control
+            cycle: the last 3 episodes of 10 s; 30000 measured fewer spins at 60
+            episodes, ``docs/slope_values.md``).
         update_every: Z, control steps between updates (paper: 16).
         value_before_first_update: use the untrained net as V before the first
             update (False: terminal value off until then).
