@@ -448,24 +448,56 @@ class Trainer:
     def resolve(self, rows: np.ndarray, *, seed: int) -> np.ndarray:
         """Fresh targets for buffer ``rows`` (n,) with the current V: (n,)."""
         cfg = self.cfg
-        H = cfg.controller.horizon
         out = np.empty(rows.size)
         seeds = np.random.default_rng([cfg.seed, seed, 7]).integers(
             0, 2**31 - 1, size=rows.size
         )
         for j, i in enumerate(rows):
-            goal = self.buffer.goal[i]
-            mpc = self._resolver(i)
-            mpc.prepare(self.buffer.state[i])
-            out[j] = solve_target(
-                mpc.mppi,
+            out[j] = self._solve(
+                self._resolver(i),
                 self.buffer.state[i],
-                np.tile(goal, (H + 1, 1)),
-                nominal=self.nominals[i] if cfg.resolve_warm_start else None,
-                iterations=cfg.resolve_iterations,
-                seed=int(seeds[j]),
+                self.buffer.goal[i],
+                self.nominals[i] if cfg.resolve_warm_start else None,
+                int(seeds[j]),
             )
         return out
+
+    def _solve(
+        self,
+        mpc: ValueMPC,
+        state: np.ndarray,
+        goal: np.ndarray,
+        nominal: np.ndarray | None,
+        seed: int,
+    ) -> float:
+        """The target at ``state`` for the constant ``goal``, solved by ``mpc`` (a
+        resolver) with the current V (:func:`solve_target`)."""
+        mpc.prepare(state)
+        return solve_target(
+            mpc.mppi,
+            state,
+            np.tile(goal, (self.cfg.controller.horizon + 1, 1)),
+            nominal=nominal,
+            iterations=self.cfg.resolve_iterations,
+            seed=seed,
+        )
+
+    def remember(
+        self,
+        obs: np.ndarray,
+        goal: np.ndarray,
+        state: np.ndarray,
+        target: float,
+        nominal: np.ndarray,
+        episode: int,
+    ) -> int:
+        """Buffer one entry with what re-solves and the support need: returns its
+        row."""
+        row = self.buffer.add(obs, goal, state, target)
+        self.obs_stats.add(obs)
+        self.nominals[row] = nominal
+        self.row_episode[row] = episode
+        return row
 
     def add_end_states(self, mpc: ValueMPC, info: Any, episode: int) -> int:
         """Buffer ``end_state_targets`` end states of the cycle ``mpc`` just ran
@@ -473,48 +505,34 @@ class Trainer:
         many were added (see the module docstring)."""
         n = self.cfg.end_state_targets
         k = int(info.samples) or len(info.sample_costs)
-        costs = np.asarray(info.sample_costs[:k])
-        ok = np.flatnonzero(np.isfinite(costs))
+        ok = np.flatnonzero(np.isfinite(info.sample_costs[:k]))
         if n == 0 or ok.size == 0:
             return 0
-        batch = mpc.mppi.batch
         rng = np.random.default_rng([self.cfg.seed, self.global_step, 9])
-        best = int(ok[np.argmin(costs[ok])])
+        best = int(ok[np.argmin(info.sample_costs[ok])])
         rest = rng.permutation(ok[ok != best])[: n - 1]
         picks = np.concatenate([[best], rest]).astype(int)
-        ends = batch.states[picks, -1].copy()
-        sensors = batch.sensordata[picks, -1].copy()
-        goal = np.array(batch.goals[-1], dtype=float)
-        standing = ~np.asarray(self.task.fallen(sensors), dtype=bool)
-        if not standing.any():
+        batch = mpc.mppi.batch
+        sensors = batch.sensordata[picks, -1]  # fancy indexing: copies
+        picks = picks[~np.asarray(self.task.fallen(sensors), dtype=bool)]
+        if picks.size == 0:
             return 0
-        obs = self.task.observation(sensors[standing])
-        # each solve samples around its rollout's last command held (the warm
-        # start's convention): the task's nominal (standing still) would brake a
-        # moving end state and charge it a fall
-        last = batch.controls[picks, -1].copy()[standing]
+        obs = self.task.observation(batch.sensordata[picks, -1])
+        goal = np.array(batch.goals[-1], dtype=float)
         H = self.cfg.controller.horizon
         solver = self._resolver_in(mpc.scene)
-        seeds = rng.integers(0, 2**31 - 1, size=len(obs))
+        seeds = rng.integers(0, 2**31 - 1, size=picks.size)
         added = 0
-        for x, o, u, seed in zip(ends[standing], obs, last, seeds, strict=True):
-            nominal = np.tile(u, (H, 1))
-            solver.prepare(x)
-            y = solve_target(
-                solver.mppi,
-                x,
-                np.tile(goal, (H + 1, 1)),
-                nominal=nominal,
-                iterations=self.cfg.resolve_iterations,
-                seed=int(seed),
-            )
-            if not math.isfinite(y):
-                continue
-            row = self.buffer.add(o, goal, x, y)
-            self.obs_stats.add(o)
-            self.nominals[row] = nominal
-            self.row_episode[row] = episode
-            added += 1
+        for i, o, seed in zip(picks, obs, seeds, strict=True):
+            x = batch.states[i, -1].copy()
+            # around the rollout's last command held (the warm start's
+            # convention): the task's nominal (standing still) would brake a
+            # moving end state and charge it a fall
+            nominal = np.tile(batch.controls[i, -1], (H, 1))
+            y = self._solve(solver, x, goal, nominal, int(seed))
+            if math.isfinite(y):
+                self.remember(o, goal, x, y, nominal, episode)
+                added += 1
         return added
 
     def update(self) -> UpdateStats:
@@ -668,10 +686,7 @@ class _LearningAgent:
         self.mpc_s += time.perf_counter() - tic
         self.cycles += 1
         if math.isfinite(info.cost):
-            row = t.buffer.add(o, goals[0], x, info.cost)
-            t.obs_stats.add(o)
-            t.nominals[row] = nominal
-            t.row_episode[row] = self.episode
+            t.remember(o, goals[0], x, info.cost, nominal, self.episode)
         else:
             self.skipped += 1
         t.global_step += 1

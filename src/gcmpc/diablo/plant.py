@@ -106,8 +106,7 @@ class DiabloPlant(MujocoPlant):
         rot = d.xmat[self._body].reshape(3, 3)
         # the free joint's angular velocity is in the base's frame
         d.qvel[3:6] += yaw_rate * rot[2, :]
-        heading = math.atan2(rot[1, 0], rot[0, 0])
-        fwd = np.array([math.cos(heading), math.sin(heading)])
+        fwd = rot[:2, 0] / np.linalg.norm(rot[:2, 0])  # the heading, horizontal
         base = d.xpos[self._body, :2]
         for side in ("left", "right"):
             wheel = m.body(f"{side}_wheel").id
