@@ -321,3 +321,39 @@ def test_sigterm_stops_like_ctrl_c_and_resume_goes_on(tmp_path):
     assert rc == 0
     rows = [json.loads(x) for x in log.read_text().splitlines()]
     assert [r["episode"] for r in rows] == list(range(done + 1))
+
+
+def test_cli_flags_reach_the_train_config():
+    from gcmpc.cli import build_parser
+    from gcmpc.commands.train import resolve_config
+
+    flags = ["train", "--task", "slope", "--buffer-size", "30000", "--spin-kick", "4"]
+    cfg = resolve_config(build_parser().parse_args(flags))
+    assert (cfg.task, cfg.buffer_size, cfg.spin_kick) == ("slope", 30000, 4.0)
+    assert cfg.controller.horizon == 46
+    default = resolve_config(build_parser().parse_args(["train", "--task", "flat"]))
+    assert default.buffer_size == 3000 and default.controller.horizon == 40
+
+
+def test_recipes_train_the_shipped_values_or_the_papers_form():
+    from gcmpc.cli import build_parser
+    from gcmpc.commands.train import resolve_config
+    from gcmpc.diablo.training import train_recipe
+    from gcmpc.diablo.values import load_value, shipped_value
+
+    def parse(*flags):
+        return resolve_config(build_parser().parse_args(["train", *flags]))
+
+    # the slope values shipped: their training run's settings are the recipe's
+    for name in ("slope_dr", "slope_nodr"):
+        meta = load_value(shipped_value(name)).meta["train_config"]
+        cfg = parse("--task", "slope", "--dr" if meta["dr"] else "--no-dr")
+        assert cfg.slope_goal == meta["slope_goal"] == "heading"
+        assert cfg.controller.obs_yaw == meta["controller"]["obs_yaw"] == "none"
+        assert cfg.controller.horizon == meta["controller"]["horizon"]
+        assert cfg.controller.model_dt == meta["controller"]["model_dt"]
+    paper = parse("--task", "slope", "--recipe", "paper")
+    assert (paper.slope_goal, paper.controller.obs_yaw) == ("plane", "world")
+    assert parse("--task", "flat") == train_recipe("flat", "paper")
+    with pytest.raises(ValueError, match="recipe must be one of"):
+        train_recipe("slope", "best")

@@ -36,6 +36,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from gcmpc.config import load_config
+from gcmpc.diablo.training import RECIPES
 
 
 def register(subparsers) -> None:
@@ -46,6 +47,14 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--task", choices=("flat", "slope"), default=None)
+    p.add_argument(
+        "--recipe",
+        choices=RECIPES,
+        default="shipped",
+        help="how a run without --config trains: as the shipped values were "
+        "(default; on slopes goal alpha along the heading and o without the world "
+        "yaw) or in the paper's form",
+    )
     p.add_argument(
         "--horizon",
         type=int,
@@ -93,6 +102,13 @@ def register(subparsers) -> None:
         "rad/s (default 0: none)",
     )
     p.add_argument(
+        "--buffer-size",
+        type=int,
+        default=None,
+        help="replay buffer capacity in entries, one per control cycle "
+        "(default 3000, the paper's: the last 3 episodes of 10 s)",
+    )
+    p.add_argument(
         "--eval-every",
         type=int,
         default=None,
@@ -115,6 +131,7 @@ def register(subparsers) -> None:
 def resolve_config(args: argparse.Namespace):
     """Defaults <- run dir config (--resume) or --config <- flags."""
     from gcmpc.diablo.training import DiabloTrainConfig as TrainConfig
+    from gcmpc.diablo.training import train_recipe
     from gcmpc.rundir import CONFIG_FILE
 
     if args.config is not None:
@@ -124,11 +141,7 @@ def resolve_config(args: argparse.Namespace):
     else:
         if args.task is None:
             raise ValueError("--task flat|slope is required (or --config/--resume)")
-        horizon = args.horizon or (46 if args.task == "slope" else 40)
-        cfg = TrainConfig(
-            task=args.task,
-            controller=replace(TrainConfig().controller, horizon=horizon),
-        )
+        cfg = train_recipe(args.task, args.recipe)
     top = {
         "task": args.task,
         "episodes": args.episodes,
@@ -138,6 +151,7 @@ def resolve_config(args: argparse.Namespace):
         "resolve_states": args.resolve_states,
         "end_state_targets": args.end_state_targets,
         "spin_kick": args.spin_kick,
+        "buffer_size": args.buffer_size,
         "eval_every": args.eval_every,
         "seed": args.seed,
     }

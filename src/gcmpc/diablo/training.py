@@ -3,8 +3,8 @@ its domain randomisation, and the internal step values are trained at."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
 
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.task import DiabloTask
@@ -12,6 +12,11 @@ from gcmpc.train import TrainConfig
 
 #: the MPC's internal timestep while training (the shipped values use it)
 TRAIN_MODEL_DT = 0.01
+#: the MPC horizon a task's value is trained at (control steps; the paper's)
+TRAIN_HORIZON: dict[str, int] = {"flat": 40, "slope": 46}
+#: training recipes: "shipped" (how the shipped values were trained; the default)
+#: and "paper" (the paper's form; see :func:`train_recipe`)
+RECIPES: tuple[str, ...] = ("shipped", "paper")
 
 
 @dataclass(frozen=True)
@@ -60,3 +65,28 @@ def baseline_controller() -> ControllerConfig:
     with (internal dt 10 ms), so that plain MPC and a value on one grid differ only
     in horizon and terminal value."""
     return ControllerConfig(model_dt=TRAIN_MODEL_DT)
+
+
+def train_recipe(
+    task: str, recipe: str = "shipped", **overrides: Any
+) -> DiabloTrainConfig:
+    """The training run of ``task`` by ``recipe``, with ``overrides`` on top.
+
+    ``"paper"`` is the paper's form: the slope task's training planes rise along
+    world x (goal alpha = their inclination) and o holds the world yaw.
+    ``"shipped"`` is how the shipped values were trained: for the flat task the
+    same; for the slope task goal alpha is the slope along the robot's heading and
+    o has no world yaw (``docs/slope_values.md`` measures why). Both train at
+    :data:`TRAIN_HORIZON` and :data:`TRAIN_MODEL_DT`.
+    """
+    if recipe not in RECIPES:
+        raise ValueError(f"recipe must be one of {RECIPES}, got {recipe!r}")
+    if task not in TRAIN_HORIZON:
+        raise ValueError(f"task must be one of {tuple(TRAIN_HORIZON)}, got {task!r}")
+    ctrl = replace(DiabloTrainConfig().controller, horizon=TRAIN_HORIZON[task])
+    form: dict[str, Any] = {}
+    if task == "slope" and recipe == "shipped":
+        form = {"slope_goal": "heading"}
+        ctrl = replace(ctrl, obs_yaw="none")
+    cfg = DiabloTrainConfig(task=task, controller=ctrl, **form)  # type: ignore[arg-type]
+    return replace(cfg, **overrides) if overrides else cfg

@@ -325,18 +325,19 @@ def _grid_report(res: dict) -> list[str]:
 
 
 def _retrain(task: str, horizon: int, budget: Budget, out: Path, seed: int) -> Path:
-    from gcmpc.diablo.training import DiabloTrainConfig
+    from gcmpc.diablo.training import train_recipe
     from gcmpc.rundir import STATE_FILE, VALUE_FILE
     from gcmpc.train import train
 
     run_dir = out / f"train-{task}"
-    cfg = DiabloTrainConfig(
-        task=task,
+    cfg = train_recipe(
+        task,
+        dr=task == "slope",  # as slope_dr, the value it stands in for
         episodes=budget.train_episodes,
         episode_s=budget.train_episode_s,
         seed=seed,
-        controller=replace(DiabloTrainConfig().controller, horizon=horizon),
     )
+    cfg = replace(cfg, controller=replace(cfg.controller, horizon=horizon))
     train(cfg.make_task(), cfg, run_dir, resume=(run_dir / STATE_FILE).exists())
     return run_dir / VALUE_FILE
 
