@@ -122,8 +122,8 @@ class TrainConfig:
             update, each with a target solved from it (0, the paper's form: none;
             see the module docstring).
         buffer_size: replay buffer capacity (paper: 3000, one entry per control
-            cycle: the last 3 episodes of 10 s; 30000 measured fewer spins at 60
-            episodes, ``docs/slope_values.md``).
+            cycle: the last 3 episodes of 10 s; the shipped slope values use
+            30000, ``gcmpc.diablo.training.train_recipe``).
         update_every: Z, control steps between updates (paper: 16).
         value_before_first_update: use the untrained net as V before the first
             update (False: terminal value off until then).

@@ -105,8 +105,9 @@ def register(subparsers) -> None:
         "--buffer-size",
         type=int,
         default=None,
-        help="replay buffer capacity in entries, one per control cycle "
-        "(default 3000, the paper's: the last 3 episodes of 10 s)",
+        help="replay buffer capacity in entries, one per control cycle (default: "
+        "slope 30000, the last 30 episodes of 10 s; flat and --recipe paper "
+        "3000, the paper's)",
     )
     p.add_argument(
         "--eval-every",

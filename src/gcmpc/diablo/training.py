@@ -17,6 +17,9 @@ TRAIN_HORIZON: dict[str, int] = {"flat": 40, "slope": 46}
 #: training recipes: "shipped" (how the shipped values were trained; the default)
 #: and "paper" (the paper's form; see :func:`train_recipe`)
 RECIPES: tuple[str, ...] = ("shipped", "paper")
+#: the shipped slope values' replay buffer: the last 30 training episodes of 10 s
+#: (the paper's 3000 holds the last 3; ``docs/slope_values.md``)
+SHIPPED_SLOPE_BUFFER = 30000
 
 
 @dataclass(frozen=True)
@@ -75,8 +78,9 @@ def train_recipe(
     ``"paper"`` is the paper's form: the slope task's training planes rise along
     world x (goal alpha = their inclination) and o holds the world yaw.
     ``"shipped"`` is how the shipped values were trained: for the flat task the
-    same; for the slope task goal alpha is the slope along the robot's heading and
-    o has no world yaw (``docs/slope_values.md`` measures why). Both train at
+    same; for the slope task goal alpha is the slope along the robot's heading, o
+    has no world yaw, and the replay buffer holds :data:`SHIPPED_SLOPE_BUFFER`
+    entries (``docs/slope_values.md`` measures why). Both train at
     :data:`TRAIN_HORIZON` and :data:`TRAIN_MODEL_DT`.
     """
     if recipe not in RECIPES:
@@ -86,7 +90,7 @@ def train_recipe(
     ctrl = replace(DiabloTrainConfig().controller, horizon=TRAIN_HORIZON[task])
     form: dict[str, Any] = {}
     if task == "slope" and recipe == "shipped":
-        form = {"slope_goal": "heading"}
+        form = {"slope_goal": "heading", "buffer_size": SHIPPED_SLOPE_BUFFER}
         ctrl = replace(ctrl, obs_yaw="none")
     cfg = DiabloTrainConfig(task=task, controller=ctrl, **form)  # type: ignore[arg-type]
     return replace(cfg, **overrides) if overrides else cfg
