@@ -244,3 +244,43 @@ def test_terminal_alpha_state_reaches_only_the_slope_value_episodes(tmp_path, va
     }
     with pytest.raises(ValueError, match="terminal_alpha must be one of"):
         rp.reproduce(tmp_path, sections=("e4",), terminal_alpha="plan")
+
+
+def test_compare_puts_an_earlier_runs_numbers_beside_this_ones(
+    tmp_path, values, make_value, capsys
+):
+    kw = dict(budget=TINY, sections=("e3",), executor=LocalExecutor(1))
+    first = rp.reproduce(tmp_path / "a", values=values, **kw)
+    other = dict(values)
+    other["slope_dr"] = make_value(
+        tmp_path / "other.npz", "slope", 46, train_config={"seed": 7}
+    )
+    doc = rp.reproduce(
+        tmp_path / "b", values=other, compare=tmp_path / "a" / "report.json", **kw
+    )
+    # each run says which bytes ran, not only which path
+    ran, was = doc["config"]["value_digests"], doc["earlier"]["value_digests"]
+    assert ran["flat"] == was["flat"] and ran["slope_dr"] != was["slope_dr"]
+    then = first["sections"]["e3"]["summary"]
+    assert doc["earlier"]["sections"]["e3"] == rp.SECTION_KINDS["e3"].headline(
+        first["sections"]["e3"]
+    )
+    md = (tmp_path / "b" / "report.md").read_text()
+    assert "Against the earlier run" in md and f"sha256 {ran['slope_dr']}" in md
+    now = doc["sections"]["e3"]["summary"]
+    for task in ("flat", "slope"):
+        cell = f"{now[task]['rms_error_m']:.3f} ({then[task]['rms_error_m']:.3f})"
+        row = next(ln for ln in md.splitlines() if ln.startswith(f"| {task} | 0/1"))
+        assert cell in row, (task, row)
+    # a bad report is refused before anything runs, in one line
+    rc = main(
+        ["reproduce", "--compare", str(tmp_path / "nope"), "--out", str(tmp_path)]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and "--compare" in err and "no such report" in err
+    (tmp_path / "x.json").write_text('{"a": 1}')
+    rc = main(
+        ["reproduce", "--compare", str(tmp_path / "x.json"), "--out", str(tmp_path)]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and "not a `gcmpc reproduce` report.json" in err

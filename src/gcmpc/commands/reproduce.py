@@ -24,7 +24,9 @@ not depend on the executor or the worker count (compute times do).
 
 Nothing is lost on an interrupt: every finished episode is kept in
 ``<out>/episodes/``; run the same command again (same ``--out``) and only the
-missing episodes run. ``--trials``, ``--grid-points``, ``--grid-episode-s`` and
+missing episodes run. ``--compare OLD/report.json`` puts an earlier run's
+headline numbers beside this one's (for example the report of earlier values).
+``--trials``, ``--grid-points``, ``--grid-episode-s`` and
 ``--lemniscate-s`` and ``--short-course`` trade statistics for time; the report
 says which budget ran.
 """
@@ -125,6 +127,14 @@ def register(subparsers) -> None:
         help="slope values: ask V about the planned goal slope (goal, the paper's) "
         "or the slope under each rollout's final position (state)",
     )
+    p.add_argument(
+        "--compare",
+        type=Path,
+        default=None,
+        metavar="REPORT",
+        help="an earlier run's report.json (or its folder): put its headline "
+        "numbers beside this run's, section by section",
+    )
     p.set_defaults(func=run)
 
 
@@ -190,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
                 executor=ex,
                 progress=bar,
                 terminal_alpha=args.terminal_alpha,
+                compare=args.compare,
             )
         except KeyboardInterrupt:
             bar.close()

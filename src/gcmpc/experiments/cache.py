@@ -91,7 +91,11 @@ def _same(a: Any, b: Any) -> bool:
         return False
 
 
-def _file_digest(path: str, memo: dict[str, str]) -> str:
+def file_digest(path: str | os.PathLike, memo: dict[str, str] | None = None) -> str:
+    """The SHA-256 of a file's bytes (hex), remembered in ``memo`` by path."""
+    path = str(path)
+    if memo is None:
+        memo = {}
     if path not in memo:
         h = hashlib.sha256()
         with open(path, "rb") as f:
@@ -117,7 +121,7 @@ class EpisodeCache:
         value = getattr(spec, "value_path", None)
         parts = [gcmpc.__version__, describe(item)]
         if value:
-            parts.append(_file_digest(str(value), self._digests))
+            parts.append(file_digest(value, self._digests))
         return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
 
     def path(self, item: Any) -> Path:

@@ -44,7 +44,7 @@ import numpy as np
 from gcmpc.diablo.scenarios import VALUE_TASK
 from gcmpc.diablo.values import SHIPPED, shipped_value
 from gcmpc.executor import Executor, LocalExecutor
-from gcmpc.experiments.cache import EpisodeCache
+from gcmpc.experiments.cache import EpisodeCache, file_digest
 
 SECTIONS: tuple[str, ...] = ("e1", "e2", "e3", "e4", "e5")
 #: finished episodes under ``out`` (reused by a rerun with the same settings)
@@ -132,6 +132,10 @@ class ReproduceConfig:
     budget: Budget = field(default_factory=Budget)
     #: the slope values' terminal-goal slope (ControllerConfig.terminal_alpha)
     terminal_alpha: str = "goal"
+    #: the first 12 hex digits of each value's SHA-256
+    value_digests: dict[str, str] = field(default_factory=dict)
+    #: an earlier run's report.json whose numbers the report puts beside these
+    compare: str = ""
 
 
 def resolve_values(given: dict[str, str | os.PathLike | None]) -> dict[str, str | None]:
@@ -550,15 +554,69 @@ def _report_e5(doc: dict) -> list[str]:
     ]
 
 
+def _count(n: Any, of: Any) -> str:
+    return "-" if n is None else f"{n}/{of}"
+
+
+def _num(x: Any, fmt: str) -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def _grid_headline(doc: dict) -> dict[str, dict[str, str]]:
+    return {
+        e["label"]: {
+            "falls": _count(e.get("falls"), e.get("n")),
+            "mean reward": _num(e.get("mean_reward"), ".1f"),
+        }
+        for e in doc.get("entries", [])
+    }
+
+
+def _e3_headline(doc: dict) -> dict[str, dict[str, str]]:
+    return {
+        task: {
+            "falls": _count(s.get("falls"), s.get("runs")),
+            "spins": _count(s.get("spins"), s.get("runs")),
+            "RMS error (m)": _num(s.get("rms_error_m"), ".3f"),
+            "max error (m)": _num(s.get("max_error_m"), ".3f"),
+        }
+        for task, s in doc.get("summary", {}).items()
+    }
+
+
+def _e4_headline(doc: dict) -> dict[str, dict[str, str]]:
+    return {
+        m: {
+            "falls": _count(s.get("falls"), s.get("trials")),
+            "spins": _count(s.get("spins"), s.get("trials")),
+            "normalised cost": _num(s.get("normalised_cost_mean"), ".3f"),
+        }
+        for m, s in doc.get("summary", {}).items()
+    }
+
+
+def _e5_headline(doc: dict) -> dict[str, dict[str, str]]:
+    return {
+        c: {
+            "recovered": _count(s.get("recovered"), s.get("trials")),
+            "falls": _count(s.get("falls"), s.get("trials")),
+            "spins": _count(s.get("spins"), s.get("trials")),
+        }
+        for c, s in doc.get("summary", {}).items()
+    }
+
+
 @dataclass(frozen=True)
 class _SectionKind:
     """A section of the report: its title, how it plans its jobs, turns their
-    results into its part of ``report.json`` and writes that part as Markdown."""
+    results into its part of ``report.json``, writes that part as Markdown, and
+    its headline numbers by row (what ``compare`` puts beside an earlier run's)."""
 
     title: str
     plan: Callable[[str, _Context], _Section]
     finish: Callable[[_Section, list, _Context], dict]
     report: Callable[[dict], list[str]]
+    headline: Callable[[dict], dict[str, dict[str, str]]]
 
 
 #: The sections of the report, in order: E1/E2 grids, E3-E5 trials.
@@ -568,27 +626,103 @@ SECTION_KINDS: dict[str, _SectionKind] = {
         _plan_grid,
         _finish_grid_section,
         _grid_report,
+        _grid_headline,
     ),
     "e2": _SectionKind(
         "E2: sloped ground, proposed H = 46 against plain MPC",
         _plan_grid,
         _finish_grid_section,
         _grid_report,
+        _grid_headline,
     ),
     "e3": _SectionKind(
         "E3: lemniscate tracking with the learned values",
         _plan_e3,
         _finish_e3,
         _report_e3,
+        _e3_headline,
     ),
     "e4": _SectionKind(
         "E4: real-timeness and control performance on the 15 deg ramps",
         _plan_e4,
         _finish_e4,
         _report_e4,
+        _e4_headline,
     ),
-    "e5": _SectionKind("E5: pushes while descending", _plan_e5, _finish_e5, _report_e5),
+    "e5": _SectionKind(
+        "E5: pushes while descending",
+        _plan_e5,
+        _finish_e5,
+        _report_e5,
+        _e5_headline,
+    ),
 }
+
+
+def load_earlier(path: str | os.PathLike) -> dict:
+    """An earlier run's ``report.json`` (or the folder that holds it), checked."""
+    import json
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / "report.json"
+    if not p.is_file():
+        raise FileNotFoundError(
+            f"--compare {path}: no such report; give the report.json of an earlier "
+            "`gcmpc reproduce` run, or its output folder"
+        )
+    try:
+        doc = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--compare {p}: not JSON ({e})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("sections"), dict):
+        raise ValueError(
+            f"--compare {p}: not a `gcmpc reproduce` report.json (it has no 'sections')"
+        )
+    return doc
+
+
+def _earlier_part(earlier: dict, path: str) -> dict:
+    """What the report keeps of an earlier run: where it is, its values and its
+    headline numbers by section."""
+    cfg = earlier.get("config", {})
+    return {
+        "path": path,
+        "values": cfg.get("values", {}),
+        "value_digests": cfg.get("value_digests", {}),
+        "sections": {
+            name: SECTION_KINDS[name].headline(doc)
+            for name, doc in earlier["sections"].items()
+            if name in SECTION_KINDS
+        },
+    }
+
+
+def _compare_lines(now: dict, earlier: dict) -> list[str]:
+    """A table of this section's headline numbers, the earlier run's in brackets."""
+    rows = list(now) + [r for r in earlier if r not in now]
+    cols: list[str] = []
+    for part in (now, earlier):
+        for r in part.values():
+            cols += [c for c in r if c not in cols]
+    lines = [
+        "| " + " | ".join(["", *cols]) + " |",
+        "|" + "---|" * (len(cols) + 1),
+    ]
+    for r in rows:
+        a, b = now.get(r, {}), earlier.get(r, {})
+        cells = []
+        for c in cols:
+            x, y = a.get(c, "-"), b.get(c)
+            cells.append(x if y is None else f"{x} ({y})")
+        lines.append("| " + " | ".join([r, *cells]) + " |")
+    return lines
+
+
+def value_digests(values: dict[str, str | None]) -> dict[str, str]:
+    """The first 12 hex digits of each value checkpoint's SHA-256 (a report says
+    which bytes ran, not only which path)."""
+    return {name: file_digest(p)[:12] for name, p in values.items() if p}
 
 
 def reproduce(
@@ -603,6 +737,7 @@ def reproduce(
     executor: Executor | None = None,
     progress: Callable[[int, int], None] | None = None,
     terminal_alpha: str = "goal",
+    compare: str | os.PathLike | None = None,
 ) -> dict:
     """Run the experiments and write ``report.md``, ``report.json``,
     ``reproduce.toml`` and the figures into ``out``.
@@ -621,6 +756,9 @@ def reproduce(
             Proposed, E5): ``ControllerConfig.terminal_alpha``
             ("goal": the planned goal slope, as the paper; "state": the slope
             under each rollout's final position).
+        compare: an earlier run's ``report.json`` (or its folder): each section
+            then gets a table of its headline numbers with the earlier run's
+            beside them (:func:`load_earlier`; checked before anything runs).
 
     Returns:
         The report as a dict (what ``report.json`` holds).
@@ -637,6 +775,7 @@ def reproduce(
 
     ControllerConfig(terminal_alpha=terminal_alpha)  # the one check of the value
     vals = resolve_values(values or {})
+    earlier = load_earlier(compare) if compare else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     own_executor = executor is None
@@ -651,6 +790,8 @@ def reproduce(
         values={k: v or "" for k, v in vals.items()},
         budget=budget,
         terminal_alpha=terminal_alpha,
+        value_digests=value_digests(vals),
+        compare=str(compare or ""),
     )
     write_config(out / "reproduce.toml", cfg)
     t0 = time.perf_counter()
@@ -713,6 +854,8 @@ def reproduce(
         "sections": {},
         "episodes_reused": len(items) - len(todo),
     }
+    if earlier is not None:
+        report["earlier"] = _earlier_part(earlier, str(compare))
     k = 0
     for name, sec in secs.items():
         rs = results[k : k + len(sec.items)]
@@ -798,6 +941,8 @@ def markdown(report: dict) -> str:
         else "custom budget (see below)"
     )
     reused = report.get("episodes_reused", 0)
+    digests = cfg.get("value_digests", {})
+    earlier = report.get("earlier")
     lines = [
         "# gcmpc: the paper's experiments, our numbers beside the paper's",
         "",
@@ -819,7 +964,10 @@ def markdown(report: dict) -> str:
         ),
         "- values: "
         + "; ".join(
-            f"{k}: `{v}`" if v else f"{k}: missing" for k, v in cfg["values"].items()
+            (f"{k}: `{v}`" + (f" (sha256 {digests[k]})" if k in digests else ""))
+            if v
+            else f"{k}: missing"
+            for k, v in cfg["values"].items()
         ),
         "",
         "Compute times are of the whole control framework per 10 ms cycle (state "
@@ -836,6 +984,20 @@ def markdown(report: dict) -> str:
         "the paper's statistics.",
         "",
     ]
+    if earlier:
+        ev = earlier.get("values", {})
+        ed = earlier.get("value_digests", {})
+        lines += [
+            f"Beside each section's numbers, in brackets, those of an earlier run "
+            f"(`{earlier['path']}`; values: "
+            + "; ".join(
+                f"{k}: `{v}`" + (f" (sha256 {ed[k]})" if k in ed else "")
+                for k, v in ev.items()
+                if v
+            )
+            + ").",
+            "",
+        ]
     for name, doc in report["sections"].items():
         kind = SECTION_KINDS[name]
         lines += [f"## {kind.title}", "", f"**Paper:** {doc['paper']}.", ""]
@@ -845,6 +1007,13 @@ def markdown(report: dict) -> str:
             lines += [f"> {note}", ""]
         body = kind.report(doc)
         lines += body + [""]
+        if earlier and name in earlier["sections"]:
+            lines += [
+                "Against the earlier run (its numbers in brackets):",
+                "",
+                *_compare_lines(kind.headline(doc), earlier["sections"][name]),
+                "",
+            ]
         if doc.get("figure"):
             lines += [f"![{name}]({doc['figure']})", ""]
     return "\n".join(lines).rstrip() + "\n"
@@ -856,8 +1025,10 @@ __all__ = [
     "SECTIONS",
     "Budget",
     "ReproduceConfig",
+    "load_earlier",
     "markdown",
     "reproduce",
     "resolve_values",
     "run_item",
+    "value_digests",
 ]
