@@ -16,7 +16,8 @@ Reports per case: falls, the largest |yaw rate| (rad/s; a spin is beyond
 cost within 20 % of the flat value's.
 
     python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH[,PATH..]]
-        [--seeds 3] [--workers 2] [--ensemble-kappa 1] [--json]
+        [--seeds 3] [--workers 2] [--ensemble-kappa 1] [--terminal-alpha state]
+        [--json]
 """
 
 from __future__ import annotations
@@ -46,16 +47,15 @@ FLAT_COST_MARGIN = 0.20
 
 
 def run_case(job: tuple) -> dict:
-    """One episode: (value spec, ground, heading in degrees, seed[, support_z[,
-    ensemble_kappa]]); a spec of comma-separated paths is an ensemble."""
+    """One episode: (value spec, ground, heading in degrees, seed[, controller
+    overrides]); a spec of comma-separated paths is an ensemble."""
     from gcmpc.diablo.planner import GoalPlanner, StraightLine
     from gcmpc.diablo.terrain import Flat, Slope
     from gcmpc.loop import SimConfig, run_episode
     from gcmpc.value_mpc import ValueMPC
 
     path, ground, heading, seed, *rest = job
-    support_z = float(rest[0]) if rest else 0.0
-    kappa = float(rest[1]) if len(rest) > 1 else 1.0
+    overrides = dict(rest[0]) if rest else {}
     trained = load_value(path)
     alpha = GROUNDS[ground]
     terrain = Slope(alpha, heading_deg=heading) if alpha else Flat()
@@ -69,13 +69,7 @@ def run_case(job: tuple) -> dict:
         v_range=tuple(lo_hi[0]),
         w_range=tuple(lo_hi[1]),
     )
-    ccfg = replace(
-        trained.controller,
-        seed=seed,
-        nthread=1,
-        support_z=support_z,
-        ensemble_kappa=kappa,
-    )
+    ccfg = replace(trained.controller, seed=seed, nthread=1, **overrides)
     task = ccfg.task(trained.kind)
     plant = task.make_plant(terrain, plant_dt=0.001)
     with ValueMPC(
@@ -175,12 +169,22 @@ def main(argv: list[str] | None = None) -> int:
         default=1.0,
         help="with an ensemble (--value a.npz,b.npz): mean + KAPPA x std",
     )
+    p.add_argument(
+        "--terminal-alpha",
+        choices=("goal", "state"),
+        default=None,
+        help="controller.terminal_alpha of the value under test (default: the "
+        "controller it was trained with)",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     value = _resolve(args.value)
     flat = str(shipped_value("flat"))
+    overrides = {"support_z": args.support_z, "ensemble_kappa": args.ensemble_kappa}
+    if args.terminal_alpha:
+        overrides["terminal_alpha"] = args.terminal_alpha
     jobs = [
-        (value, g, h, s, args.support_z, args.ensemble_kappa)
+        (value, g, h, s, overrides)
         for g in GROUNDS
         for h in HEADINGS_DEG
         for s in range(args.seeds)
