@@ -225,22 +225,23 @@ def test_cache_keys_ignore_options_left_at_their_defaults():
     assert describe((Job(1), (0.2, 0.0))) == "(Job(h=1), (0.2, 0.0, ), )"
 
 
-def test_terminal_alpha_state_reaches_only_the_slope_value_episodes(tmp_path, values):
+def test_terminal_alpha_reaches_only_the_slope_value_episodes(tmp_path, values):
     from gcmpc.experiments import e3, e4
 
     trials = e3.plan({"flat": values["flat"], "slope": values["slope_dr"]}, runs=1)[0]
     trials += e4.plan(values, trials=1, short=True)[0]
+    assert {t.controller.terminal_alpha for t in trials} == {"state"}  # the default
     got = {
-        t.method: rp._with_terminal_alpha(t, "state").controller.terminal_alpha
+        t.method: rp._with_terminal_alpha(t, "goal").controller.terminal_alpha
         for t in trials
     }
     assert got == {
-        "flat": "goal",
-        "slope": "state",
-        "Proposed (SHDR)": "state",
-        "Proposed (SH)": "state",
-        "MPC (SH)": "goal",
-        "MPC (LH)": "goal",
+        "flat": "state",
+        "slope": "goal",
+        "Proposed (SHDR)": "goal",
+        "Proposed (SH)": "goal",
+        "MPC (SH)": "state",
+        "MPC (LH)": "state",
     }
     with pytest.raises(ValueError, match="terminal_alpha must be one of"):
         rp.reproduce(tmp_path, sections=("e4",), terminal_alpha="plan")

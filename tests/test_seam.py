@@ -21,7 +21,7 @@ from gcmpc.diablo.controller import ControllerConfig, DiabloMPC
 from gcmpc.diablo.cost import CostConfig, max_stage_cost
 from gcmpc.diablo.plant import DiabloPlant
 from gcmpc.diablo.scenarios import build
-from gcmpc.diablo.task import DiabloTask
+from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA, DiabloTask
 from gcmpc.diablo.terrain import Slope
 from gcmpc.diablo.values import load_value, shipped_value, spec_from_checkpoint
 from gcmpc.mppi import RolloutBatch
@@ -85,7 +85,7 @@ def test_every_trained_setting_reaches_both_and_run_settings_do_not(
         "noise_knots": None,
         "num_samples": 14,
         "gamma": 0.97,
-        "terminal_alpha": "state",
+        "terminal_alpha": "goal",
         "cost": {"w_v": 7.0, "control_cost": "perturbation"},
         "seed": 11,
         "nthread": 3,
@@ -93,6 +93,8 @@ def test_every_trained_setting_reaches_both_and_run_settings_do_not(
     path = make_value(
         tmp_path / "v.npz", "slope", 17, train_config={"controller": trained_ctrl}
     )
+    goal_toml = tmp_path / "goal.toml"
+    goal_toml.write_text('[controller]\nterminal_alpha = "goal"\n')
     cfg, trained = _track("--task", "slope", "--value", path)
     spec = spec_from_checkpoint(path)
     assert cfg.controller == spec.controller == trained.controller
@@ -103,12 +105,17 @@ def test_every_trained_setting_reaches_both_and_run_settings_do_not(
         3.0,
         None,
     )
-    assert (c.num_samples, c.gamma, c.terminal_alpha) == (14, 0.97, "state")
+    assert (c.num_samples, c.gamma) == (14, 0.97)
     assert c.cost == CostConfig(w_v=7.0, control_cost="perturbation")
-    # the training run's seed and thread count stay the run's
+    # the training run's seed, thread count and terminal goal slope stay the run's
     assert (c.seed, c.nthread) == (0, None)
+    assert c.terminal_alpha == DEFAULT_TERMINAL_ALPHA == "state"
     assert spec.task == DiabloTask.for_controller("slope", c)
     assert spec.task.terminal_alpha == "state" and spec.task.cost.w_v == 7.0
+    # which the run sets: a --config or flag, as any other setting
+    cfg, _ = _track("--task", "slope", "--value", path, "--config", str(goal_toml))
+    assert cfg.controller.terminal_alpha == "goal"
+    assert cfg.controller.num_samples == 14
 
 
 # --------------------------------------- the generic MPC is the Diablo MPC

@@ -41,6 +41,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA, TERMINAL_ALPHAS
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -122,10 +124,11 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--terminal-alpha",
-        choices=("goal", "state"),
-        default="goal",
+        choices=TERMINAL_ALPHAS,
+        default=None,
         help="slope values: ask V about the planned goal slope (goal, the paper's) "
-        "or the slope under each rollout's final position (state)",
+        f"or the slope under each rollout's final position (state; default "
+        f"{DEFAULT_TERMINAL_ALPHA})",
     )
     p.add_argument(
         "--compare",

@@ -10,7 +10,7 @@ from typing import Literal
 
 from gcmpc.diablo.cost import CostConfig
 from gcmpc.diablo.ground import DEFAULT_MPC_GROUND
-from gcmpc.diablo.task import DiabloTask
+from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA, DiabloTask
 from gcmpc.mppi import DIABLO_SIGMA
 from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
 
@@ -33,11 +33,13 @@ class ControllerConfig(ValueMPCConfig):
 
     sigma: tuple[float, ...] = DIABLO_SIGMA
     #: the slope the terminal value is asked about (3-number goals only):
-    #: "goal" the last knot's goal alpha, as the upper layer planned it; "state"
-    #: the nominal ground's slope along the heading under each rollout's own
-    #: final base position, so that V sees a goal slope that matches the ground
-    #: its state stands on, as in training
-    terminal_alpha: Literal["goal", "state"] = "goal"
+    #: "goal" the last knot's goal alpha, as the upper layer planned it (the
+    #: paper's form); "state" (the default) the nominal ground's slope along the
+    #: heading under each rollout's own final base position, so that V sees a
+    #: goal slope that matches the ground its state stands on, as in training.
+    #: A setting of the run, not of the value (``RUN_KEYS``): on the training
+    #: planes the two differ only by the heading error
+    terminal_alpha: Literal["goal", "state"] = DEFAULT_TERMINAL_ALPHA
     #: what the value sees of the heading: "world" the base's world yaw (the
     #: paper's 20-number o), "none" no heading at all (19 numbers; a value trained
     #: so only runs so)

@@ -65,6 +65,11 @@ PLAIN_GOAL_RANGES: dict[str, tuple[float, float]] = {
     "w": (-1.2, 1.2),
 }
 KINDS = tuple(GOAL_LAYOUTS)
+#: the slope the terminal value is asked about (``DiabloTask.terminal_alpha``)
+TERMINAL_ALPHAS: tuple[str, ...] = ("goal", "state")
+#: the default: "state", the ground under each rollout's end, which measured
+#: better than the paper's "goal" (``docs/slope_values.md``)
+DEFAULT_TERMINAL_ALPHA = "state"
 
 #: The paper's evaluation grids (E1 flat, E2 slope).
 E1_V: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
@@ -104,8 +109,9 @@ class DiabloTask(Task):
         cost: weights of the running cost and the tip-over test.
         sigma: MPPI's noise variances (the ``Sigma^-1`` of a control cost term).
         temperature: MPPI's beta (the ``"cross"`` control cost term).
-        terminal_alpha: the slope V is asked about (slope task): "goal" as planned,
-            "state" the ground's slope along the heading under each rollout's end.
+        terminal_alpha: the slope V is asked about (slope task): "goal" as planned
+            (the paper's form), "state" (the default) the ground's slope along the
+            heading under each rollout's end.
         bump_height: bump heights ~ U(0, bump_height) m under the plant when
             training episodes are drawn with domain randomisation.
         slope_goal: how training episodes and grid evaluations (``gcmpc
@@ -138,7 +144,7 @@ class DiabloTask(Task):
     cost: CostConfig = field(default_factory=CostConfig)
     sigma: tuple[float, ...] = DIABLO_SIGMA
     temperature: float = 10.0
-    terminal_alpha: Literal["goal", "state"] = "goal"
+    terminal_alpha: Literal["goal", "state"] = DEFAULT_TERMINAL_ALPHA
     bump_height: float = 0.05
     obs_yaw: Literal["world", "none"] = "world"
     slope_goal: Literal["plane", "heading"] = "plane"
@@ -150,7 +156,7 @@ class DiabloTask(Task):
 
     def __post_init__(self) -> None:
         goal_space(self.kind)  # validates kind
-        one_of("controller.terminal_alpha", self.terminal_alpha, ("goal", "state"))
+        one_of("controller.terminal_alpha", self.terminal_alpha, TERMINAL_ALPHAS)
         one_of("controller.obs_yaw", self.obs_yaw, ("world", "none"))
         one_of("train.slope_goal", self.slope_goal, ("plane", "heading"))
         one_of("controller.mpc_ground", self.mpc_ground, MPC_GROUNDS)

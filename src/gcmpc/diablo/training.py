@@ -81,13 +81,21 @@ def train_recipe(
     same; for the slope task goal alpha is the slope along the robot's heading, o
     has no world yaw, and the replay buffer holds :data:`SHIPPED_SLOPE_BUFFER`
     entries (``docs/slope_values.md`` measures why). Both train at
-    :data:`TRAIN_HORIZON` and :data:`TRAIN_MODEL_DT`.
+    :data:`TRAIN_HORIZON` and :data:`TRAIN_MODEL_DT`, with V asked about the
+    planned goal slope (``terminal_alpha = "goal"``; at inference the run's own
+    default applies, :data:`gcmpc.diablo.values.RUN_KEYS`).
     """
     if recipe not in RECIPES:
         raise ValueError(f"recipe must be one of {RECIPES}, got {recipe!r}")
     if task not in TRAIN_HORIZON:
         raise ValueError(f"task must be one of {tuple(TRAIN_HORIZON)}, got {task!r}")
-    ctrl = replace(DiabloTrainConfig().controller, horizon=TRAIN_HORIZON[task])
+    # both recipes train with the planned goal slope, as the shipped values were
+    # (on planes the two forms differ only by the heading error)
+    ctrl = replace(
+        DiabloTrainConfig().controller,
+        horizon=TRAIN_HORIZON[task],
+        terminal_alpha="goal",
+    )
     form: dict[str, Any] = {}
     if task == "slope" and recipe == "shipped":
         form = {"slope_goal": "heading", "buffer_size": SHIPPED_SLOPE_BUFFER}

@@ -25,9 +25,18 @@ from gcmpc.value import NumpyValue
 #: the values shipped in ``gcmpc/diablo/checkpoints/``
 SHIPPED: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
 #: settings of a training run that belong to the run, not to the controller: its
-#: seed, threads and time budget (training runs none), which a checkpoint's
-#: controller leaves at their defaults, for the run that uses it to set
-RUN_KEYS = ("seed", "nthread", "time_budget", "budget_mode", "budget_batches")
+#: seed, threads and time budget (training runs none), and the terminal goal slope
+#: (trained on planes, where "goal" and "state" differ only by the heading error;
+#: at a change of slope "state" measured better), which a checkpoint's controller
+#: leaves at their defaults, for the run that uses it to set
+RUN_KEYS = (
+    "seed",
+    "nthread",
+    "time_budget",
+    "budget_mode",
+    "budget_batches",
+    "terminal_alpha",
+)
 
 
 def shipped_value(name: str) -> Path | None:
@@ -48,8 +57,8 @@ def first_shipped(names: tuple[str, ...]) -> Path | None:
 def trained_controller(meta: dict[str, Any], **overrides: Any) -> ControllerConfig:
     """The controller a checkpoint was trained with: its training run's MPC
     settings, at the checkpoint's horizon, with ``overrides`` on top (the run's
-    seed, thread count and time budget, :data:`RUN_KEYS`, are left at their
-    defaults)."""
+    seed, thread count, time budget and terminal goal slope, :data:`RUN_KEYS`, are
+    left at their defaults)."""
     tc = dict(meta.get("train_config", {}).get("controller") or {})
     for key in RUN_KEYS:
         tc.pop(key, None)

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from gcmpc.diablo.scenarios import VALUE_TASK
+from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA
 from gcmpc.diablo.values import SHIPPED, shipped_value
 from gcmpc.executor import Executor, LocalExecutor
 from gcmpc.experiments.cache import EpisodeCache, file_digest
@@ -131,7 +132,7 @@ class ReproduceConfig:
     values: dict[str, str] = field(default_factory=dict)
     budget: Budget = field(default_factory=Budget)
     #: the slope values' terminal-goal slope (ControllerConfig.terminal_alpha)
-    terminal_alpha: str = "goal"
+    terminal_alpha: str = DEFAULT_TERMINAL_ALPHA
     #: the first 12 hex digits of each value's SHA-256
     value_digests: dict[str, str] = field(default_factory=dict)
     #: an earlier run's report.json whose numbers the report puts beside these
@@ -736,7 +737,7 @@ def reproduce(
     seed: int = 0,
     executor: Executor | None = None,
     progress: Callable[[int, int], None] | None = None,
-    terminal_alpha: str = "goal",
+    terminal_alpha: str | None = None,
     compare: str | os.PathLike | None = None,
 ) -> dict:
     """Run the experiments and write ``report.md``, ``report.json``,
@@ -755,7 +756,8 @@ def reproduce(
         terminal_alpha: for every episode with a slope value (E2, E3 slope, E4
             Proposed, E5): ``ControllerConfig.terminal_alpha``
             ("goal": the planned goal slope, as the paper; "state": the slope
-            under each rollout's final position).
+            under each rollout's final position; None: the controller's default,
+            :data:`gcmpc.diablo.task.DEFAULT_TERMINAL_ALPHA`).
         compare: an earlier run's ``report.json`` (or its folder): each section
             then gets a table of its headline numbers with the earlier run's
             beside them (:func:`load_earlier`; checked before anything runs).
@@ -773,7 +775,8 @@ def reproduce(
         )
     from gcmpc.diablo.controller import ControllerConfig
 
-    ControllerConfig(terminal_alpha=terminal_alpha)  # the one check of the value
+    if terminal_alpha is not None:
+        ControllerConfig(terminal_alpha=terminal_alpha)  # the one check of the value
     vals = resolve_values(values or {})
     earlier = load_earlier(compare) if compare else None
     out = Path(out)
@@ -789,7 +792,7 @@ def reproduce(
         executor=executor.name,
         values={k: v or "" for k, v in vals.items()},
         budget=budget,
-        terminal_alpha=terminal_alpha,
+        terminal_alpha=terminal_alpha or DEFAULT_TERMINAL_ALPHA,
         value_digests=value_digests(vals),
         compare=str(compare or ""),
     )
@@ -803,7 +806,7 @@ def reproduce(
         if name in sections
     }
 
-    if terminal_alpha != "goal":
+    if terminal_alpha is not None:
         for sec in secs.values():
             sec.items = [_with_terminal_alpha(it, terminal_alpha) for it in sec.items]
             if "specs" in sec.context:
@@ -957,7 +960,8 @@ def markdown(report: dict) -> str:
         f"{b['grid_points'] or 'full'} point(s) x {b['grid_episode_s']:g} s",
         "- slope values' terminal goal slope: "
         + (
-            "the upper layer's (as the paper)"
+            # a report from before the setting was recorded ran the paper's form
+            "the upper layer's (`--terminal-alpha goal`, as the paper)"
             if cfg.get("terminal_alpha", "goal") == "goal"
             else "the ground's under each rollout's final position "
             "(`--terminal-alpha state`)"
