@@ -16,7 +16,7 @@ Reports per case: falls, the largest |yaw rate| (rad/s; a spin is beyond
 cost within 20 % of the flat value's.
 
     python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH[,PATH..]]
-        [--seeds 3] [--workers 2] [--ensemble-kappa 1] [--terminal-alpha state]
+        [--seeds 3] [--workers 2] [--ensemble-kappa 1] [--terminal-alpha goal]
         [--json]
 """
 
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         choices=("goal", "state"),
         default=None,
         help="controller.terminal_alpha of the value under test (default: the "
-        "controller it was trained with)",
+        "run's default, gcmpc.diablo.task.DEFAULT_TERMINAL_ALPHA)",
     )
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
