@@ -2,6 +2,8 @@
 that it no longer depends on the world heading, and that a value trained with it
 runs through the one resolver."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -162,6 +164,19 @@ def test_a_heading_value_is_evaluated_with_the_slope_along_the_heading(
     draw = EpisodeDraw(goal=goal, mpc_scene=sh.task.mpc_scene(goal))
     assert isinstance(sp.task.goal_planner(draw), ConstantGoal)
     assert isinstance(sh.task.goal_planner(draw), ArcSlopeGoal)
-    # the same point, the same weights: only what V is told of alpha differs
-    a, b = run_point(sp, tuple(goal), nthread=0), run_point(sh, tuple(goal), nthread=0)
+
+    # with V told the planned goal slope (the paper's form), the same point and
+    # the same weights: only what V is told of alpha differs
+    def told_the_goal(spec):
+        c = replace(spec.controller, terminal_alpha="goal")
+        task = c.task("slope", slope_goal=spec.task.slope_goal)
+        return replace(spec, controller=c, task=task)
+
+    a = run_point(told_the_goal(sp), tuple(goal), nthread=0)
+    b = run_point(told_the_goal(sh), tuple(goal), nthread=0)
     assert a["seed"] == b["seed"] and a["reward"] != b["reward"]
+    # told the ground under each rollout's end (the default), V sees the same
+    # either way, and nothing else reads the goal's alpha
+    assert sp.controller.terminal_alpha == sh.controller.terminal_alpha == "state"
+    a, b = run_point(sp, tuple(goal), nthread=0), run_point(sh, tuple(goal), nthread=0)
+    assert a["seed"] == b["seed"] and a["reward"] == b["reward"]
