@@ -573,38 +573,36 @@ def _grid_headline(doc: dict) -> dict[str, dict[str, str]]:
     }
 
 
-def _e3_headline(doc: dict) -> dict[str, dict[str, str]]:
-    return {
-        task: {
-            "falls": _count(s.get("falls"), s.get("runs")),
-            "spins": _count(s.get("spins"), s.get("runs")),
-            "RMS error (m)": _num(s.get("rms_error_m"), ".3f"),
-            "max error (m)": _num(s.get("max_error_m"), ".3f"),
-        }
-        for task, s in doc.get("summary", {}).items()
-    }
+def _summary_headline(
+    total: str, counts: dict[str, str], numbers: dict[str, tuple[str, str]]
+) -> Callable[[dict], dict[str, dict[str, str]]]:
+    """The headline of a trial section: per row of its ``summary``, each of
+    ``counts`` (column: key) out of ``total``, then each of ``numbers`` (column:
+    (key, format))."""
+
+    def headline(doc: dict) -> dict[str, dict[str, str]]:
+        out = {}
+        for row, s in doc.get("summary", {}).items():
+            cells = {c: _count(s.get(k), s.get(total)) for c, k in counts.items()}
+            cells.update({c: _num(s.get(k), f) for c, (k, f) in numbers.items()})
+            out[row] = cells
+        return out
+
+    return headline
 
 
-def _e4_headline(doc: dict) -> dict[str, dict[str, str]]:
-    return {
-        m: {
-            "falls": _count(s.get("falls"), s.get("trials")),
-            "spins": _count(s.get("spins"), s.get("trials")),
-            "normalised cost": _num(s.get("normalised_cost_mean"), ".3f"),
-        }
-        for m, s in doc.get("summary", {}).items()
-    }
-
-
-def _e5_headline(doc: dict) -> dict[str, dict[str, str]]:
-    return {
-        c: {
-            "recovered": _count(s.get("recovered"), s.get("trials")),
-            "falls": _count(s.get("falls"), s.get("trials")),
-            "spins": _count(s.get("spins"), s.get("trials")),
-        }
-        for c, s in doc.get("summary", {}).items()
-    }
+_FALLS_SPINS = {"falls": "falls", "spins": "spins"}
+_e3_headline = _summary_headline(
+    "runs",
+    _FALLS_SPINS,
+    {"RMS error (m)": ("rms_error_m", ".3f"), "max error (m)": ("max_error_m", ".3f")},
+)
+_e4_headline = _summary_headline(
+    "trials", _FALLS_SPINS, {"normalised cost": ("normalised_cost_mean", ".3f")}
+)
+_e5_headline = _summary_headline(
+    "trials", {"recovered": "recovered", **_FALLS_SPINS}, {}
+)
 
 
 @dataclass(frozen=True)
