@@ -29,12 +29,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+
+from gcmpc.machine import describe as describe_machine
 
 #: p99 and overhead-ratio targets, by setting.
 TARGETS: dict[str, dict[str, float]] = {
@@ -129,17 +130,6 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of MPPI and the states")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_mppi)
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _goal_sequence(t0: float, H: int) -> np.ndarray:
@@ -330,13 +320,9 @@ def run_mppi(args: argparse.Namespace) -> int:
     report = {
         "bench": "mppi",
         "machine": {
-            "cpu": _cpu_name(),
-            "cores": os.cpu_count(),
+            **describe_machine(),
             "loadavg_start": list(load_start),
             "loadavg_end": list(os.getloadavg()),
-            "python": platform.python_version(),
-            "mujoco": mujoco.__version__,
-            "numpy": np.__version__,
         },
         "nthread": results[0]["nthread"],
         "cores": os.cpu_count(),

@@ -52,6 +52,7 @@ from gcmpc.diablo.scenarios import (
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
 from gcmpc.loop import LATENCY_MODES, REALTIME_BUDGET_FRACTION
+from gcmpc.machine import describe as describe_machine
 from gcmpc.mppi import BUDGET_MODES
 
 
@@ -405,6 +406,7 @@ def run_track(
         **m.to_dict(),
         "max_abs_yaw_rate": max_abs_yaw_rate(ep),
         **_sample_counts(ep, cfg.controller.num_samples),
+        "machine": describe_machine(),
     }
     buf = io.BytesIO()
     np.savez_compressed(buf, **ep.traces())

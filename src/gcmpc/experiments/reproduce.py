@@ -32,7 +32,6 @@ episodes it shares with an earlier one.
 from __future__ import annotations
 
 import os
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -46,6 +45,7 @@ from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA
 from gcmpc.diablo.values import SHIPPED, shipped_value
 from gcmpc.executor import Executor, LocalExecutor
 from gcmpc.experiments.cache import EpisodeCache, file_digest
+from gcmpc.machine import describe as describe_machine
 
 SECTIONS: tuple[str, ...] = ("e1", "e2", "e3", "e4", "e5")
 #: finished episodes under ``out`` (reused by a rerun with the same settings)
@@ -851,7 +851,7 @@ def reproduce(
 
     report: dict[str, Any] = {
         "config": to_dict(cfg),
-        "machine": _machine(),
+        "machine": describe_machine(),
         "sections": {},
         "episodes_reused": len(items) - len(todo),
     }
@@ -915,15 +915,6 @@ def _timing_pass(
     return out
 
 
-def _machine() -> dict:
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-    }
-
-
 # ------------------------------------------------------------------- markdown
 
 
@@ -951,8 +942,15 @@ def markdown(report: dict) -> str:
         f"{', '.join(cfg['sections'])}; seed {cfg['seed']}; executor "
         f"{cfg['executor']}; wall time {report['wall_s'] / 60:.1f} min"
         + (f" ({reused} episode(s) reused from `{EPISODES_DIR}/`)" if reused else ""),
-        f"- machine: {mach['processor']}, {mach['cpu_count']} CPUs, "
-        f"{mach['platform']}, Python {mach['python']}",
+        f"- machine: {mach.get('cpu', mach.get('processor'))}, "
+        f"{mach.get('cores', mach.get('cpu_count'))} CPUs, "
+        f"{mach['platform']}, Python {mach['python']}"
+        + (
+            f"; NumPy {mach['numpy']} (SIMD "
+            f"{'/'.join(mach['numpy_simd']) or 'baseline'}), MuJoCo {mach['mujoco']}"
+            if "numpy_simd" in mach
+            else ""
+        ),
         f"- budget: {b['trials']} trial(s) per method (E3, E4), {b['e5_trials']} per "
         f"push condition (E5); E1/E2 grid: "
         f"{b['grid_points'] or 'full'} point(s) x {b['grid_episode_s']:g} s",

@@ -1,0 +1,64 @@
+"""What a result was computed on, written next to it.
+
+Lock-step runs repeat bit for bit on one machine, not across machines: NumPy picks
+its SIMD kernels (and OpenBLAS its GEMM kernels) at run time from the CPU's
+instruction sets, the kernels round the last bit differently, and a closed loop
+of MPPI can amplify that into another trajectory within a second
+(``docs/design.md``, "Repeatable runs"). So every report says which kernels ran:
+:func:`describe` is the one description of the machine that ``gcmpc track``,
+``gcmpc bench`` and ``gcmpc reproduce`` write.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+
+import mujoco
+import numpy as np
+
+__all__ = ["cpu_name", "describe", "numpy_simd"]
+
+
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` knows."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def numpy_simd() -> list[str]:
+    """The SIMD targets NumPy dispatches to on this machine (as ``numpy.show_runtime``
+    lists them under "found": the CPU's, less any that ``NPY_DISABLE_CPU_FEATURES``
+    turned off); empty where this NumPy does not say."""
+    try:
+        from numpy._core._multiarray_umath import (  # type: ignore[attr-defined]
+            __cpu_dispatch__,
+            __cpu_features__,
+        )
+    except ImportError:  # a NumPy without these internals
+        return []
+    return [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
+
+
+def describe() -> dict:
+    """The machine and the numerical stack a result was computed with."""
+    return {
+        "cpu": cpu_name(),
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numpy_simd": numpy_simd(),
+        "mujoco": mujoco.__version__,
+        "env": {
+            k: os.environ[k]
+            for k in ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")
+            if k in os.environ
+        },
+    }
