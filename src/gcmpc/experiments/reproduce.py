@@ -942,15 +942,9 @@ def markdown(report: dict) -> str:
         f"{', '.join(cfg['sections'])}; seed {cfg['seed']}; executor "
         f"{cfg['executor']}; wall time {report['wall_s'] / 60:.1f} min"
         + (f" ({reused} episode(s) reused from `{EPISODES_DIR}/`)" if reused else ""),
-        f"- machine: {mach.get('cpu', mach.get('processor'))}, "
-        f"{mach.get('cores', mach.get('cpu_count'))} CPUs, "
-        f"{mach['platform']}, Python {mach['python']}"
-        + (
-            f"; NumPy {mach['numpy']} (SIMD "
-            f"{'/'.join(mach['numpy_simd']) or 'baseline'}), MuJoCo {mach['mujoco']}"
-            if "numpy_simd" in mach
-            else ""
-        ),
+        f"- machine: {mach['cpu']}, {mach['cores']} CPUs, {mach['platform']}, "
+        f"Python {mach['python']}; NumPy {mach['numpy']} (SIMD "
+        f"{'/'.join(mach['numpy_simd']) or 'baseline'}), MuJoCo {mach['mujoco']}",
         f"- budget: {b['trials']} trial(s) per method (E3, E4), {b['e5_trials']} per "
         f"push condition (E5); E1/E2 grid: "
         f"{b['grid_points'] or 'full'} point(s) x {b['grid_episode_s']:g} s",
