@@ -16,8 +16,8 @@ Reports per case: falls, the largest |yaw rate| (rad/s; a spin is beyond
 cost within 20 % of the flat value's.
 
     python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH[,PATH..]]
-        [--seeds 3] [--workers 2] [--ensemble-kappa 1] [--terminal-alpha goal]
-        [--json]
+        [--seeds 3] [--workers 2] [--grounds flat,climb,descent]
+        [--ensemble-kappa 1] [--terminal-alpha goal] [--json]
 """
 
 from __future__ import annotations
@@ -108,9 +108,9 @@ def _resolve(spec: str) -> str:
     return ",".join(out)
 
 
-def summarise(rows: list[dict], value: str) -> dict:
+def summarise(rows: list[dict], value: str, grounds=tuple(GROUNDS)) -> dict:
     cases = []
-    for ground in GROUNDS:
+    for ground in grounds:
         for heading in HEADINGS_DEG:
             for name in {r["value"] for r in rows}:
                 rs = [
@@ -143,13 +143,22 @@ def summarise(rows: list[dict], value: str) -> dict:
         "no_fall": all(c["falls"] == 0 for c in own),
         "max_yaw_rate_le_3": all(c["max_abs_yaw_rate"] <= MAX_YAW_RATE for c in own),
     }
-    if flat_ref and value != "flat.npz":
+    doc: dict = {"value": value, "cases": cases}
+    own_flat = [c for c in own if c["ground"] == "flat"]
+    if flat_ref and own_flat and value != "flat.npz":
+        ratios = {
+            c["heading_deg"]: c["cost"] / flat_ref[c["heading_deg"]] for c in own_flat
+        }
         checks["flat_cost_within_20pct"] = all(
-            c["cost"] <= (1 + FLAT_COST_MARGIN) * flat_ref[c["heading_deg"]]
-            for c in own
-            if c["ground"] == "flat"
+            r <= 1 + FLAT_COST_MARGIN for r in ratios.values()
         )
-    return {"value": value, "cases": cases, "checks": checks}
+        # each heading's mean cost over the flat value's, and all runs pooled
+        doc["flat_cost_ratio"] = {
+            **{f"{h:g}": r for h, r in ratios.items()},
+            "pooled": sum(c["cost"] for c in own_flat)
+            / sum(flat_ref[c["heading_deg"]] for c in own_flat),
+        }
+    return {**doc, "checks": checks}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -176,8 +185,17 @@ def main(argv: list[str] | None = None) -> int:
         help="controller.terminal_alpha of the value under test (default: the "
         "run's default, gcmpc.diablo.task.DEFAULT_TERMINAL_ALPHA)",
     )
+    p.add_argument(
+        "--grounds",
+        default=",".join(GROUNDS),
+        help=f"comma-separated subset of {','.join(GROUNDS)} (default: all)",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
+    grounds = tuple(g.strip() for g in args.grounds.split(",") if g.strip())
+    bad = [g for g in grounds if g not in GROUNDS]
+    if bad or not grounds:
+        p.error(f"--grounds: {bad or 'none given'}; choose from {', '.join(GROUNDS)}")
     value = _resolve(args.value)
     flat = str(shipped_value("flat"))
     overrides = {"support_z": args.support_z, "ensemble_kappa": args.ensemble_kappa}
@@ -185,15 +203,17 @@ def main(argv: list[str] | None = None) -> int:
         overrides["terminal_alpha"] = args.terminal_alpha
     jobs = [
         (value, g, h, s, overrides)
-        for g in GROUNDS
+        for g in grounds
         for h in HEADINGS_DEG
         for s in range(args.seeds)
     ]
-    if value != flat:  # the flat value on flat ground: the cost to match
+    if (
+        value != flat and "flat" in grounds
+    ):  # the flat value on flat ground: the cost to match
         jobs += [(flat, "flat", h, s) for h in HEADINGS_DEG for s in range(args.seeds)]
     with LocalExecutor(args.workers) as ex:
         rows = ex.map(run_case, jobs)
-    doc = summarise(rows, value_label(value))
+    doc = summarise(rows, value_label(value), grounds)
     if args.json:
         print(json.dumps({**doc, "rows": rows}, indent=2))
         return 0
@@ -207,6 +227,9 @@ def main(argv: list[str] | None = None) -> int:
             f"{c['falls']:>3d}/{c['runs']} {c['spins']:>3d}/{c['runs']} "
             f"{c['max_abs_yaw_rate']:7.2f} {c['rms_error_m']:7.3f} {c['cost']:8.0f}"
         )
+    if "flat_cost_ratio" in doc:
+        ratio = ", ".join(f"{k} {v:.2f}" for k, v in doc["flat_cost_ratio"].items())
+        print(f"flat cost / flat value's: {ratio}")
     for k, ok in doc["checks"].items():
         print(f"{k}: {'pass' if ok else 'FAIL'}")
     return 0

@@ -102,6 +102,13 @@ def register(subparsers) -> None:
         "rad/s (default 0: none)",
     )
     p.add_argument(
+        "--flat-share",
+        type=float,
+        default=None,
+        help="slope task: share of training episodes on flat ground, 0..1 "
+        "(default 0: alpha uniform in its range, the paper's form)",
+    )
+    p.add_argument(
         "--buffer-size",
         type=int,
         default=None,
@@ -152,6 +159,7 @@ def resolve_config(args: argparse.Namespace):
         "resolve_states": args.resolve_states,
         "end_state_targets": args.end_state_targets,
         "spin_kick": args.spin_kick,
+        "flat_share": args.flat_share,
         "buffer_size": args.buffer_size,
         "eval_every": args.eval_every,
         "seed": args.seed,

@@ -132,6 +132,11 @@ class DiabloTask(Task):
             without it V never sees the yaw rates MPPI's rollouts reach when they
             spin.
         spin_kick_every_s: the mean time between spin kicks (s).
+        flat_share: the share of the slope task's training episodes on flat
+            ground (0, the paper's form: alpha uniform in its range, so that only
+            about 4 % of the episodes are within 1 deg of flat): with probability
+            ``flat_share`` an episode's drawn alpha is set to 0 (stream 5; the
+            drawn ``(v, w)`` are those of the same episode without it).
         mpc_ground: the MPC's model of a terrain that is not one plane:
             "exact" (the terrain itself, as the plant has it), "coarse" (its
             heightfield at a coarser grid) or planes posed each
@@ -151,6 +156,7 @@ class DiabloTask(Task):
     mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = DEFAULT_MPC_GROUND
     spin_kick: float = 0.0
     spin_kick_every_s: float = 3.0
+    flat_share: float = 0.0
 
     robot = "diablo"
 
@@ -170,6 +176,16 @@ class DiabloTask(Task):
         if not (math.isfinite(self.spin_kick_every_s) and self.spin_kick_every_s > 0):
             raise ValueError(
                 f"train.spin_kick_every_s must be > 0 s, got {self.spin_kick_every_s}"
+            )
+        if not (math.isfinite(self.flat_share) and 0.0 <= self.flat_share <= 1.0):
+            raise ValueError(
+                "train.flat_share must be in [0, 1] (the share of slope training "
+                f"episodes on flat ground; 0: none), got {self.flat_share}"
+            )
+        if self.flat_share > 0 and self.kind != "slope":
+            raise ValueError(
+                "train.flat_share applies to the slope task only (the flat task is "
+                "all flat ground); leave it 0"
             )
         object.__setattr__(self, "_sigma_inv", 1.0 / np.asarray(self.sigma, float))
         object.__setattr__(self, "_precision", np.diag(self._sigma_inv))
@@ -310,10 +326,15 @@ class DiabloTask(Task):
         """The goal uniform in the ranges (stream 0); the plant on the goal's smooth
         terrain, or with ``dr`` on ``Bumpy(base, max_height=bump_height)`` seeded
         from stream 2; with ``spin_kick`` the episode's :class:`SpinKicks` from
-        stream 4."""
+        stream 4; with ``flat_share`` alpha 0 with that probability (stream 5)."""
         from gcmpc.diablo.terrain import Bumpy, Slope
 
         goal = self.goal_space.sample(episode_rng(seed, episode, 0))
+        if (
+            self.flat_share > 0
+            and episode_rng(seed, episode, 5).random() < self.flat_share
+        ):
+            goal[2] = 0.0
         base = self.mpc_scene(goal)
         if self.kind == "slope" and self.slope_goal == "heading":
             heading = episode_rng(seed, episode, 3).uniform(-180.0, 180.0)

@@ -44,6 +44,9 @@ class DiabloTrainConfig(TrainConfig):
     #: :class:`gcmpc.diablo.task.DiabloTask`)
     spin_kick: float = 0.0
     spin_kick_every_s: float = 3.0
+    #: the share of slope training episodes on flat ground (see
+    #: :class:`gcmpc.diablo.task.DiabloTask`; 0: the paper's form)
+    flat_share: float = 0.0
     controller: ControllerConfig = field(
         default_factory=lambda: ControllerConfig(model_dt=TRAIN_MODEL_DT)
     )
@@ -60,6 +63,7 @@ class DiabloTrainConfig(TrainConfig):
             slope_goal=self.slope_goal,
             spin_kick=self.spin_kick,
             spin_kick_every_s=self.spin_kick_every_s,
+            flat_share=self.flat_share,
         )
 
 

@@ -1,0 +1,55 @@
+"""The heading benchmark's summary (``benchmarks/slope_headings.py``): the flat-cost
+ratios against the flat value, per heading and pooled."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "slope_headings.py"
+spec = importlib.util.spec_from_file_location("slope_headings", PATH)
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+
+
+def _row(value, heading, cost, seed=0, ground="flat", w=1.0):
+    return {
+        "value": value,
+        "ground": ground,
+        "heading_deg": heading,
+        "seed": seed,
+        "fell": False,
+        "max_abs_yaw_rate": w,
+        "rms_error_m": 0.05,
+        "cumulative_cost": cost,
+    }
+
+
+def test_flat_cost_ratio_per_heading_and_pooled():
+    rows = [
+        _row("v.npz", 0.0, 300.0),
+        _row("v.npz", 0.0, 500.0, seed=1),  # mean 400
+        _row("v.npz", 90.0, 1100.0),
+        _row("flat.npz", 0.0, 200.0),
+        _row("flat.npz", 0.0, 200.0, seed=1),
+        _row("flat.npz", 90.0, 1000.0),
+        _row("v.npz", 0.0, 9.0, ground="climb", w=3.5),
+    ]
+    doc = bench.summarise(rows, "v.npz", ("flat", "climb"))
+    ratio = doc["flat_cost_ratio"]
+    assert ratio["0"] == pytest.approx(2.0) and ratio["90"] == pytest.approx(1.1)
+    # the pooled ratio weighs each heading's mean cost alike: (400 + 1100) / 1200
+    assert ratio["pooled"] == pytest.approx(1500.0 / 1200.0)
+    assert doc["checks"] == {
+        "no_fall": True,
+        "max_yaw_rate_le_3": False,
+        "flat_cost_within_20pct": False,
+    }
+    climbs = bench.summarise(rows, "v.npz", ("climb",))
+    assert "flat_cost_ratio" not in climbs and len(climbs["cases"]) == 1
+
+
+def test_unknown_ground_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--grounds", "flat,moon"])
+    assert "moon" in capsys.readouterr().err
