@@ -43,3 +43,8 @@ def test_the_plateau_condition_starts_on_the_plateau():
 def test_a_condition_start_is_checked():
     with pytest.raises(ValueError, match="start"):
         e5.Condition(24, 40.0, "falls", start="top")
+
+
+def test_the_yaw_cell_counts_a_spin_in_turns():
+    assert e5.yaw_cell(10.4) == "10"
+    assert e5.yaw_cell(1636.0) == "1636 (4.5 turns)"

@@ -232,6 +232,12 @@ def draw(results: list[dict], path: str | os.PathLike, *, start_x: float) -> Pat
     return save_figure(fig, path)
 
 
+def yaw_cell(deg: float) -> str:
+    """A yaw in degrees, with the turns it makes once it passes a whole turn (a
+    spin's unwrapped yaw sums every revolution)."""
+    return f"{deg:.0f}" if deg < 360.0 else f"{deg:.0f} ({deg / 360.0:.1f} turns)"
+
+
 def report(summary: dict, missing: dict[str, str]) -> list[str]:
     lines = [
         "| condition | trials | pushed (full 2 s) | recovered | falls | spins | "
@@ -252,7 +258,7 @@ def report(summary: dict, missing: dict[str, str]) -> list[str]:
             f"| {cond.name} | {s['trials']} | {s['pushed']} "
             f"({s['push_completed']}) | {s['recovered']}/{s['trials']} | "
             f"{s['falls']}/{s['trials']} | {s.get('spins', 0)}/{s['trials']} | "
-            f"{max(o['max_yaw_after_push_deg'] for o in oc):.0f} | "
+            f"{yaw_cell(max(o['max_yaw_after_push_deg'] for o in oc))} | "
             f"{max(o['max_lateral_m'] for o in oc):.2f} | {cond.paper} |"
         )
     return lines
