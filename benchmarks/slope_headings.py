@@ -17,7 +17,7 @@ cost within 20 % of the flat value's.
 
     python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH[,PATH..]]
         [--seeds 3] [--workers 2] [--grounds flat,climb,descent]
-        [--ensemble-kappa 1] [--terminal-alpha goal] [--json]
+        [--ensemble-kappa 1] [--terminal-alpha goal] [--reference OLD.json] [--json]
 """
 
 from __future__ import annotations
@@ -108,6 +108,19 @@ def _resolve(spec: str) -> str:
     return ",".join(out)
 
 
+def reference_rows(doc: dict, want: list[tuple[float, int]]) -> list[dict] | None:
+    """The flat value's flat-ground rows ``(heading, seed)`` of an earlier ``--json``
+    output, or None if any is missing."""
+    have = {
+        (r["heading_deg"], r["seed"]): r
+        for r in doc.get("rows", [])
+        if r.get("value") == "flat.npz" and r.get("ground") == "flat"
+    }
+    if any(k not in have for k in want):
+        return None
+    return [have[k] for k in want]
+
+
 def summarise(rows: list[dict], value: str, grounds=tuple(GROUNDS)) -> dict:
     cases = []
     for ground in grounds:
@@ -190,6 +203,14 @@ def main(argv: list[str] | None = None) -> int:
         default=",".join(GROUNDS),
         help=f"comma-separated subset of {','.join(GROUNDS)} (default: all)",
     )
+    p.add_argument(
+        "--reference",
+        type=argparse.FileType("r"),
+        default=None,
+        metavar="OLD.json",
+        help="take the flat value's flat-ground rows from an earlier --json output "
+        "of this benchmark (same seeds) instead of running them again",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     grounds = tuple(g.strip() for g in args.grounds.split(",") if g.strip())
@@ -207,12 +228,22 @@ def main(argv: list[str] | None = None) -> int:
         for h in HEADINGS_DEG
         for s in range(args.seeds)
     ]
-    if (
-        value != flat and "flat" in grounds
-    ):  # the flat value on flat ground: the cost to match
-        jobs += [(flat, "flat", h, s) for h in HEADINGS_DEG for s in range(args.seeds)]
+    reference: list[dict] = []
+    if value != flat and "flat" in grounds:
+        # the flat value on flat ground: the cost to match
+        want = [(h, s) for h in HEADINGS_DEG for s in range(args.seeds)]
+        if args.reference is not None:
+            reference = reference_rows(json.load(args.reference), want)
+            if reference is None:
+                p.error(
+                    f"--reference {args.reference.name}: it lacks some of the flat "
+                    f"value's flat-ground rows (headings {HEADINGS_DEG}, seeds "
+                    f"0..{args.seeds - 1}); run without --reference"
+                )
+        else:
+            jobs += [(flat, "flat", h, s) for h, s in want]
     with LocalExecutor(args.workers) as ex:
-        rows = ex.map(run_case, jobs)
+        rows = ex.map(run_case, jobs) + reference
     doc = summarise(rows, value_label(value), grounds)
     if args.json:
         print(json.dumps({**doc, "rows": rows}, indent=2))

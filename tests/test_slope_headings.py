@@ -53,3 +53,13 @@ def test_unknown_ground_is_refused(capsys):
     with pytest.raises(SystemExit):
         bench.main(["--grounds", "flat,moon"])
     assert "moon" in capsys.readouterr().err
+
+
+def test_reference_rows_come_from_an_earlier_output():
+    rows = [_row("flat.npz", h, 100.0 + h, seed=s) for h in (0.0, 90.0) for s in (0, 1)]
+    rows.append(_row("v.npz", 0.0, 5.0))
+    want = [(0.0, 0), (0.0, 1), (90.0, 0), (90.0, 1)]
+    got = bench.reference_rows({"rows": rows}, want)
+    assert [(r["heading_deg"], r["seed"]) for r in got] == want
+    assert all(r["value"] == "flat.npz" for r in got)
+    assert bench.reference_rows({"rows": rows}, want + [(45.0, 0)]) is None
