@@ -156,7 +156,7 @@ def summarise(rows: list[dict], value: str, grounds=tuple(GROUNDS)) -> dict:
         "no_fall": all(c["falls"] == 0 for c in own),
         "max_yaw_rate_le_3": all(c["max_abs_yaw_rate"] <= MAX_YAW_RATE for c in own),
     }
-    doc: dict = {"value": value, "cases": cases}
+    doc: dict = {"value": value, "cases": cases, "checks": checks}
     own_flat = [c for c in own if c["ground"] == "flat"]
     if flat_ref and own_flat and value != "flat.npz":
         ratios = {
@@ -171,7 +171,7 @@ def summarise(rows: list[dict], value: str, grounds=tuple(GROUNDS)) -> dict:
             "pooled": sum(c["cost"] for c in own_flat)
             / sum(flat_ref[c["heading_deg"]] for c in own_flat),
         }
-    return {**doc, "checks": checks}
+    return doc
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,7 +27,7 @@ def test_flat_share_sets_alpha_zero_and_keeps_the_rest_of_the_draw():
 
 
 def test_flat_share_is_validated():
-    with pytest.raises(ValueError, match=r"flat_share must be in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"flat_share must lie in \[0, 1\]"):
         DiabloTrainConfig(task="slope", flat_share=1.5)
     with pytest.raises(ValueError, match="slope task only"):
         DiabloTrainConfig(task="flat", flat_share=0.2)

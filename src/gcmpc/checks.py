@@ -39,6 +39,14 @@ def nonnegative(name: str, value: Any) -> float:
     return v
 
 
+def share(name: str, value: Any) -> float:
+    """``value`` as a finite float in [0, 1] (a share or a probability)."""
+    v = real(name, value)
+    if not 0.0 <= v <= 1.0:
+        raise ValueError(f"{name} must lie in [0, 1], got {v}.")
+    return v
+
+
 def one_of(name: str, value: Any, options: tuple[str, ...]) -> str:
     """``value`` if it is one of ``options``."""
     if value not in options:

@@ -75,6 +75,7 @@ from typing import Any, Literal
 import mujoco
 import numpy as np
 
+from gcmpc.checks import share
 from gcmpc.config import to_dict, write_config
 from gcmpc.evaluate import EvalSpec, evaluate, grid_subset
 from gcmpc.loop import Plant, SimConfig, outcome, run_episode
@@ -178,8 +179,7 @@ class TrainConfig:
                 "train.end_state_targets must lie in [0, controller.num_samples = "
                 f"{self.controller.num_samples}], got {self.end_state_targets}"
             )
-        if not 0.0 <= self.resolve_fraction <= 1.0:
-            raise ValueError("train.resolve_fraction must lie in [0, 1]")
+        share("train.resolve_fraction", self.resolve_fraction)
         if not self.episode_s > 0 or not self.eval_episode_s > 0:
             raise ValueError("train.episode_s and train.eval_episode_s must be > 0")
         if self.eval_every < 0 or self.eval_points < 1 or self.eval_workers < 0:

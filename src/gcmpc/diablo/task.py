@@ -19,7 +19,7 @@ from typing import Any, Literal
 import mujoco
 import numpy as np
 
-from gcmpc.checks import one_of
+from gcmpc.checks import one_of, share
 from gcmpc.diablo.cost import (
     OBS_NAMES,
     OBS_NAMES_NO_YAW,
@@ -177,12 +177,7 @@ class DiabloTask(Task):
             raise ValueError(
                 f"train.spin_kick_every_s must be > 0 s, got {self.spin_kick_every_s}"
             )
-        if not (math.isfinite(self.flat_share) and 0.0 <= self.flat_share <= 1.0):
-            raise ValueError(
-                "train.flat_share must be in [0, 1] (the share of slope training "
-                f"episodes on flat ground; 0: none), got {self.flat_share}"
-            )
-        if self.flat_share > 0 and self.kind != "slope":
+        if share("train.flat_share", self.flat_share) > 0 and self.kind != "slope":
             raise ValueError(
                 "train.flat_share applies to the slope task only (the flat task is "
                 "all flat ground); leave it 0"
