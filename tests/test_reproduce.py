@@ -247,6 +247,32 @@ def test_terminal_alpha_reaches_only_the_slope_value_episodes(tmp_path, values):
         rp.reproduce(tmp_path, sections=("e4",), terminal_alpha="plan")
 
 
+def test_terminal_alpha_reaches_the_grid_methods_of_e2(tmp_path, values):
+    """E2's methods are EvalSpecs (alone in the section's context, paired with a
+    goal point in its items): the proposed slope value's get the mode, the
+    plain-MPC baselines' keep theirs."""
+    sec = rp._grid_section("e2", values["slope_dr"], TINY, seed=0, run_dir=None)
+    specs = [rp._with_terminal_alpha(s, "goal") for s in sec.context["specs"]]
+    items = [rp._with_terminal_alpha(it, "goal") for it in sec.items]
+    assert [s.controller.terminal_alpha for s in specs] == ["goal"] + ["state"] * (
+        len(specs) - 1
+    )
+    assert specs[0].task.terminal_alpha == "goal"  # the task follows the controller
+    assert [it[0] for it in items] == specs
+    assert [it[1:] for it in items] == [it[1:] for it in sec.items]
+    doc = rp.reproduce(
+        tmp_path / "out",
+        values=values,
+        sections=("e2",),
+        budget=TINY,
+        terminal_alpha="goal",
+        executor=LocalExecutor(1),
+    )
+    entries = doc["sections"]["e2"]["entries"]
+    assert len(entries) == len(specs)
+    assert doc["config"]["terminal_alpha"] == "goal"
+
+
 def test_compare_puts_an_earlier_runs_numbers_beside_this_ones(
     tmp_path, values, make_value, capsys
 ):

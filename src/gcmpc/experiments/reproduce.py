@@ -348,16 +348,26 @@ def _retrain(task: str, horizon: int, budget: Budget, out: Path, seed: int) -> P
 
 
 def _with_terminal_alpha(item: Any, mode: str) -> Any:
-    """``item`` with ``terminal_alpha = mode`` if it runs a slope value."""
-    spec = item[0] if isinstance(item, tuple) else item
-    kind = spec.task.name if isinstance(item, tuple) else VALUE_TASK[spec.task]
-    if spec.value_path is None or kind == "flat":
+    """``item`` with ``terminal_alpha = mode`` if it runs a slope value.
+
+    ``item``: a :class:`Trial`, an :class:`EvalSpec` (a grid's method) or a grid
+    episode ``(EvalSpec, point)``.
+    """
+    from gcmpc.evaluate import EvalSpec
+
+    if isinstance(item, tuple):
+        return (_with_terminal_alpha(item[0], mode), *item[1:])
+    if isinstance(item, EvalSpec):
+        kind = item.task.name
+        if item.value_path is None or kind == "flat":
+            return item
+        ccfg = replace(item.controller, terminal_alpha=mode)
+        # the task follows the controller
+        task = ccfg.task(kind, slope_goal=item.task.slope_goal)
+        return replace(item, controller=ccfg, task=task)
+    if item.value_path is None or VALUE_TASK[item.task] == "flat":
         return item
-    ccfg = replace(spec.controller, terminal_alpha=mode)
-    if isinstance(item, tuple):  # (EvalSpec, point): the task follows the controller
-        task = ccfg.task(kind, slope_goal=spec.task.slope_goal)
-        return (replace(spec, controller=ccfg, task=task), *item[1:])
-    return replace(spec, controller=ccfg)
+    return replace(item, controller=replace(item.controller, terminal_alpha=mode))
 
 
 # ------------------------------------------------------------ the sections
