@@ -13,7 +13,9 @@ depend on the machine's load.
 Reports per case: falls, the largest |yaw rate| (rad/s; a spin is beyond
 ``SPIN_YAW_RATE``), the RMS tracking error and the cumulative cost, and checks issue
 12's goals: no fall and max |yaw rate| <= 3 rad/s everywhere, and on flat ground a
-cost within 20 % of the flat value's.
+cost within 20 % of the flat value's, with a 90 % bootstrap interval over the runs
+(the runs of one heading spread by a factor of 2-4 over the seeds, so a few seeds
+do not resolve 20 %; ``docs/slope_values.md``).
 
     python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH[,PATH..]]
         [--seeds 3] [--workers 2] [--grounds flat,climb,descent]
@@ -44,6 +46,8 @@ SPEED = 0.6
 DURATION_S = 9.0
 MAX_YAW_RATE = 3.0  # issue 12's goal (rad/s)
 FLAT_COST_MARGIN = 0.20
+BOOTSTRAP_DRAWS = 2000  # resamples of the flat runs for the ratios' interval
+INTERVAL_LEVEL = 0.90
 
 
 def run_case(job: tuple) -> dict:
@@ -171,7 +175,48 @@ def summarise(rows: list[dict], value: str, grounds=tuple(GROUNDS)) -> dict:
             "pooled": sum(c["cost"] for c in own_flat)
             / sum(flat_ref[c["heading_deg"]] for c in own_flat),
         }
+        doc["flat_cost_ratio_interval"] = ratio_interval(
+            rows, value, [c["heading_deg"] for c in own_flat]
+        )
     return doc
+
+
+def ratio_interval(
+    rows: list[dict],
+    value: str,
+    headings: list[float],
+    *,
+    draws: int = BOOTSTRAP_DRAWS,
+    level: float = INTERVAL_LEVEL,
+) -> dict[str, list[float]]:
+    """A bootstrap interval of the flat-cost ratios (per heading and pooled, as in
+    ``flat_cost_ratio``): each value's flat runs at each heading resampled with
+    replacement, ``draws`` times, from a fixed seed; the central ``level`` of the
+    ratios. With a few runs a heading whose costs spread by a factor of 2-4, it
+    says whether a ratio's distance from the 20 % line is more than the draw."""
+    rng = np.random.default_rng(0)
+    tail = (1.0 - level) / 2.0
+    means: dict[str, list[np.ndarray]] = {value: [], "flat.npz": []}
+    for h in headings:
+        for name, acc in means.items():
+            costs = np.array(
+                [
+                    r["cumulative_cost"]
+                    for r in rows
+                    if r["value"] == name
+                    and r["ground"] == "flat"
+                    and r["heading_deg"] == h
+                ]
+            )
+            picks = rng.integers(0, len(costs), size=(draws, len(costs)))
+            acc.append(costs[picks].mean(axis=1))
+    own, ref = np.array(means[value]), np.array(means["flat.npz"])  # (headings, draws)
+    ratios = {f"{h:g}": own[i] / ref[i] for i, h in enumerate(headings)}
+    ratios["pooled"] = own.sum(axis=0) / ref.sum(axis=0)
+    return {
+        k: [float(np.quantile(r, tail)), float(np.quantile(r, 1.0 - tail))]
+        for k, r in ratios.items()
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -259,8 +304,15 @@ def main(argv: list[str] | None = None) -> int:
             f"{c['max_abs_yaw_rate']:7.2f} {c['rms_error_m']:7.3f} {c['cost']:8.0f}"
         )
     if "flat_cost_ratio" in doc:
-        ratio = ", ".join(f"{k} {v:.2f}" for k, v in doc["flat_cost_ratio"].items())
-        print(f"flat cost / flat value's: {ratio}")
+        band = doc["flat_cost_ratio_interval"]
+        ratio = ", ".join(
+            f"{k} {v:.2f} ({band[k][0]:.2f}-{band[k][1]:.2f})"
+            for k, v in doc["flat_cost_ratio"].items()
+        )
+        print(
+            f"flat cost / flat value's ({INTERVAL_LEVEL:.0%} bootstrap interval "
+            f"over the runs): {ratio}"
+        )
     for k, ok in doc["checks"].items():
         print(f"{k}: {'pass' if ok else 'FAIL'}")
     return 0

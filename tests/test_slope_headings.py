@@ -49,6 +49,28 @@ def test_flat_cost_ratio_per_heading_and_pooled():
     assert "flat_cost_ratio" not in climbs and len(climbs["cases"]) == 1
 
 
+def test_flat_cost_ratio_interval_is_a_bootstrap_over_the_runs():
+    flat = [_row("flat.npz", h, 100.0, seed=s) for h in (0.0, 90.0) for s in range(4)]
+    steady = [_row("v.npz", h, 150.0, seed=s) for h in (0.0, 90.0) for s in range(4)]
+    doc = bench.summarise(flat + steady, "v.npz", ("flat",))
+    # every run alike: the interval is the point
+    for key in ("0", "90", "pooled"):
+        assert doc["flat_cost_ratio_interval"][key] == pytest.approx([1.5, 1.5])
+    spread = [
+        _row("v.npz", h, c, seed=s)
+        for h in (0.0, 90.0)
+        for s, c in enumerate((50.0, 100.0, 200.0, 250.0))
+    ]
+    doc = bench.summarise(flat + spread, "v.npz", ("flat",))
+    lo, hi = doc["flat_cost_ratio_interval"]["0"]
+    assert doc["flat_cost_ratio"]["0"] == pytest.approx(1.5)
+    # the resampled means lie between the cheapest and dearest run, and a spread of
+    # 5x over four runs leaves the 90 % interval wide on both sides of 1.5
+    assert 0.5 <= lo < 1.2 and 1.8 < hi <= 2.5
+    again = bench.summarise(flat + spread, "v.npz", ("flat",))
+    assert again["flat_cost_ratio_interval"] == doc["flat_cost_ratio_interval"]
+
+
 def test_unknown_ground_is_refused(capsys):
     with pytest.raises(SystemExit):
         bench.main(["--grounds", "flat,moon"])
