@@ -41,6 +41,27 @@ def test_unknown_keys_and_bad_types_are_refused(tmp_path):
         load_config(_Run, tmp_path / "missing.toml")
 
 
+def test_a_partial_table_keeps_the_parent_fields_default(tmp_path):
+    """A training config's controller defaults to the training internal step; a
+    ``[controller]`` table that sets one key must keep it (it once fell back to a
+    plain ``ControllerConfig()``'s 5 ms), down to nested tables."""
+    from gcmpc.diablo.training import TRAIN_MODEL_DT, DiabloTrainConfig
+
+    default = DiabloTrainConfig(task="flat").controller
+    assert default.model_dt == TRAIN_MODEL_DT != ControllerConfig().model_dt
+    p = tmp_path / "c.toml"
+    p.write_text(
+        'task = "flat"\n[controller]\nhorizon = 33\n[controller.cost]\nw_v = 2.0\n'
+    )
+    cfg = load_config(DiabloTrainConfig, p)
+    assert cfg.controller.horizon == 33 and cfg.controller.cost.w_v == 2.0
+    assert cfg.controller.model_dt == TRAIN_MODEL_DT
+    assert cfg.controller.cost.w_w == default.cost.w_w
+    # the same keys without the table: the parent's default as it is
+    p.write_text('task = "flat"\n')
+    assert load_config(DiabloTrainConfig, p).controller == default
+
+
 def test_atomic_write_has_normal_permissions(tmp_path):
     p = tmp_path / "x.txt"
     atomic_write_text(p, "hi")

@@ -102,12 +102,18 @@ def write_config(path: str | os.PathLike, cfg: Any) -> Path:
     return path
 
 
-def from_dict(cls: type[T], data: dict, *, where: str = "") -> T:
-    """Build dataclass ``cls`` from ``data``, refusing unknown keys and bad types."""
+def from_dict(cls: type[T], data: dict, *, where: str = "", base: T | None = None) -> T:
+    """Build dataclass ``cls`` from ``data``, refusing unknown keys and bad types.
+
+    A key left out keeps its default: for a nested table the default of the field
+    that holds it (``base``), so that ``[controller]`` with one key changes that key
+    of the parent's default controller, not of a plain ``ControllerConfig()``.
+    """
     if not isinstance(data, dict):
         raise ValueError(f"config section '{where or cls.__name__}' must be a table")
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    names = set(fields)
     unknown = sorted(set(data) - names)
     if unknown:
         raise ValueError(
@@ -119,10 +125,24 @@ def from_dict(cls: type[T], data: dict, *, where: str = "") -> T:
         hint = hints[key]
         label = f"{where}.{key}" if where else key
         if dataclasses.is_dataclass(hint):
-            kwargs[key] = from_dict(hint, value, where=label)
+            nested_base = (
+                getattr(base, key) if base is not None else _field_default(fields[key])
+            )
+            kwargs[key] = from_dict(hint, value, where=label, base=nested_base)
             continue
         kwargs[key] = _coerce(hint, value, label)
+    if base is not None:
+        return dataclasses.replace(base, **kwargs)
     return cls(**kwargs)
+
+
+def _field_default(f: dataclasses.Field) -> Any:
+    """A dataclass field's default value, or None if it has none."""
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return None
 
 
 def _coerce(hint: Any, value: Any, label: str) -> Any:
