@@ -328,10 +328,11 @@ def test_cli_flags_reach_the_train_config():
     from gcmpc.commands.train import resolve_config
 
     flags = ["train", "--task", "slope", "--buffer-size", "30000", "--spin-kick", "4"]
-    flags += ["--flat-share", "0.3"]
+    flags += ["--flat-share", "0.3", "--start-heading", "random"]
     cfg = resolve_config(build_parser().parse_args(flags))
     assert (cfg.task, cfg.buffer_size, cfg.spin_kick) == ("slope", 30000, 4.0)
     assert cfg.flat_share == 0.3 and cfg.make_task().flat_share == 0.3
+    assert cfg.make_task().start_heading == "random"
     assert cfg.controller.horizon == 46
     default = resolve_config(build_parser().parse_args(["train", "--task", "flat"]))
     assert default.buffer_size == 3000 and default.controller.horizon == 40

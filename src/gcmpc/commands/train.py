@@ -36,6 +36,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from gcmpc.config import load_config
+from gcmpc.diablo.task import START_HEADINGS
 from gcmpc.diablo.training import RECIPES
 
 
@@ -109,6 +110,13 @@ def register(subparsers) -> None:
         "(default 0: alpha uniform in its range, the paper's form)",
     )
     p.add_argument(
+        "--start-heading",
+        choices=START_HEADINGS,
+        default=None,
+        help="where training episodes start facing: zero (+x, the default and the "
+        "paper's form) or random (uniform over the circle)",
+    )
+    p.add_argument(
         "--buffer-size",
         type=int,
         default=None,
@@ -160,6 +168,7 @@ def resolve_config(args: argparse.Namespace):
         "end_state_targets": args.end_state_targets,
         "spin_kick": args.spin_kick,
         "flat_share": args.flat_share,
+        "start_heading": args.start_heading,
         "buffer_size": args.buffer_size,
         "eval_every": args.eval_every,
         "seed": args.seed,

@@ -67,6 +67,8 @@ PLAIN_GOAL_RANGES: dict[str, tuple[float, float]] = {
 KINDS = tuple(GOAL_LAYOUTS)
 #: the slope the terminal value is asked about (``DiabloTask.terminal_alpha``)
 TERMINAL_ALPHAS: tuple[str, ...] = ("goal", "state")
+#: where a training episode starts facing (``DiabloTask.start_heading``)
+START_HEADINGS: tuple[str, ...] = ("zero", "random")
 #: the default: "state", the ground under each rollout's end, which measured
 #: better than the paper's "goal" (``docs/slope_values.md``)
 DEFAULT_TERMINAL_ALPHA = "state"
@@ -137,6 +139,11 @@ class DiabloTask(Task):
             about 4 % of the episodes are within 1 deg of flat): with probability
             ``flat_share`` an episode's drawn alpha is set to 0 (stream 5; the
             drawn ``(v, w)`` are those of the same episode without it).
+        start_heading: where a training episode starts facing: "zero" (the
+            paper's form and the shipped values': at rest at the origin facing
+            +x, so that with the world yaw in o every episode starts at one yaw)
+            or "random" (``U(-180, 180)`` deg, stream 6; the other draws are
+            those of the same episode without it).
         mpc_ground: the MPC's model of a terrain that is not one plane:
             "exact" (the terrain itself, as the plant has it), "coarse" (its
             heightfield at a coarser grid) or planes posed each
@@ -157,6 +164,7 @@ class DiabloTask(Task):
     spin_kick: float = 0.0
     spin_kick_every_s: float = 3.0
     flat_share: float = 0.0
+    start_heading: Literal["zero", "random"] = "zero"
 
     robot = "diablo"
 
@@ -166,6 +174,7 @@ class DiabloTask(Task):
         one_of("controller.obs_yaw", self.obs_yaw, ("world", "none"))
         one_of("train.slope_goal", self.slope_goal, ("plane", "heading"))
         one_of("controller.mpc_ground", self.mpc_ground, MPC_GROUNDS)
+        one_of("train.start_heading", self.start_heading, START_HEADINGS)
         if self.bump_height < 0:
             raise ValueError("train.bump_height must be >= 0")
         if not (math.isfinite(self.spin_kick) and self.spin_kick >= 0):
@@ -321,7 +330,8 @@ class DiabloTask(Task):
         """The goal uniform in the ranges (stream 0); the plant on the goal's smooth
         terrain, or with ``dr`` on ``Bumpy(base, max_height=bump_height)`` seeded
         from stream 2; with ``spin_kick`` the episode's :class:`SpinKicks` from
-        stream 4; with ``flat_share`` alpha 0 with that probability (stream 5)."""
+        stream 4; with ``flat_share`` alpha 0 with that probability (stream 5);
+        with ``start_heading = "random"`` the plant's start yaw (stream 6)."""
         from gcmpc.diablo.terrain import Bumpy, Slope
 
         goal = self.goal_space.sample(episode_rng(seed, episode, 0))
@@ -343,7 +353,13 @@ class DiabloTask(Task):
             kicks = SpinKicks(
                 episode_rng(seed, episode, 4), self.spin_kick, self.spin_kick_every_s
             )
-        return EpisodeDraw(goal=goal, mpc_scene=base, plant_scene=plant, disturb=kicks)
+        start = None
+        if self.start_heading == "random":
+            yaw = math.radians(episode_rng(seed, episode, 6).uniform(-180.0, 180.0))
+            start = (0.0, 0.0, yaw)
+        return EpisodeDraw(
+            goal=goal, mpc_scene=base, plant_scene=plant, start=start, disturb=kicks
+        )
 
     def goal_planner(self, draw: EpisodeDraw):
         """The drawn goal at every knot, or with ``slope_goal = "heading"`` on the

@@ -47,6 +47,9 @@ class DiabloTrainConfig(TrainConfig):
     #: the share of slope training episodes on flat ground (see
     #: :class:`gcmpc.diablo.task.DiabloTask`; 0: the paper's form)
     flat_share: float = 0.0
+    #: where training episodes start facing (see
+    #: :class:`gcmpc.diablo.task.DiabloTask`; "zero": the paper's form)
+    start_heading: Literal["zero", "random"] = "zero"
     controller: ControllerConfig = field(
         default_factory=lambda: ControllerConfig(model_dt=TRAIN_MODEL_DT)
     )
@@ -64,6 +67,7 @@ class DiabloTrainConfig(TrainConfig):
             spin_kick=self.spin_kick,
             spin_kick_every_s=self.spin_kick_every_s,
             flat_share=self.flat_share,
+            start_heading=self.start_heading,
         )
 
 
