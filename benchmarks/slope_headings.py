@@ -46,6 +46,7 @@ SPEED = 0.6
 DURATION_S = 9.0
 MAX_YAW_RATE = 3.0  # issue 12's goal (rad/s)
 FLAT_COST_MARGIN = 0.20
+FLAT = "flat.npz"  # the flat value's label in the rows: the cost to match
 BOOTSTRAP_DRAWS = 2000  # resamples of the flat runs for the ratios' interval
 INTERVAL_LEVEL = 0.90
 
@@ -118,7 +119,7 @@ def reference_rows(doc: dict, want: list[tuple[float, int]]) -> list[dict] | Non
     have = {
         (r["heading_deg"], r["seed"]): r
         for r in doc.get("rows", [])
-        if r.get("value") == "flat.npz" and r.get("ground") == "flat"
+        if r.get("value") == FLAT and r.get("ground") == "flat"
     }
     if any(k not in have for k in want):
         return None
@@ -155,14 +156,14 @@ def summarise(rows: list[dict], value: str, grounds=tuple(GROUNDS)) -> dict:
                     }
                 )
     own = [c for c in cases if c["value"] == value]
-    flat_ref = {c["heading_deg"]: c["cost"] for c in cases if c["value"] == "flat.npz"}
+    flat_ref = {c["heading_deg"]: c["cost"] for c in cases if c["value"] == FLAT}
     checks = {
         "no_fall": all(c["falls"] == 0 for c in own),
         "max_yaw_rate_le_3": all(c["max_abs_yaw_rate"] <= MAX_YAW_RATE for c in own),
     }
     doc: dict = {"value": value, "cases": cases, "checks": checks}
     own_flat = [c for c in own if c["ground"] == "flat"]
-    if flat_ref and own_flat and value != "flat.npz":
+    if flat_ref and own_flat and value != FLAT:
         ratios = {
             c["heading_deg"]: c["cost"] / flat_ref[c["heading_deg"]] for c in own_flat
         }
@@ -196,7 +197,7 @@ def ratio_interval(
     says whether a ratio's distance from the 20 % line is more than the draw."""
     rng = np.random.default_rng(0)
     tail = (1.0 - level) / 2.0
-    means: dict[str, list[np.ndarray]] = {value: [], "flat.npz": []}
+    means: dict[str, list[np.ndarray]] = {value: [], FLAT: []}
     for h in headings:
         for name, acc in means.items():
             costs = np.array(
@@ -210,7 +211,7 @@ def ratio_interval(
             )
             picks = rng.integers(0, len(costs), size=(draws, len(costs)))
             acc.append(costs[picks].mean(axis=1))
-    own, ref = np.array(means[value]), np.array(means["flat.npz"])  # (headings, draws)
+    own, ref = np.array(means[value]), np.array(means[FLAT])  # (headings, draws)
     ratios = {f"{h:g}": own[i] / ref[i] for i, h in enumerate(headings)}
     ratios["pooled"] = own.sum(axis=0) / ref.sum(axis=0)
     return {

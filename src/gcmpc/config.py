@@ -125,10 +125,13 @@ def from_dict(cls: type[T], data: dict, *, where: str = "", base: T | None = Non
         hint = hints[key]
         label = f"{where}.{key}" if where else key
         if dataclasses.is_dataclass(hint):
-            nested_base = (
-                getattr(base, key) if base is not None else _field_default(fields[key])
-            )
-            kwargs[key] = from_dict(hint, value, where=label, base=nested_base)
+            if base is not None:
+                nested = getattr(base, key)
+            else:
+                nested = field_default(fields[key])
+            if nested is dataclasses.MISSING:
+                nested = None
+            kwargs[key] = from_dict(hint, value, where=label, base=nested)
             continue
         kwargs[key] = _coerce(hint, value, label)
     if base is not None:
@@ -136,13 +139,12 @@ def from_dict(cls: type[T], data: dict, *, where: str = "", base: T | None = Non
     return cls(**kwargs)
 
 
-def _field_default(f: dataclasses.Field) -> Any:
-    """A dataclass field's default value, or None if it has none."""
+def field_default(f: dataclasses.Field) -> Any:
+    """A dataclass field's default value (a fresh one from its factory), or
+    ``dataclasses.MISSING`` if it has none."""
     if f.default_factory is not dataclasses.MISSING:
         return f.default_factory()
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    return None
+    return f.default
 
 
 def _coerce(hint: Any, value: Any, label: str) -> Any:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import cache
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import mujoco
 import numpy as np
@@ -68,7 +68,8 @@ KINDS = tuple(GOAL_LAYOUTS)
 #: the slope the terminal value is asked about (``DiabloTask.terminal_alpha``)
 TERMINAL_ALPHAS: tuple[str, ...] = ("goal", "state")
 #: where a training episode starts facing (``DiabloTask.start_heading``)
-START_HEADINGS: tuple[str, ...] = ("zero", "random")
+StartHeading = Literal["zero", "random"]
+START_HEADINGS: tuple[str, ...] = get_args(StartHeading)
 #: the default: "state", the ground under each rollout's end, which measured
 #: better than the paper's "goal" (``docs/slope_values.md``)
 DEFAULT_TERMINAL_ALPHA = "state"
@@ -164,7 +165,7 @@ class DiabloTask(Task):
     spin_kick: float = 0.0
     spin_kick_every_s: float = 3.0
     flat_share: float = 0.0
-    start_heading: Literal["zero", "random"] = "zero"
+    start_heading: StartHeading = "zero"
 
     robot = "diablo"
 

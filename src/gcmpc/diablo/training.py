@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 from gcmpc.diablo.controller import ControllerConfig
-from gcmpc.diablo.task import DiabloTask
+from gcmpc.diablo.task import DiabloTask, StartHeading
 from gcmpc.train import TrainConfig
 
 #: the MPC's internal timestep while training (the shipped values use it)
@@ -49,7 +49,7 @@ class DiabloTrainConfig(TrainConfig):
     flat_share: float = 0.0
     #: where training episodes start facing (see
     #: :class:`gcmpc.diablo.task.DiabloTask`; "zero": the paper's form)
-    start_heading: Literal["zero", "random"] = "zero"
+    start_heading: StartHeading = "zero"
     controller: ControllerConfig = field(
         default_factory=lambda: ControllerConfig(model_dt=TRAIN_MODEL_DT)
     )

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 import gcmpc
-from gcmpc.config import atomic_write_text
+from gcmpc.config import atomic_write_text, field_default
 
 _ND = "__ndarray__"
 
@@ -63,14 +63,8 @@ def describe(x: Any) -> str:
         parts = []
         for f in dataclasses.fields(x):
             v = getattr(x, f.name)
-            if f.default is not dataclasses.MISSING:
-                d = f.default
-            elif f.default_factory is not dataclasses.MISSING:
-                d = f.default_factory()
-            else:
-                parts.append(f"{f.name}={describe(v)}")
-                continue
-            if not _same(v, d):
+            d = field_default(f)
+            if d is dataclasses.MISSING or not _same(v, d):
                 parts.append(f"{f.name}={describe(v)}")
         return f"{type(x).__name__}({', '.join(parts)})"
     if isinstance(x, tuple):
