@@ -54,41 +54,8 @@ INTERVAL_LEVEL = 0.90
 def run_case(job: tuple) -> dict:
     """One episode: (value spec, ground, heading in degrees, seed[, controller
     overrides]); a spec of comma-separated paths is an ensemble."""
-    from gcmpc.diablo.planner import GoalPlanner, StraightLine
-    from gcmpc.diablo.terrain import Flat, Slope
-    from gcmpc.loop import SimConfig, run_episode
-    from gcmpc.value_mpc import ValueMPC
-
     path, ground, heading, seed, *rest = job
-    overrides = dict(rest[0]) if rest else {}
-    trained = load_value(path)
-    alpha = GROUNDS[ground]
-    terrain = Slope(alpha, heading_deg=heading) if alpha else Flat()
-    psi = math.radians(heading)
-    ref = StraightLine(v=SPEED, psi0=psi, length_s=DURATION_S, start_s=1.0)
-    lo_hi = trained.meta["goal_ranges"]
-    planner = GoalPlanner(
-        ref,
-        slope_fn=terrain.slope_ahead if trained.goal_dim == 3 else None,
-        goal_dim=trained.goal_dim,
-        v_range=tuple(lo_hi[0]),
-        w_range=tuple(lo_hi[1]),
-    )
-    ccfg = replace(trained.controller, seed=seed, nthread=1, **overrides)
-    task = ccfg.task(trained.kind)
-    plant = task.make_plant(terrain, plant_dt=0.001)
-    with ValueMPC(
-        task, ccfg, scene=terrain, value=trained.value, support=trained.support
-    ) as mpc:
-        ep = run_episode(
-            plant,
-            mpc,
-            planner,
-            task=task,
-            sim=SimConfig(duration_s=DURATION_S),
-            tracking=planar_tracking(ref),
-            start=(0.0, 0.0, psi),
-        )
+    ep = drive(path, ground, heading, seed, dict(rest[0]) if rest else {})
     m = ep.metrics
     return {
         "value": value_label(path),
@@ -100,6 +67,52 @@ def run_case(job: tuple) -> dict:
         "rms_error_m": m.rms_error_m,
         "cumulative_cost": m.cumulative_cost,
     }
+
+
+def drive(
+    path: str,
+    ground: str,
+    heading: float,
+    seed: int,
+    overrides: dict | None = None,
+    duration_s: float = DURATION_S,
+):
+    """One straight drive of the benchmark (the ``gcmpc.loop.Episode``): the value
+    spec ``path`` on ``ground`` along ``heading`` degrees, MPPI seed ``seed``,
+    controller fields ``overrides`` on top of the value's own."""
+    from gcmpc.diablo.planner import GoalPlanner, StraightLine
+    from gcmpc.diablo.terrain import Flat, Slope
+    from gcmpc.loop import SimConfig, run_episode
+    from gcmpc.value_mpc import ValueMPC
+
+    trained = load_value(path)
+    alpha = GROUNDS[ground]
+    terrain = Slope(alpha, heading_deg=heading) if alpha else Flat()
+    psi = math.radians(heading)
+    ref = StraightLine(v=SPEED, psi0=psi, length_s=duration_s, start_s=1.0)
+    lo_hi = trained.meta["goal_ranges"]
+    planner = GoalPlanner(
+        ref,
+        slope_fn=terrain.slope_ahead if trained.goal_dim == 3 else None,
+        goal_dim=trained.goal_dim,
+        v_range=tuple(lo_hi[0]),
+        w_range=tuple(lo_hi[1]),
+    )
+    ccfg = replace(trained.controller, seed=seed, nthread=1, **(overrides or {}))
+    task = ccfg.task(trained.kind)
+    plant = task.make_plant(terrain, plant_dt=0.001)
+    with ValueMPC(
+        task, ccfg, scene=terrain, value=trained.value, support=trained.support
+    ) as mpc:
+        return run_episode(
+            plant,
+            mpc,
+            planner,
+            task=task,
+            sim=SimConfig(duration_s=duration_s),
+            tracking=planar_tracking(ref),
+            start=(0.0, 0.0, psi),
+        )
 
 
 def _resolve(spec: str) -> str:

@@ -1,0 +1,35 @@
+"""The quarter-turn sensitivity benchmark (``benchmarks/heading_turn.py``)."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+spec = importlib.util.spec_from_file_location("heading_turn", BENCH / "heading_turn.py")
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+
+
+def test_parting_per_second_and_first_time_over_the_line():
+    t = np.arange(0.0, 3.0, 0.5)  # 0, 0.5, ..., 2.5
+    a = np.zeros((6, 2))
+    b = np.zeros((6, 2))
+    b[1, 0] = 1e-6  # below the line
+    b[3, 1] = -0.01  # 1.5 s: over it
+    b[5, 0] = 0.2
+    out = bench.parting(t, a, b)
+    assert out["max_gap_per_s"] == [1e-6, 0.01, 0.2]
+    assert out["parted_at_s"] == 1.5
+    assert bench.parting(t, a, a)["parted_at_s"] is None
+
+
+def test_a_quarter_turn_of_a_yaw_free_drive_differs_by_rounding_only():
+    # the shipped slope value does not see the world yaw: on flat ground its 0 and
+    # 90 deg drives are one problem up to the rounding of cos and sin
+    row = bench.run_pair((bench._resolve("slope_dr"), 0, 0.3))
+    assert row["parted_at_s"] is None
+    assert max(row["max_gap_per_s"]) < 1e-6
+    assert abs(row["costs"][0] - row["costs"][1]) < 1e-6 * row["costs"][0]
