@@ -19,7 +19,8 @@ do not resolve 20 %; ``docs/slope_values.md``).
 
     python benchmarks/slope_headings.py [--value slope_dr|slope_nodr|PATH[,PATH..]]
         [--seeds 3] [--workers 2] [--grounds flat,climb,descent]
-        [--ensemble-kappa 1] [--terminal-alpha goal] [--reference OLD.json] [--json]
+        [--ensemble-kappa 1] [--terminal-alpha goal] [--set FIELD=VALUE]...
+        [--reference OLD.json] [--json]
 """
 
 from __future__ import annotations
@@ -28,10 +29,13 @@ import argparse
 import json
 import math
 import sys
+import tomllib
 from dataclasses import replace
 
 import numpy as np
 
+from gcmpc.config import from_dict
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.scenarios import (
     SPIN_YAW_RATE,
     max_abs_yaw_rate,
@@ -98,7 +102,8 @@ def drive(
         v_range=tuple(lo_hi[0]),
         w_range=tuple(lo_hi[1]),
     )
-    ccfg = replace(trained.controller, seed=seed, nthread=1, **(overrides or {}))
+    base = replace(trained.controller, seed=seed, nthread=1)
+    ccfg = from_dict(type(base), overrides or {}, where="controller", base=base)
     task = ccfg.task(trained.kind)
     plant = task.make_plant(terrain, plant_dt=0.001)
     with ValueMPC(
@@ -233,6 +238,32 @@ def ratio_interval(
     }
 
 
+def controller_settings(items: list[str]) -> dict:
+    """``FIELD=VALUE`` strings (VALUE in TOML, FIELD dotted for a nested table) as
+    one table of controller fields, checked against ``ControllerConfig``."""
+    out: dict = {}
+    for item in items:
+        key, eq, raw = item.partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"{item!r} is not FIELD=VALUE")
+        try:
+            table = tomllib.loads(f"{key.strip()} = {raw.strip()}")
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{item!r}: the value is not TOML ({e})") from None
+        _merge(out, table)
+    # names, types and ranges, as a run would check them
+    from_dict(ControllerConfig, out, where="controller").mppi_config().validate()
+    return out
+
+
+def _merge(into: dict, table: dict) -> None:
+    for k, v in table.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--value", default="slope_dr", help="shipped name or a path")
@@ -270,15 +301,31 @@ def main(argv: list[str] | None = None) -> int:
         help="take the flat value's flat-ground rows from an earlier --json output "
         "of this benchmark (same seeds) instead of running them again",
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a controller field of the value under test, the value in TOML "
+        "(temperature=30, sigma=[...], cost.w_v=2); repeatable",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
+    try:
+        settings = controller_settings(args.set)
+    except ValueError as e:
+        p.error(f"--set: {e}")
     grounds = tuple(g.strip() for g in args.grounds.split(",") if g.strip())
     bad = [g for g in grounds if g not in GROUNDS]
     if bad or not grounds:
         p.error(f"--grounds: {bad or 'none given'}; choose from {', '.join(GROUNDS)}")
     value = _resolve(args.value)
     flat = str(shipped_value("flat"))
-    overrides = {"support_z": args.support_z, "ensemble_kappa": args.ensemble_kappa}
+    overrides = {
+        "support_z": args.support_z,
+        "ensemble_kappa": args.ensemble_kappa,
+        **settings,
+    }
     if args.terminal_alpha:
         overrides["terminal_alpha"] = args.terminal_alpha
     jobs = [

@@ -85,3 +85,21 @@ def test_reference_rows_come_from_an_earlier_output():
     assert [(r["heading_deg"], r["seed"]) for r in got] == want
     assert all(r["value"] == "flat.npz" for r in got)
     assert bench.reference_rows({"rows": rows}, want + [(45.0, 0)]) is None
+
+
+def test_set_gives_checked_controller_fields():
+    assert bench.controller_settings(
+        ["temperature=30", "cost.w_v = 2.5", "cost.w_w=4", "sigma=[1, 1, 1, 1, 1, 1]"]
+    ) == {
+        "temperature": 30,
+        "cost": {"w_v": 2.5, "w_w": 4},
+        "sigma": [1, 1, 1, 1, 1, 1],
+    }
+    for bad, says in [
+        ("temprature=30", "unknown config key"),
+        ("temperature=-1", "temperature"),
+        ("temperature=hot", "not TOML"),
+        ("temperature", "not FIELD=VALUE"),
+    ]:
+        with pytest.raises(ValueError, match=says):
+            bench.controller_settings([bad])
