@@ -80,10 +80,12 @@ def drive(
     seed: int,
     overrides: dict | None = None,
     duration_s: float = DURATION_S,
+    start_offset_m: float = 0.0,
 ):
     """One straight drive of the benchmark (the ``gcmpc.loop.Episode``): the value
     spec ``path`` on ``ground`` along ``heading`` degrees, MPPI seed ``seed``,
-    controller fields ``overrides`` on top of the value's own."""
+    controller fields ``overrides`` on top of the value's own; the robot starts
+    ``start_offset_m`` to the left of the reference's start (0: on it)."""
     from gcmpc.diablo.planner import GoalPlanner, StraightLine
     from gcmpc.diablo.terrain import Flat, Slope
     from gcmpc.loop import SimConfig, run_episode
@@ -116,8 +118,16 @@ def drive(
             task=task,
             sim=SimConfig(duration_s=duration_s),
             tracking=planar_tracking(ref),
-            start=(0.0, 0.0, psi),
+            start=(*_left_of_origin(start_offset_m, psi), psi),
         )
+
+
+def _left_of_origin(d: float, psi: float) -> tuple[float, float]:
+    """The point ``d`` m to the left of the origin facing ``psi`` (the origin
+    itself, signed zeros and all, for d = 0)."""
+    if d == 0.0:
+        return 0.0, 0.0
+    return -d * math.sin(psi), d * math.cos(psi)
 
 
 def _resolve(spec: str) -> str:
