@@ -31,6 +31,7 @@ import math
 import sys
 import tomllib
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -344,8 +345,13 @@ def main(argv: list[str] | None = None) -> int:
         for h in HEADINGS_DEG
         for s in range(args.seeds)
     ]
+    # the value under test's label: its settings named, so that the flat value
+    # under other settings is told apart from the flat value itself
+    label = value_label(value) + (f" [{', '.join(args.set)}]" if args.set else "")
+    same_as_flat = label == FLAT and Path(value).resolve() == Path(flat).resolve()
+    n_own = len(jobs)
     reference: list[dict] = []
-    if value != flat and "flat" in grounds:
+    if not same_as_flat and "flat" in grounds:
         # the flat value on flat ground: the cost to match
         want = [(h, s) for h in HEADINGS_DEG for s in range(args.seeds)]
         if args.reference is not None:
@@ -359,8 +365,11 @@ def main(argv: list[str] | None = None) -> int:
         else:
             jobs += [(flat, "flat", h, s) for h, s in want]
     with LocalExecutor(args.workers) as ex:
-        rows = ex.map(run_case, jobs) + reference
-    doc = summarise(rows, value_label(value), grounds)
+        rows = ex.map(run_case, jobs)
+    for r in rows[:n_own]:
+        r["value"] = label
+    rows += reference
+    doc = summarise(rows, label, grounds)
     if args.json:
         print(json.dumps({**doc, "rows": rows}, indent=2))
         return 0
