@@ -72,6 +72,13 @@ def register(subparsers) -> None:
     )
     p.add_argument("--horizon", type=int, default=None, help="MPC horizon (steps)")
     p.add_argument("--samples", type=int, default=None, help="MPPI rollouts K")
+    p.add_argument(
+        "--temperature",
+        type=float,
+        default=None,
+        help="MPPI softmax temperature (controller.temperature; default: the "
+        "value's training controller's, 10)",
+    )
     p.add_argument("--duration", type=float, default=None, help="episode length (s)")
     p.add_argument("--seed", type=int, default=None, help="controller seed (0)")
     p.add_argument("--nthread", type=int, default=None, help="rollout threads")
@@ -230,6 +237,7 @@ def resolve(args: argparse.Namespace):
     for flag, key in (
         ("horizon", "horizon"),
         ("samples", "num_samples"),
+        ("temperature", "temperature"),
         ("seed", "seed"),
         ("nthread", "nthread"),
         ("mpc_ground", "mpc_ground"),
