@@ -232,7 +232,9 @@ def test_terminal_alpha_reaches_only_the_slope_value_episodes(tmp_path, values):
     trials += e4.plan(values, trials=1, short=True)[0]
     assert {t.controller.terminal_alpha for t in trials} == {"state"}  # the default
     got = {
-        t.method: rp._with_terminal_alpha(t, "goal").controller.terminal_alpha
+        t.method: rp._with_slope_controller(
+            t, {"terminal_alpha": "goal"}
+        ).controller.terminal_alpha
         for t in trials
     }
     assert got == {
@@ -247,13 +249,39 @@ def test_terminal_alpha_reaches_only_the_slope_value_episodes(tmp_path, values):
         rp.reproduce(tmp_path, sections=("e4",), terminal_alpha="plan")
 
 
+def test_slope_temperature_reaches_only_the_slope_value_episodes(tmp_path, values):
+    from gcmpc.experiments import e3, e4
+
+    trials = e3.plan({"flat": values["flat"], "slope": values["slope_dr"]}, runs=1)[0]
+    trials += e4.plan(values, trials=1, short=True)[0]
+    before = {t.method: t.controller.temperature for t in trials}
+    changes = {"temperature": 20.0, "terminal_alpha": "goal"}
+    after = [rp._with_slope_controller(t, changes) for t in trials]
+    got = {
+        t.method: (t.controller.temperature, t.controller.terminal_alpha) for t in after
+    }
+    slope = {"slope", "Proposed (SHDR)", "Proposed (SH)"}
+    for method, (temp, alpha) in got.items():
+        if method in slope:
+            assert (temp, alpha) == (20.0, "goal")
+        else:  # the flat value and the plain-MPC baselines keep theirs
+            assert (temp, alpha) == (before[method], "state")
+    with pytest.raises(ValueError, match="temperature"):
+        rp.reproduce(tmp_path, sections=("e4",), slope_temperature=0.0)
+
+
 def test_terminal_alpha_reaches_the_grid_methods_of_e2(tmp_path, values):
     """E2's methods are EvalSpecs (alone in the section's context, paired with a
     goal point in its items): the proposed slope value's get the mode, the
     plain-MPC baselines' keep theirs."""
     sec = rp._grid_section("e2", values["slope_dr"], TINY, seed=0, run_dir=None)
-    specs = [rp._with_terminal_alpha(s, "goal") for s in sec.context["specs"]]
-    items = [rp._with_terminal_alpha(it, "goal") for it in sec.items]
+    specs = [
+        rp._with_slope_controller(s, {"terminal_alpha": "goal"})
+        for s in sec.context["specs"]
+    ]
+    items = [
+        rp._with_slope_controller(it, {"terminal_alpha": "goal"}) for it in sec.items
+    ]
     assert [s.controller.terminal_alpha for s in specs] == ["goal"] + ["state"] * (
         len(specs) - 1
     )
@@ -266,11 +294,15 @@ def test_terminal_alpha_reaches_the_grid_methods_of_e2(tmp_path, values):
         sections=("e2",),
         budget=TINY,
         terminal_alpha="goal",
+        slope_temperature=20.0,
         executor=LocalExecutor(1),
     )
     entries = doc["sections"]["e2"]["entries"]
     assert len(entries) == len(specs)
     assert doc["config"]["terminal_alpha"] == "goal"
+    assert doc["config"]["slope_temperature"] == 20.0
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "slope values' MPPI temperature: 20 (`--slope-temperature`)" in report
 
 
 def test_compare_puts_an_earlier_runs_numbers_beside_this_ones(

@@ -131,6 +131,14 @@ def register(subparsers) -> None:
         f"{DEFAULT_TERMINAL_ALPHA})",
     )
     p.add_argument(
+        "--slope-temperature",
+        type=float,
+        default=None,
+        metavar="T",
+        help="slope values: MPPI's softmax temperature (default: the value's "
+        "training controller's, 10; docs/slope_values.md)",
+    )
+    p.add_argument(
         "--compare",
         type=Path,
         default=None,
@@ -203,6 +211,7 @@ def run(args: argparse.Namespace) -> int:
                 executor=ex,
                 progress=bar,
                 terminal_alpha=args.terminal_alpha,
+                slope_temperature=args.slope_temperature,
                 compare=args.compare,
             )
         except KeyboardInterrupt:

@@ -133,6 +133,8 @@ class ReproduceConfig:
     budget: Budget = field(default_factory=Budget)
     #: the slope values' terminal-goal slope (ControllerConfig.terminal_alpha)
     terminal_alpha: str = DEFAULT_TERMINAL_ALPHA
+    #: the slope values' MPPI temperature (None: their training controller's)
+    slope_temperature: float | None = None
     #: the first 12 hex digits of each value's SHA-256
     value_digests: dict[str, str] = field(default_factory=dict)
     #: an earlier run's report.json whose numbers the report puts beside these
@@ -347,8 +349,9 @@ def _retrain(task: str, horizon: int, budget: Budget, out: Path, seed: int) -> P
     return run_dir / VALUE_FILE
 
 
-def _with_terminal_alpha(item: Any, mode: str) -> Any:
-    """``item`` with ``terminal_alpha = mode`` if it runs a slope value.
+def _with_slope_controller(item: Any, changes: dict[str, Any]) -> Any:
+    """``item`` with the controller fields ``changes`` if it runs a slope value
+    (``terminal_alpha``, ``temperature``: the run settings of ``reproduce``).
 
     ``item``: a :class:`Trial`, an :class:`EvalSpec` (a grid's method) or a grid
     episode ``(EvalSpec, point)``.
@@ -356,18 +359,18 @@ def _with_terminal_alpha(item: Any, mode: str) -> Any:
     from gcmpc.evaluate import EvalSpec
 
     if isinstance(item, tuple):
-        return (_with_terminal_alpha(item[0], mode), *item[1:])
+        return (_with_slope_controller(item[0], changes), *item[1:])
     if isinstance(item, EvalSpec):
         kind = item.task.name
         if item.value_path is None or kind == "flat":
             return item
-        ccfg = replace(item.controller, terminal_alpha=mode)
+        ccfg = replace(item.controller, **changes)
         # the task follows the controller
         task = ccfg.task(kind, slope_goal=item.task.slope_goal)
         return replace(item, controller=ccfg, task=task)
     if item.value_path is None or VALUE_TASK[item.task] == "flat":
         return item
-    return replace(item, controller=replace(item.controller, terminal_alpha=mode))
+    return replace(item, controller=replace(item.controller, **changes))
 
 
 # ------------------------------------------------------------ the sections
@@ -746,6 +749,7 @@ def reproduce(
     executor: Executor | None = None,
     progress: Callable[[int, int], None] | None = None,
     terminal_alpha: str | None = None,
+    slope_temperature: float | None = None,
     compare: str | os.PathLike | None = None,
 ) -> dict:
     """Run the experiments and write ``report.md``, ``report.json``,
@@ -766,6 +770,9 @@ def reproduce(
             ("goal": the planned goal slope, as the paper; "state": the slope
             under each rollout's final position; None: the controller's default,
             :data:`gcmpc.diablo.task.DEFAULT_TERMINAL_ALPHA`).
+        slope_temperature: for the same episodes, MPPI's softmax temperature
+            (``ControllerConfig.temperature``; None: the value's training
+            controller's, 10; ``docs/slope_values.md``).
         compare: an earlier run's ``report.json`` (or its folder): each section
             then gets a table of its headline numbers with the earlier run's
             beside them (:func:`load_earlier`; checked before anything runs).
@@ -783,8 +790,13 @@ def reproduce(
         )
     from gcmpc.diablo.controller import ControllerConfig
 
+    changes: dict[str, Any] = {}
     if terminal_alpha is not None:
         ControllerConfig(terminal_alpha=terminal_alpha)  # the one check of the value
+        changes["terminal_alpha"] = terminal_alpha
+    if slope_temperature is not None:
+        ControllerConfig(temperature=slope_temperature).mppi_config().validate()
+        changes["temperature"] = float(slope_temperature)
     vals = resolve_values(values or {})
     earlier = load_earlier(compare) if compare else None
     out = Path(out)
@@ -801,6 +813,7 @@ def reproduce(
         values={k: v or "" for k, v in vals.items()},
         budget=budget,
         terminal_alpha=terminal_alpha or DEFAULT_TERMINAL_ALPHA,
+        slope_temperature=changes.get("temperature"),
         value_digests=value_digests(vals),
         compare=str(compare or ""),
     )
@@ -814,13 +827,12 @@ def reproduce(
         if name in sections
     }
 
-    if terminal_alpha is not None:
+    if changes:
         for sec in secs.values():
-            sec.items = [_with_terminal_alpha(it, terminal_alpha) for it in sec.items]
+            sec.items = [_with_slope_controller(it, changes) for it in sec.items]
             if "specs" in sec.context:
                 sec.context["specs"] = [
-                    _with_terminal_alpha(sp, terminal_alpha)
-                    for sp in sec.context["specs"]
+                    _with_slope_controller(sp, changes) for sp in sec.context["specs"]
                 ]
     # one map over every episode of every section not already in the cache
     items = [it for s in secs.values() for it in s.items]
@@ -965,6 +977,12 @@ def markdown(report: dict) -> str:
             if cfg.get("terminal_alpha", "goal") == "goal"
             else "the ground's under each rollout's final position "
             "(`--terminal-alpha state`)"
+        ),
+        "- slope values' MPPI temperature: "
+        + (
+            "their training controller's"
+            if cfg.get("slope_temperature") in (None, "none")
+            else f"{float(cfg['slope_temperature']):g} (`--slope-temperature`)"
         ),
         "- values: "
         + "; ".join(
