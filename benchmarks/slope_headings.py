@@ -262,8 +262,7 @@ def controller_settings(items: list[str]) -> dict:
         except tomllib.TOMLDecodeError as e:
             raise ValueError(f"{item!r}: the value is not TOML ({e})") from None
         _merge(out, table)
-    # names, types and ranges, as a run would check them
-    from_dict(ControllerConfig, out, where="controller").mppi_config().validate()
+    from_dict(ControllerConfig, out, where="controller")  # names, types, ranges
     return out
 
 

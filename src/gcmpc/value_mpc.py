@@ -111,6 +111,9 @@ class ValueMPCConfig:
                 f"controller.budget_batches must be >= 1, got {self.budget_batches}"
             )
         one_of("controller.budget_mode", self.budget_mode, BUDGET_MODES)
+        # the MPPI fields (temperature, gamma, seed, threads, steps) as MPPI checks
+        # them, here rather than when a run first builds its MPPI
+        self.mppi_config().validate()
 
     @property
     def horizon_s(self) -> float:

@@ -795,7 +795,7 @@ def reproduce(
         ControllerConfig(terminal_alpha=terminal_alpha)  # the one check of the value
         changes["terminal_alpha"] = terminal_alpha
     if slope_temperature is not None:
-        ControllerConfig(temperature=slope_temperature).mppi_config().validate()
+        ControllerConfig(temperature=slope_temperature)  # the one check of it
         changes["temperature"] = float(slope_temperature)
     vals = resolve_values(values or {})
     earlier = load_earlier(compare) if compare else None
@@ -981,7 +981,7 @@ def markdown(report: dict) -> str:
         "- slope values' MPPI temperature: "
         + (
             "their training controller's"
-            if cfg.get("slope_temperature") in (None, "none")
+            if cfg.get("slope_temperature") is None
             else f"{float(cfg['slope_temperature']):g} (`--slope-temperature`)"
         ),
         "- values: "
