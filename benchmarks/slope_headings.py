@@ -29,13 +29,12 @@ import argparse
 import json
 import math
 import sys
-import tomllib
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from gcmpc.config import from_dict
+from gcmpc.config import from_dict, parse_settings
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.scenarios import (
     SPIN_YAW_RATE,
@@ -252,26 +251,9 @@ def ratio_interval(
 def controller_settings(items: list[str]) -> dict:
     """``FIELD=VALUE`` strings (VALUE in TOML, FIELD dotted for a nested table) as
     one table of controller fields, checked against ``ControllerConfig``."""
-    out: dict = {}
-    for item in items:
-        key, eq, raw = item.partition("=")
-        if not eq or not key.strip():
-            raise ValueError(f"{item!r} is not FIELD=VALUE")
-        try:
-            table = tomllib.loads(f"{key.strip()} = {raw.strip()}")
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"{item!r}: the value is not TOML ({e})") from None
-        _merge(out, table)
+    out = parse_settings(items)
     from_dict(ControllerConfig, out, where="controller")  # names, types, ranges
     return out
-
-
-def _merge(into: dict, table: dict) -> None:
-    for k, v in table.items():
-        if isinstance(v, dict) and isinstance(into.get(k), dict):
-            _merge(into[k], v)
-        else:
-            into[k] = v
 
 
 def main(argv: list[str] | None = None) -> int:

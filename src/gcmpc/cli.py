@@ -23,6 +23,7 @@ COMMANDS: list[str] = [
     "experiment",
     "reproduce",
     "export",
+    "value",
 ]
 
 

@@ -139,6 +139,37 @@ def from_dict(cls: type[T], data: dict, *, where: str = "", base: T | None = Non
     return cls(**kwargs)
 
 
+def merge_tables(into: dict, table: dict) -> dict:
+    """Merge the nested dict ``table`` into ``into`` (in place; returned): a key
+    whose values are tables on both sides is merged key by key, any other value
+    replaces the old one."""
+    for k, v in table.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            merge_tables(into[k], v)
+        else:
+            into[k] = v
+    return into
+
+
+def parse_settings(items: list[str]) -> dict:
+    """``FIELD=VALUE`` strings (VALUE in TOML, FIELD dotted for a nested table:
+    ``cost.w_v=2``) as one nested table, unchecked (check it with
+    :func:`from_dict`)."""
+    import tomllib
+
+    out: dict = {}
+    for item in items:
+        key, eq, raw = item.partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"{item!r} is not FIELD=VALUE")
+        try:
+            table = tomllib.loads(f"{key.strip()} = {raw.strip()}")
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{item!r}: the value is not TOML ({e})") from None
+        merge_tables(out, table)
+    return out
+
+
 def field_default(f: dataclasses.Field) -> Any:
     """A dataclass field's default value (a fresh one from its factory), or
     ``dataclasses.MISSING`` if it has none."""

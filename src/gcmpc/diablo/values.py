@@ -5,11 +5,14 @@ checkpoint to the controller it was trained with.
 through :func:`load_value` and :func:`trained_controller`, so one checkpoint runs
 the same controller everywhere: the whole MPC configuration of its training run
 (samples, temperature, noise, internal step, cost weights, ...) with its horizon,
-except for what the caller sets explicitly.
+and the value's run settings on top (fields measured better with this value after
+training, stored in the checkpoint: ``gcmpc value --set``), except for what the
+caller sets explicitly.
 """
 
 from __future__ import annotations
 
+import copy
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
@@ -17,7 +20,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-from gcmpc.config import from_dict
+from gcmpc.config import from_dict, merge_tables
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.evaluate import cached_value
 from gcmpc.value import NumpyValue
@@ -54,18 +57,93 @@ def first_shipped(names: tuple[str, ...]) -> Path | None:
     return None
 
 
+#: the checkpoint metadata key of a value's run settings (:func:`set_run_settings`)
+RUN_SETTINGS_KEY = "run_controller"
+#: controller fields a value's run settings cannot hold: the run's seed and
+#: threads, and what fixes the value's meaning (its horizon is the checkpoint's, its
+#: internal step and control period the ones it learned the cost-to-go of)
+NOT_RUN_SETTINGS = ("seed", "nthread", "horizon", "model_dt", "control_period")
+
+
 def trained_controller(meta: dict[str, Any], **overrides: Any) -> ControllerConfig:
-    """The controller a checkpoint was trained with: its training run's MPC
-    settings, at the checkpoint's horizon, with ``overrides`` on top (the run's
-    seed, thread count, time budget and terminal goal slope, :data:`RUN_KEYS`, are
-    left at their defaults)."""
+    """The controller a checkpoint runs with: its training run's MPC settings, at
+    the checkpoint's horizon, with the value's run settings on top
+    (:func:`run_settings`), then ``overrides`` (the run's seed, thread count, time
+    budget and terminal goal slope, :data:`RUN_KEYS`, are left at their defaults
+    unless the run settings or ``overrides`` set them)."""
     tc = dict(meta.get("train_config", {}).get("controller") or {})
     for key in RUN_KEYS:
         tc.pop(key, None)
+    merge_tables(tc, copy.deepcopy(run_settings(meta)))
     cfg = from_dict(ControllerConfig, tc, where="checkpoint controller")
     if meta.get("horizon"):
         cfg = replace(cfg, horizon=int(meta["horizon"]))
     return replace(cfg, **overrides) if overrides else cfg
+
+
+def run_settings(meta: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's run settings: controller fields measured better with this
+    value than those it was trained with (its MPPI temperature, say), stored with
+    it by :func:`set_run_settings` so that every command runs it so; {} if none."""
+    table = meta.get(RUN_SETTINGS_KEY) or {}
+    if not isinstance(table, dict):
+        raise ValueError(
+            f"checkpoint {RUN_SETTINGS_KEY} is {table!r}, not a table of controller "
+            "fields; rewrite it with gcmpc value --set"
+        )
+    return table
+
+
+def set_run_settings(
+    path: str | os.PathLike,
+    settings: dict[str, Any],
+    *,
+    unset: Sequence[str] = (),
+    out: str | os.PathLike | None = None,
+) -> dict[str, Any]:
+    """Store run settings with a value checkpoint (``gcmpc value --set``), merged
+    into those it holds, ``unset`` (top-level field names) removed first; written
+    atomically to ``out``, or in place. Returns the new run settings.
+
+    The settings are controller fields (``{"temperature": 20.0}``, ``{"cost":
+    {"w_v": 2.0}}``), checked as a ``[controller]`` table is; the fields of
+    :data:`NOT_RUN_SETTINGS` are refused.
+    """
+    from gcmpc.value import read_checkpoint, update_metadata
+
+    bound = sorted(set(settings) & set(NOT_RUN_SETTINGS))
+    if bound:
+        raise ValueError(
+            f"{bound} cannot be a value's run setting: the seed and threads belong "
+            "to a run, and the horizon, internal step and control period to what "
+            "the value learned (set them for one run with gcmpc track --config)"
+        )
+    from_dict(ControllerConfig, settings, where="run settings")  # names and types
+    _, meta = read_checkpoint(path, expect={"robot": "diablo"})
+    table = copy.deepcopy(run_settings(meta))
+    unknown = sorted(set(unset) - set(table))
+    if unknown:
+        raise ValueError(
+            f"cannot unset {unknown}: the checkpoint's run settings are "
+            f"{sorted(table) or 'none'}"
+        )
+    for key in unset:
+        table.pop(key)
+    merge_tables(table, copy.deepcopy(settings))
+    # the one check: the controller this checkpoint will run with is valid; the
+    # settings are stored as it holds them (a TOML 20 as the float 20.0)
+    ran = asdict(trained_controller({**meta, RUN_SETTINGS_KEY: table}))
+    table = _as_held(table, ran)
+    update_metadata(path, {RUN_SETTINGS_KEY: table or None}, out=out)
+    return table
+
+
+def _as_held(table: dict[str, Any], held: dict[str, Any]) -> dict[str, Any]:
+    """``table``'s keys with the values of ``held`` (nested alike)."""
+    return {
+        k: _as_held(v, held[k]) if isinstance(v, dict) else held[k]
+        for k, v in table.items()
+    }
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ from gcmpc.value.checkpoint import (
     read_checkpoint,
     save_checkpoint,
     save_training_state,
+    update_metadata,
 )
 from gcmpc.value.config import ValueTrainConfig
 from gcmpc.value.numpy_value import NumpyValue
@@ -85,5 +86,6 @@ __all__ = [
     "load_training_state",
     "read_checkpoint",
     "save_checkpoint",
+    "update_metadata",
     "save_training_state",
 ]

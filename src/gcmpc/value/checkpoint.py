@@ -130,6 +130,52 @@ def save_checkpoint(
     return path
 
 
+#: metadata that describes the stored net and its file format: written by
+#: :func:`save_checkpoint` only, never changed by :func:`update_metadata`
+_FIXED_METADATA = (
+    *REQUIRED_METADATA,
+    "format",
+    "format_version",
+    "obs_dim",
+    "goal_dim",
+    "hidden",
+)
+
+
+def update_metadata(
+    path: str | os.PathLike,
+    changes: Mapping[str, Any],
+    *,
+    out: str | os.PathLike | None = None,
+) -> Path:
+    """Rewrite a checkpoint with its metadata changed and its weights as they are,
+    atomically (to ``out``, or in place).
+
+    ``changes`` maps metadata keys to their new JSON-serialisable values; a value of
+    None removes the key. The keys that describe the net and the format
+    (``robot``, ``task``, the layouts, dims, ``format``...) cannot be changed: a
+    checkpoint for another task or observation is a new training run.
+    """
+    fixed = sorted(set(changes) & set(_FIXED_METADATA))
+    if fixed:
+        raise ValueError(
+            f"checkpoint metadata {fixed} describe the trained net and cannot be "
+            "changed; train a new value with gcmpc train"
+        )
+    arrays, meta = read_checkpoint(path)
+    for key, value in to_dict(dict(changes)).items():
+        if value is None:
+            meta.pop(key, None)
+        else:
+            meta[key] = value
+    arrays[METADATA_KEY] = np.array(json.dumps(meta, sort_keys=True))
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    target = Path(out) if out is not None else Path(path)
+    atomic_write_bytes(target, buf.getvalue())
+    return target
+
+
 def _metadata_problem(meta: Mapping[str, Any], obs_dim: int, goal_dim: int) -> str:
     """What is wrong with checkpoint metadata for a net of these dims ("" if none)."""
     missing = [k for k in REQUIRED_METADATA if k not in meta]
