@@ -343,3 +343,45 @@ def test_compare_puts_an_earlier_runs_numbers_beside_this_ones(
     )
     err = capsys.readouterr().err
     assert rc == 2 and "not a `gcmpc reproduce` report.json" in err
+
+
+def test_a_values_run_settings_reach_its_episodes_and_keep_their_cache_keys(
+    tmp_path, values
+):
+    """A run setting stored with a value (``gcmpc value --set``) runs as the same
+    setting given by flag: the same controller, so the same kept episode; the
+    value is named by its digest without run settings, which the report lists."""
+    from gcmpc.diablo.values import set_run_settings
+    from gcmpc.experiments import e4
+    from gcmpc.experiments.cache import EpisodeCache
+
+    def shdr():
+        trials = e4.plan(values, trials=1, short=True)[0]
+        return {t.method: t for t in trials}
+
+    before = shdr()
+    by_flag = rp._with_slope_controller(
+        before["Proposed (SHDR)"], {"temperature": 20.0}
+    )
+    key = EpisodeCache(tmp_path / "a").key(by_flag)
+    digests = rp.value_digests(values)
+    assert rp.values_run_settings(values) == {}
+    set_run_settings(values["slope_dr"], {"temperature": 20})
+    after = shdr()
+    assert after["Proposed (SHDR)"].controller == by_flag.controller
+    assert after["Proposed (SH)"].controller == before["Proposed (SH)"].controller
+    assert EpisodeCache(tmp_path / "b").key(after["Proposed (SHDR)"]) == key
+    assert rp.value_digests(values) == digests
+    assert rp.values_run_settings(values) == {"slope_dr": {"temperature": 20.0}}
+    doc = rp.reproduce(
+        tmp_path / "out",
+        values=values,
+        sections=("e1",),
+        budget=TINY,
+        executor=LocalExecutor(1),
+    )
+    assert doc["config"]["run_settings"] == {"slope_dr": {"temperature": 20.0}}
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert (
+        "values' run settings (`gcmpc value`): slope_dr: temperature = 20.0" in report
+    )

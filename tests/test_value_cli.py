@@ -101,3 +101,18 @@ def test_value_command_shows_and_sets(tmp_path, value, capsys):
     capsys.readouterr()
     assert main(["value", value, "--out", str(out)]) == 2
     assert "give --set or --unset" in capsys.readouterr().err
+
+
+def test_value_digest_names_the_value_without_its_run_settings(tmp_path, value):
+    import hashlib
+    from pathlib import Path
+
+    from gcmpc.value import value_digest
+
+    raw = hashlib.sha256(Path(value).read_bytes()).hexdigest()
+    assert value_digest(value) == raw  # no run settings: the file's own digest
+    set_run_settings(value, {"temperature": 20.0})
+    assert hashlib.sha256(Path(value).read_bytes()).hexdigest() != raw
+    assert value_digest(value) == raw
+    set_run_settings(value, {}, unset=["temperature"])
+    assert hashlib.sha256(Path(value).read_bytes()).hexdigest() == raw

@@ -151,6 +151,18 @@ def merge_tables(into: dict, table: dict) -> dict:
     return into
 
 
+def dotted(table: dict, prefix: str = "") -> dict[str, Any]:
+    """A nested table as ``{"a.b": value}`` (the keys :func:`parse_settings`
+    reads)."""
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        if isinstance(v, dict):
+            out.update(dotted(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def parse_settings(items: list[str]) -> dict:
     """``FIELD=VALUE`` strings (VALUE in TOML, FIELD dotted for a nested table:
     ``cost.w_v=2``) as one nested table, unchecked (check it with

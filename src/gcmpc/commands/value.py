@@ -82,12 +82,14 @@ def _resolve(spec: str) -> tuple[Path, bool]:
 def describe(path: Path) -> dict[str, Any]:
     """What ``gcmpc value`` prints of a checkpoint, as one dict."""
     from gcmpc.diablo.values import load_value, run_settings, trained_controller
+    from gcmpc.value import RUN_SETTINGS_KEY, value_digest
 
     trained = load_value(path)
     meta = trained.meta
-    plain = {k: v for k, v in meta.items() if k != "run_controller"}
+    plain = {k: v for k, v in meta.items() if k != RUN_SETTINGS_KEY}
     return {
         "path": str(path),
+        "value_sha256": value_digest(path),
         "task": trained.kind,
         "obs_layout": list(meta["obs_layout"]),
         "goal_layout": list(meta["goal_layout"]),
@@ -106,24 +108,16 @@ def describe(path: Path) -> dict[str, Any]:
     }
 
 
-def _flat(table: dict, prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in table.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def _text(d: dict[str, Any]) -> str:
+    from gcmpc.config import dotted
+
     ms = 1e3
     ranges = ", ".join(
         f"{n} [{lo:g}, {hi:g}]"
         for n, (lo, hi) in zip(d["goal_layout"], d["goal_ranges"] or [], strict=False)
     )
     lines = [
-        d["path"],
+        f"{d['path']} (value sha256 {d['value_sha256'][:12]})",
         f"  task {d['task']}; observation {len(d['obs_layout'])} numbers; goals "
         f"{ranges}",
         f"  horizon {d['horizon']} knots of {d['control_period'] * ms:g} ms; "
@@ -131,9 +125,9 @@ def _text(d: dict[str, Any]) -> str:
         f"{d['hidden']}; {d['episodes_trained']} episodes"
         + ("; domain randomisation" if d["domain_randomisation"] else ""),
     ]
-    run = _flat(d["run_settings"])
+    run = dotted(d["run_settings"])
     if run:
-        trained = _flat(d["trained_controller"])
+        trained = dotted(d["trained_controller"])
         said = ", ".join(
             f"{k} = {v!r} (trained with {trained.get(k)!r})" for k, v in run.items()
         )

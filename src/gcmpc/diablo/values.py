@@ -23,7 +23,7 @@ from typing import Any
 from gcmpc.config import from_dict, merge_tables
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.evaluate import cached_value
-from gcmpc.value import NumpyValue
+from gcmpc.value import RUN_SETTINGS_KEY, NumpyValue
 
 #: the values shipped in ``gcmpc/diablo/checkpoints/``
 SHIPPED: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
@@ -57,8 +57,6 @@ def first_shipped(names: tuple[str, ...]) -> Path | None:
     return None
 
 
-#: the checkpoint metadata key of a value's run settings (:func:`set_run_settings`)
-RUN_SETTINGS_KEY = "run_controller"
 #: controller fields a value's run settings cannot hold: the run's seed and
 #: threads, and what fixes the value's meaning (its horizon is the checkpoint's, its
 #: internal step and control period the ones it learned the cost-to-go of)

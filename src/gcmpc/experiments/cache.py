@@ -23,6 +23,7 @@ import numpy as np
 
 import gcmpc
 from gcmpc.config import atomic_write_text, field_default
+from gcmpc.value import value_digest
 
 _ND = "__ndarray__"
 
@@ -85,20 +86,6 @@ def _same(a: Any, b: Any) -> bool:
         return False
 
 
-def file_digest(path: str | os.PathLike, memo: dict[str, str] | None = None) -> str:
-    """The SHA-256 of a file's bytes (hex), remembered in ``memo`` by path."""
-    path = str(path)
-    if memo is None:
-        memo = {}
-    if path not in memo:
-        h = hashlib.sha256()
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-        memo[path] = h.hexdigest()
-    return memo[path]
-
-
 class EpisodeCache:
     """Results of finished episodes in ``folder`` (one JSON file each)."""
 
@@ -110,12 +97,16 @@ class EpisodeCache:
 
     def key(self, item: Any) -> str:
         """A hash of the episode's description (:func:`describe`), its
-        checkpoint's bytes and the package version."""
+        checkpoint's value (:func:`gcmpc.value.value_digest`: the file without its
+        run settings, which the description's controller holds) and the package
+        version."""
         spec = item[0] if isinstance(item, tuple) else item
         value = getattr(spec, "value_path", None)
         parts = [gcmpc.__version__, describe(item)]
         if value:
-            parts.append(file_digest(value, self._digests))
+            if value not in self._digests:
+                self._digests[value] = value_digest(value)
+            parts.append(self._digests[value])
         return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
 
     def path(self, item: Any) -> Path:

@@ -40,12 +40,14 @@ from typing import Any
 
 import numpy as np
 
+from gcmpc.config import dotted
 from gcmpc.diablo.scenarios import VALUE_TASK
 from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA
-from gcmpc.diablo.values import SHIPPED, shipped_value
+from gcmpc.diablo.values import SHIPPED, run_settings, shipped_value
 from gcmpc.executor import Executor, LocalExecutor
-from gcmpc.experiments.cache import EpisodeCache, file_digest
+from gcmpc.experiments.cache import EpisodeCache
 from gcmpc.machine import describe as describe_machine
+from gcmpc.value import read_checkpoint, value_digest
 
 SECTIONS: tuple[str, ...] = ("e1", "e2", "e3", "e4", "e5")
 #: finished episodes under ``out`` (reused by a rerun with the same settings)
@@ -133,10 +135,12 @@ class ReproduceConfig:
     budget: Budget = field(default_factory=Budget)
     #: the slope values' terminal-goal slope (ControllerConfig.terminal_alpha)
     terminal_alpha: str = DEFAULT_TERMINAL_ALPHA
-    #: the slope values' MPPI temperature (None: their training controller's)
+    #: the slope values' MPPI temperature (None: their own controller's)
     slope_temperature: float | None = None
-    #: the first 12 hex digits of each value's SHA-256
+    #: the first 12 hex digits of each value's SHA-256 (without run settings)
     value_digests: dict[str, str] = field(default_factory=dict)
+    #: each value's run settings (``gcmpc value --set``), for those that have some
+    run_settings: dict[str, dict] = field(default_factory=dict)
     #: an earlier run's report.json whose numbers the report puts beside these
     compare: str = ""
 
@@ -733,8 +737,22 @@ def _compare_lines(now: dict, earlier: dict) -> list[str]:
 
 def value_digests(values: dict[str, str | None]) -> dict[str, str]:
     """The first 12 hex digits of each value checkpoint's SHA-256 (a report says
-    which bytes ran, not only which path)."""
-    return {name: file_digest(p)[:12] for name, p in values.items() if p}
+    which value ran, not only which path): :func:`gcmpc.value.value_digest`, the
+    file's bytes without its run settings, which the report's controller lines
+    give."""
+    return {name: value_digest(p)[:12] for name, p in values.items() if p}
+
+
+def values_run_settings(values: dict[str, str | None]) -> dict[str, dict]:
+    """Each value checkpoint's run settings (:func:`gcmpc.diablo.values.run_settings`),
+    for those that have some."""
+    out = {}
+    for name, p in values.items():
+        if p:
+            table = run_settings(read_checkpoint(p)[1])
+            if table:
+                out[name] = table
+    return out
 
 
 def reproduce(
@@ -815,6 +833,7 @@ def reproduce(
         terminal_alpha=terminal_alpha or DEFAULT_TERMINAL_ALPHA,
         slope_temperature=changes.get("temperature"),
         value_digests=value_digests(vals),
+        run_settings=values_run_settings(vals),
         compare=str(compare or ""),
     )
     write_config(out / "reproduce.toml", cfg)
@@ -980,9 +999,17 @@ def markdown(report: dict) -> str:
         ),
         "- slope values' MPPI temperature: "
         + (
-            "their training controller's"
+            "their own controller's (training run and run settings)"
             if cfg.get("slope_temperature") is None
             else f"{float(cfg['slope_temperature']):g} (`--slope-temperature`)"
+        ),
+        "- values' run settings (`gcmpc value`): "
+        + (
+            "; ".join(
+                f"{k}: " + ", ".join(f"{f} = {v!r}" for f, v in dotted(t).items())
+                for k, t in cfg.get("run_settings", {}).items()
+            )
+            or "none (each runs as trained)"
         ),
         "- values: "
         + "; ".join(

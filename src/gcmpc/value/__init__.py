@@ -34,6 +34,7 @@ from gcmpc.value.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
     REQUIRED_METADATA,
+    RUN_SETTINGS_KEY,
     TRAINING_STATE_FORMAT,
     TRAINING_STATE_VERSION,
     checkpoint_metadata,
@@ -43,6 +44,7 @@ from gcmpc.value.checkpoint import (
     save_checkpoint,
     save_training_state,
     update_metadata,
+    value_digest,
 )
 from gcmpc.value.config import ValueTrainConfig
 from gcmpc.value.numpy_value import NumpyValue
@@ -72,6 +74,7 @@ __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
     "REQUIRED_METADATA",
+    "RUN_SETTINGS_KEY",
     "TRAINING_STATE_FORMAT",
     "TRAINING_STATE_VERSION",
     "NumpyValue",
@@ -87,5 +90,6 @@ __all__ = [
     "read_checkpoint",
     "save_checkpoint",
     "update_metadata",
+    "value_digest",
     "save_training_state",
 ]

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -122,13 +123,14 @@ def save_checkpoint(
         goal_dim=net.goal_dim,
         hidden=list(net.hidden),
     )
-    arrays = net.to_arrays()
-    arrays[METADATA_KEY] = np.array(json.dumps(meta, sort_keys=True))
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, _checkpoint_bytes(net.to_arrays(), meta))
     return path
 
+
+#: the metadata key of a value's run settings: controller fields measured better
+#: with the value than those of its training run, applied on top of them by the
+#: robot's resolver (the Diablo's: ``gcmpc.diablo.values.trained_controller``)
+RUN_SETTINGS_KEY = "run_controller"
 
 #: metadata that describes the stored net and its file format: written by
 #: :func:`save_checkpoint` only, never changed by :func:`update_metadata`
@@ -168,12 +170,37 @@ def update_metadata(
             meta.pop(key, None)
         else:
             meta[key] = value
+    target = Path(out) if out is not None else Path(path)
+    atomic_write_bytes(target, _checkpoint_bytes(arrays, meta))
+    return target
+
+
+def _checkpoint_bytes(arrays: Mapping[str, np.ndarray], meta: Mapping) -> bytes:
+    """The bytes of a checkpoint file of these arrays and metadata (the one
+    serialisation, deterministic: the same arrays and metadata give the same
+    bytes)."""
+    arrays = dict(arrays)
     arrays[METADATA_KEY] = np.array(json.dumps(meta, sort_keys=True))
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    target = Path(out) if out is not None else Path(path)
-    atomic_write_bytes(target, buf.getvalue())
-    return target
+    return buf.getvalue()
+
+
+def value_digest(path: str | os.PathLike) -> str:
+    """The SHA-256 (hex) of what a checkpoint's value is: its file's bytes as they
+    would be without run settings (:data:`RUN_SETTINGS_KEY`). Storing, changing or
+    removing run settings leaves it as it was, so that an episode cache and a
+    report name the trained value by it, and its run settings by the controller
+    they give; for a checkpoint without run settings it is the file's own digest."""
+    arrays, meta = read_checkpoint(path)
+    if RUN_SETTINGS_KEY in meta:
+        meta.pop(RUN_SETTINGS_KEY)
+        return hashlib.sha256(_checkpoint_bytes(arrays, meta)).hexdigest()
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def _metadata_problem(meta: Mapping[str, Any], obs_dim: int, goal_dim: int) -> str:
