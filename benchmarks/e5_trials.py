@@ -1,0 +1,82 @@
+"""More trials of one E5 push condition, at several MPPI temperatures: the trials
+``gcmpc reproduce`` runs (same seeds for the same indices, lock-step), beyond its
+3, each judged by E5's recovery test (``gcmpc.experiments.e5.outcome``).
+
+One JSON line per trial to ``--out`` (appended as each finishes, so an interrupted
+run keeps what it did) and a summary per temperature at the end.
+
+    python benchmarks/e5_trials.py --condition "H=0.4 s, 40 N" --temperatures 10,20 \
+        --first 3 --last 7 --out runs/e5-40N.jsonl [--value slope_dr] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from gcmpc.diablo.values import shipped_value
+from gcmpc.executor import LocalExecutor
+from gcmpc.experiments import e4, e5
+from gcmpc.experiments.trials import run_trial
+
+
+def main(argv: list[str] | None = None) -> int:
+    names = [c.name for c in e5.CONDITIONS]
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--condition", required=True, choices=names)
+    ap.add_argument("--temperatures", default="10,20")
+    ap.add_argument("--first", type=int, default=0, help="first trial index")
+    ap.add_argument("--last", type=int, default=2, help="last trial index")
+    ap.add_argument("--value", default="slope_dr", help="shipped name or a path")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args(argv)
+    temps = [float(t) for t in args.temperatures.split(",") if t]
+    if not temps or min(temps) <= 0 or not 0 <= args.first <= args.last:
+        raise SystemExit("need temperatures > 0 and 0 <= --first <= --last")
+    cond = e5.CONDITIONS[names.index(args.condition)]
+    path = shipped_value(args.value) or Path(args.value)
+    trials, _ = e5.plan(
+        {"slope_dr": str(path)}, trials=args.last + 1, conditions=(cond,)
+    )
+    trials = [t for t in trials if t.index >= args.first]
+    jobs = [
+        replace(t, controller=replace(t.controller, temperature=temp))
+        for temp in temps
+        for t in trials
+    ]
+    start_x = e4.course().segment_starts["ramp_down"]
+    rows: list[dict] = []
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with args.out.open("a") as f:
+
+        def done(i: int, result: dict) -> None:
+            job = jobs[i]
+            row = {
+                "condition": cond.name,
+                "temperature": job.controller.temperature,
+                "index": job.index,
+                **e5.outcome(result, start_x),
+            }
+            rows.append(row)
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+
+        with LocalExecutor(args.workers) as ex:
+            ex.map(run_trial, jobs, on_result=done)
+    for temp in temps:
+        mine = [r for r in rows if r["temperature"] == temp]
+        print(
+            f"{cond.name} at temperature {temp:g}, trials {args.first}-{args.last}: "
+            f"recovered {sum(r['recovered'] for r in mine)}/{len(mine)}, falls "
+            f"{sum(r['fell'] for r in mine)}, max |yaw rate| "
+            f"{max(r['max_abs_yaw_rate'] or 0.0 for r in mine):.2f} rad/s"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
