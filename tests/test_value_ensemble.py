@@ -95,3 +95,13 @@ def test_track_takes_an_ensemble_and_writes_it_back(tmp_path):
     cfg, trained = resolve(args)
     assert cfg.value == spec and cfg.controller.ensemble_kappa == 2.0
     assert len(trained.value) == 2
+
+
+def test_an_ensemble_runs_with_its_first_members_run_settings(tmp_path, make_value):
+    from gcmpc.diablo.values import set_run_settings
+
+    a = make_value(tmp_path / "a.npz", "slope", 8)
+    b = make_value(tmp_path / "b.npz", "slope", 8)
+    set_run_settings(a, {"temperature": 20.0})
+    assert load_value(f"{a},{b}", kind="slope").controller.temperature == 20.0
+    assert load_value(f"{b},{a}", kind="slope").controller.temperature == 10.0

@@ -191,8 +191,9 @@ def load_value(
             sequence or comma-separated (``a.npz,b.npz``), are an ensemble whose
             terminal cost is mean + ``controller.ensemble_kappa`` x std over the
             members: checkpoints with one task, observation, goal, horizon and
-            controller (training seeds of one config, say); the first member's
-            metadata and controller stand for all.
+            training controller (training seeds of one config, say); the first
+            member's metadata and controller, its run settings included, stand
+            for all.
         kind: the task it must be for ("flat" or "slope"); a checkpoint of another
             task is refused with an error that says which task it is for.
         max_batch: the most rollouts the forward pass evaluates at once.
@@ -211,8 +212,9 @@ def load_value(
                     "an ensemble's members must share the task, observation, "
                     "goals, horizon and controller"
                 )
-        # (their runs' seeds, threads and budgets are not the controller's)
-        mine, theirs = asdict(first.controller), asdict(other.controller)
+        # (their runs' seeds, threads and budgets are not the controller's, nor
+        # are their run settings: the first member's stand for the ensemble)
+        mine, theirs = (asdict(_as_trained(m.meta)) for m in (first, other))
         differ = [k for k in mine if mine[k] != theirs.get(k)]
         if differ:
             said = ", ".join(f"{k} {theirs.get(k)!r} vs {mine[k]!r}" for k in differ)
@@ -227,6 +229,11 @@ def load_value(
         meta={**first.meta, "ensemble": [str(p) for p in paths]},
         controller=first.controller,
     )
+
+
+def _as_trained(meta: dict[str, Any]) -> ControllerConfig:
+    """The controller of a checkpoint's training run, without its run settings."""
+    return trained_controller({k: v for k, v in meta.items() if k != RUN_SETTINGS_KEY})
 
 
 def value_paths(spec: str | os.PathLike | Sequence[str | os.PathLike]) -> list[Path]:
