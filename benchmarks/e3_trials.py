@@ -1,0 +1,81 @@
+"""More E3 runs of one task, at several MPPI temperatures: the runs ``gcmpc
+reproduce`` makes (same seeds for the same indices, lock-step, 40 s of the figure
+eight at E3's 5 ms internal step), beyond its 10.
+
+One JSON line per run to ``--out`` (appended as each finishes, so an interrupted
+run keeps what it did) and a summary per temperature at the end.
+
+    python benchmarks/e3_trials.py --task slope --temperatures 20 --first 10 \
+        --last 19 --out runs/e3-slope.jsonl [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from gcmpc.diablo.scenarios import SPIN_YAW_RATE
+from gcmpc.diablo.values import shipped_value
+from gcmpc.executor import LocalExecutor
+from gcmpc.experiments import e3
+from gcmpc.experiments.trials import run_trial
+
+SHIPPED = {"flat": "flat", "slope": "slope_dr"}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", choices=sorted(SHIPPED), default="slope")
+    ap.add_argument("--temperatures", default="20")
+    ap.add_argument("--first", type=int, default=10, help="first run index")
+    ap.add_argument("--last", type=int, default=19, help="last run index")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args(argv)
+    temps = [float(t) for t in args.temperatures.split(",") if t]
+    if not temps or min(temps) <= 0 or not 0 <= args.first <= args.last:
+        raise SystemExit("need temperatures > 0 and 0 <= --first <= --last")
+    values = {args.task: str(shipped_value(SHIPPED[args.task]))}
+    trials, _ = e3.plan(values, runs=args.last + 1)
+    trials = [t for t in trials if t.method == args.task and t.index >= args.first]
+    jobs = [
+        replace(t, controller=replace(t.controller, temperature=temp))
+        for temp in temps
+        for t in trials
+    ]
+    rows: list[dict] = []
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with args.out.open("a") as f:
+
+        def done(i: int, result: dict) -> None:
+            m = result["metrics"]
+            row = {
+                "task": args.task,
+                "temperature": jobs[i].controller.temperature,
+                "index": jobs[i].index,
+                **{k: m[k] for k in ("fell", "rms_error_m", "max_error_m")},
+                "max_abs_yaw_rate": m.get("max_abs_yaw_rate"),
+            }
+            rows.append(row)
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+
+        with LocalExecutor(args.workers) as ex:
+            ex.map(run_trial, jobs, on_result=done)
+    for temp in temps:
+        mine = [r for r in rows if r["temperature"] == temp]
+        spins = sum((r["max_abs_yaw_rate"] or 0.0) > SPIN_YAW_RATE for r in mine)
+        rms = sorted(r["rms_error_m"] for r in mine)
+        print(
+            f"E3 {args.task} at temperature {temp:g}, runs {args.first}-{args.last}: "
+            f"falls {sum(r['fell'] for r in mine)}, spins {spins}, median RMS "
+            f"{rms[len(rms) // 2]:.3f} m"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
