@@ -326,6 +326,7 @@ def test_compare_puts_an_earlier_runs_numbers_beside_this_ones(
     )
     md = (tmp_path / "b" / "report.md").read_text()
     assert "Against the earlier run" in md and f"sha256 {ran['slope_dr']}" in md
+    assert "; run settings: none)." in md  # the earlier run's, in its line
     now = doc["sections"]["e3"]["summary"]
     for task in ("flat", "slope"):
         cell = f"{now[task]['rms_error_m']:.3f} ({then[task]['rms_error_m']:.3f})"
@@ -385,3 +386,14 @@ def test_a_values_run_settings_reach_its_episodes_and_keep_their_cache_keys(
     assert (
         "values' run settings (`gcmpc value`): slope_dr: temperature = 20.0" in report
     )
+    # a later report names them in the earlier run's line
+    rp.reproduce(
+        tmp_path / "again",
+        values=values,
+        sections=("e1",),
+        budget=TINY,
+        executor=LocalExecutor(1),
+        compare=tmp_path / "out",
+    )
+    again = (tmp_path / "again" / "report.md").read_text()
+    assert "; run settings: slope_dr: temperature = 20.0)." in again

@@ -706,12 +706,22 @@ def _earlier_part(earlier: dict, path: str) -> dict:
         "path": path,
         "values": cfg.get("values", {}),
         "value_digests": cfg.get("value_digests", {}),
+        "run_settings": cfg.get("run_settings", {}),
+        "slope_temperature": cfg.get("slope_temperature"),
         "sections": {
             name: SECTION_KINDS[name].headline(doc)
             for name, doc in earlier["sections"].items()
             if name in SECTION_KINDS
         },
     }
+
+
+def _run_settings_text(table: dict[str, dict]) -> str:
+    """Each value's run settings as ``name: field = value, ...; ...`` ("" if none)."""
+    return "; ".join(
+        f"{k}: " + ", ".join(f"{f} = {v!r}" for f, v in dotted(t).items())
+        for k, t in table.items()
+    )
 
 
 def _compare_lines(now: dict, earlier: dict) -> list[str]:
@@ -1005,10 +1015,7 @@ def markdown(report: dict) -> str:
         ),
         "- values' run settings (`gcmpc value`): "
         + (
-            "; ".join(
-                f"{k}: " + ", ".join(f"{f} = {v!r}" for f, v in dotted(t).items())
-                for k, t in cfg.get("run_settings", {}).items()
-            )
+            _run_settings_text(cfg.get("run_settings", {}))
             or "none (each runs as trained)"
         ),
         "- values: "
@@ -1043,6 +1050,13 @@ def markdown(report: dict) -> str:
                 f"{k}: `{v}`" + (f" (sha256 {ed[k]})" if k in ed else "")
                 for k, v in ev.items()
                 if v
+            )
+            + "; run settings: "
+            + (_run_settings_text(earlier.get("run_settings") or {}) or "none")
+            + (
+                f"; slope values at temperature {float(earlier['slope_temperature']):g}"
+                if earlier.get("slope_temperature") is not None
+                else ""
             )
             + ").",
             "",
