@@ -12,16 +12,16 @@ run keeps what it did) and a summary per temperature at the end.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 from gcmpc.diablo.scenarios import SPIN_YAW_RATE
 from gcmpc.diablo.values import shipped_value
-from gcmpc.executor import LocalExecutor
 from gcmpc.experiments import e3
-from gcmpc.experiments.trials import run_trial
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from e5_trials import run_logged  # noqa: E402 (the benchmarks' shared loop)
 
 SHIPPED = {"flat": "flat", "slope": "slope_dr"}
 
@@ -46,25 +46,18 @@ def main(argv: list[str] | None = None) -> int:
         for temp in temps
         for t in trials
     ]
-    rows: list[dict] = []
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with args.out.open("a") as f:
-
-        def done(i: int, result: dict) -> None:
-            m = result["metrics"]
-            row = {
-                "task": args.task,
-                "temperature": jobs[i].controller.temperature,
-                "index": jobs[i].index,
-                **{k: m[k] for k in ("fell", "rms_error_m", "max_error_m")},
-                "max_abs_yaw_rate": m.get("max_abs_yaw_rate"),
-            }
-            rows.append(row)
-            f.write(json.dumps(row) + "\n")
-            f.flush()
-
-        with LocalExecutor(args.workers) as ex:
-            ex.map(run_trial, jobs, on_result=done)
+    rows = run_logged(
+        jobs,
+        args.out,
+        args.workers,
+        lambda job, result: {
+            "task": args.task,
+            "temperature": job.controller.temperature,
+            "index": job.index,
+            **{k: result["metrics"][k] for k in ("fell", "rms_error_m", "max_error_m")},
+            "max_abs_yaw_rate": result["metrics"].get("max_abs_yaw_rate"),
+        },
+    )
     for temp in temps:
         mine = [r for r in rows if r["temperature"] == temp]
         spins = sum((r["max_abs_yaw_rate"] or 0.0) > SPIN_YAW_RATE for r in mine)

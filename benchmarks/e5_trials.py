@@ -14,13 +14,35 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from gcmpc.diablo.values import shipped_value
 from gcmpc.executor import LocalExecutor
 from gcmpc.experiments import e4, e5
 from gcmpc.experiments.trials import run_trial
+
+
+def run_logged(
+    jobs: list, out: Path, workers: int, row: Callable[[Any, dict], dict], fn=run_trial
+) -> list[dict]:
+    """Run ``jobs`` (``fn(job)``, a trial by default) over ``workers`` processes;
+    each finished one's ``row(job, result)`` is appended to ``out`` as a JSON line
+    at once (an interrupted run keeps what it did). Returns the rows."""
+    rows: list[dict] = []
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.open("a") as f:
+
+        def done(i: int, result: dict) -> None:
+            rows.append(row(jobs[i], result))
+            f.write(json.dumps(rows[-1]) + "\n")
+            f.flush()
+
+        with LocalExecutor(workers) as ex:
+            ex.map(fn, jobs, on_result=done)
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,24 +71,17 @@ def main(argv: list[str] | None = None) -> int:
         for t in trials
     ]
     start_x = e4.course().segment_starts["ramp_down"]
-    rows: list[dict] = []
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with args.out.open("a") as f:
-
-        def done(i: int, result: dict) -> None:
-            job = jobs[i]
-            row = {
-                "condition": cond.name,
-                "temperature": job.controller.temperature,
-                "index": job.index,
-                **e5.outcome(result, start_x),
-            }
-            rows.append(row)
-            f.write(json.dumps(row) + "\n")
-            f.flush()
-
-        with LocalExecutor(args.workers) as ex:
-            ex.map(run_trial, jobs, on_result=done)
+    rows = run_logged(
+        jobs,
+        args.out,
+        args.workers,
+        lambda job, result: {
+            "condition": cond.name,
+            "temperature": job.controller.temperature,
+            "index": job.index,
+            **e5.outcome(result, start_x),
+        },
+    )
     for temp in temps:
         mine = [r for r in rows if r["temperature"] == temp]
         print(

@@ -196,11 +196,8 @@ def value_digest(path: str | os.PathLike) -> str:
     if RUN_SETTINGS_KEY in meta:
         meta.pop(RUN_SETTINGS_KEY)
         return hashlib.sha256(_checkpoint_bytes(arrays, meta)).hexdigest()
-    h = hashlib.sha256()
     with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def _metadata_problem(meta: Mapping[str, Any], obs_dim: int, goal_dim: int) -> str:
