@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from gcmpc.diablo.scenarios import SPIN_YAW_RATE
@@ -21,7 +20,7 @@ from gcmpc.diablo.values import shipped_value
 from gcmpc.experiments import e3
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from e5_trials import run_logged  # noqa: E402 (the benchmarks' shared loop)
+from e5_trials import add_model_dt, check, run_logged, variants  # noqa: E402
 
 SHIPPED = {"flat": "flat", "slope": "slope_dr"}
 
@@ -34,18 +33,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--last", type=int, default=19, help="last run index")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, required=True)
+    add_model_dt(ap, e3.MODEL_DT)
     args = ap.parse_args(argv)
     temps = [float(t) for t in args.temperatures.split(",") if t]
-    if not temps or min(temps) <= 0 or not 0 <= args.first <= args.last:
-        raise SystemExit("need temperatures > 0 and 0 <= --first <= --last")
+    check(temps, args)
     values = {args.task: str(shipped_value(SHIPPED[args.task]))}
     trials, _ = e3.plan(values, runs=args.last + 1)
     trials = [t for t in trials if t.method == args.task and t.index >= args.first]
-    jobs = [
-        replace(t, controller=replace(t.controller, temperature=temp))
-        for temp in temps
-        for t in trials
-    ]
+    jobs = variants(trials, temps, args.model_dt)
     rows = run_logged(
         jobs,
         args.out,
@@ -53,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         lambda job, result: {
             "task": args.task,
             "temperature": job.controller.temperature,
+            "model_dt": job.controller.model_dt,
             "index": job.index,
             **{k: result["metrics"][k] for k in ("fell", "rms_error_m", "max_error_m")},
             "max_abs_yaw_rate": result["metrics"].get("max_abs_yaw_rate"),

@@ -45,6 +45,35 @@ def run_logged(
     return rows
 
 
+def variants(trials: list, temps: list[float], model_dt: float | None) -> list:
+    """Each trial at each temperature, at ``model_dt`` (the MPC's internal step,
+    s) where given, else at the experiment's own."""
+    step = {} if model_dt is None else {"model_dt": model_dt}
+    return [
+        replace(t, controller=replace(t.controller, temperature=temp, **step))
+        for temp in temps
+        for t in trials
+    ]
+
+
+def add_model_dt(ap: argparse.ArgumentParser, default_s: float) -> None:
+    """The ``--model-dt`` option: the MPC's internal step for every trial."""
+    ap.add_argument(
+        "--model-dt",
+        type=float,
+        default=None,
+        help=f"the MPC's internal step (s; default: the experiment's, {default_s:g})",
+    )
+
+
+def check(temps: list[float], args: argparse.Namespace) -> None:
+    """Refuse temperatures <= 0, a bad index range and a bad internal step."""
+    if not temps or min(temps) <= 0 or not 0 <= args.first <= args.last:
+        raise SystemExit("need temperatures > 0 and 0 <= --first <= --last")
+    if args.model_dt is not None and not 0 < args.model_dt <= 0.01:
+        raise SystemExit("--model-dt must be in (0, 0.01] s (the control period)")
+
+
 def main(argv: list[str] | None = None) -> int:
     names = [c.name for c in e5.CONDITIONS]
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -55,21 +84,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--value", default="slope_dr", help="shipped name or a path")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, required=True)
+    add_model_dt(ap, e4.MODEL_DT)
     args = ap.parse_args(argv)
     temps = [float(t) for t in args.temperatures.split(",") if t]
-    if not temps or min(temps) <= 0 or not 0 <= args.first <= args.last:
-        raise SystemExit("need temperatures > 0 and 0 <= --first <= --last")
+    check(temps, args)
     cond = e5.CONDITIONS[names.index(args.condition)]
     path = shipped_value(args.value) or Path(args.value)
     trials, _ = e5.plan(
         {"slope_dr": str(path)}, trials=args.last + 1, conditions=(cond,)
     )
     trials = [t for t in trials if t.index >= args.first]
-    jobs = [
-        replace(t, controller=replace(t.controller, temperature=temp))
-        for temp in temps
-        for t in trials
-    ]
+    jobs = variants(trials, temps, args.model_dt)
     start_x = e4.course().segment_starts["ramp_down"]
     rows = run_logged(
         jobs,
@@ -78,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         lambda job, result: {
             "condition": cond.name,
             "temperature": job.controller.temperature,
+            "model_dt": job.controller.model_dt,
             "index": job.index,
             **e5.outcome(result, start_x),
         },

@@ -36,6 +36,8 @@ from gcmpc.loop import SimConfig
 
 #: task -> (value name, horizon in control steps)
 METHODS: dict[str, tuple[str, int]] = {"flat": ("flat", 40), "slope": ("slope", 46)}
+#: the MPC's internal step in E3 (s): the paper's
+MODEL_DT = 0.005
 PAPER_MAX_MS = {"flat": 7.7, "slope": 8.7}
 PAPER = (
     "follows the figure eight; max compute 7.7 ms (flat), 8.7 ms (slope) over 10 "
@@ -71,7 +73,7 @@ def plan(
             missing[task] = f"no {task} value checkpoint"
             continue
         ccfg = replace(
-            load_value(path, kind=task).controller, horizon=horizon, model_dt=0.005
+            load_value(path, kind=task).controller, horizon=horizon, model_dt=MODEL_DT
         )
         sim = SimConfig(duration_s=dur, control_period=ccfg.control_period)
         trials += [
