@@ -13,6 +13,7 @@ from mujoco import rollout as mj_rollout
 from gcmpc.mppi import (
     BUDGET_MODES,
     DIABLO_SIGMA,
+    MARGIN_STEP,
     MPPI,
     MPPIConfig,
     RolloutBatch,
@@ -492,6 +493,8 @@ def _pendulum_mppi(**overrides) -> MPPI:
         ({"time_budget": 0.0}, r"time_budget must be a positive number of seconds"),
         ({"budget_batches": 0}, r"budget_batches must be an integer >= 1"),
         ({"budget_mode": "late"}, r"budget_mode must be one of"),
+        ({"budget_miss_rate": 0.0}, r"budget_miss_rate must be a share in \(0, 1\)"),
+        ({"budget_miss_rate": 1.0}, r"budget_miss_rate must be a share in \(0, 1\)"),
     ],
 )
 def test_bad_config_is_a_clear_value_error(overrides, match):
@@ -660,16 +663,22 @@ def _ball_mppi(**overrides) -> MPPI:
     return MPPI(m, _position_cost(m, 1.0, 0.01), config=MPPIConfig(**base))
 
 
-def _budget_pair(budget, batches=3, mode="sized"):
+def _budget_pair(budget, batches=3, mode="sized", miss_rate=None):
     """A plain MPPI and one with ``time_budget`` on the contact model, same seed."""
     plain = _ball_mppi()
-    timed = _ball_mppi(time_budget=budget, budget_batches=batches, budget_mode=mode)
+    timed = _ball_mppi(
+        time_budget=budget,
+        budget_batches=batches,
+        budget_mode=mode,
+        budget_miss_rate=miss_rate,
+    )
     return plain.model, plain, timed
 
 
+@pytest.mark.parametrize("miss_rate", [None, 0.01])
 @pytest.mark.parametrize("mode", BUDGET_MODES)
-def test_a_budget_that_is_never_reached_changes_nothing(mode):
-    m, plain, timed = _budget_pair(1e6, mode=mode)
+def test_a_budget_that_is_never_reached_changes_nothing(mode, miss_rate):
+    m, plain, timed = _budget_pair(1e6, mode=mode, miss_rate=miss_rate)
     with plain, timed:
         d1, d2 = mujoco.MjData(m), mujoco.MjData(m)
         u1, i1, q1 = _closed_loop(m, plain, d1, 8)
@@ -677,6 +686,7 @@ def test_a_budget_that_is_never_reached_changes_nothing(mode):
     np.testing.assert_array_equal(u1, u2)
     np.testing.assert_array_equal(q1, q2)
     assert [i.samples for i in i1] == [i.samples for i in i2] == [30] * 8
+    assert timed.budget_margin == 0.0  # no overrun: no margin
     for a, b in zip(i1, i2, strict=True):
         np.testing.assert_array_equal(a.weights, b.weights)
 
@@ -752,3 +762,29 @@ def test_a_budget_counts_from_the_cycle_start(mode):
         assert mppi.step(x)[1].samples == 30
         late = mppi.step(x, started=time.perf_counter() - 10.0)[1]
     assert late.samples == 10
+
+
+@pytest.mark.parametrize("mode", BUDGET_MODES)
+def test_overruns_teach_a_margin_that_shrinks_the_next_cycles(mode):
+    # a 1 s budget, overrun by cycles said to have begun 10 s ago: each widens
+    # the margin by MARGIN_STEP of the budget (less the rate), up to the budget;
+    # then a cycle begun now, well on time, is cut to the first batch by the
+    # margin alone, and narrows it by MARGIN_STEP x the rate
+    rate = 0.01
+    with _ball_mppi(time_budget=1.0, budget_mode=mode, budget_miss_rate=rate) as mppi:
+        x = _state(mppi.model, mujoco.MjData(mppi.model))
+        assert mppi.step(x)[1].samples == 30 and mppi.budget_margin == 0.0
+        mppi.step(x, started=time.perf_counter() - 10.0)
+        assert mppi.budget_margin == pytest.approx(MARGIN_STEP * (1 - rate))
+        for _ in range(30):
+            mppi.step(x, started=time.perf_counter() - 10.0)
+        assert mppi.budget_margin == 1.0  # at most the budget
+        on_time = mppi.step(x)[1]
+        assert on_time.samples == 10
+        assert mppi.budget_margin == pytest.approx(1.0 - MARGIN_STEP * rate)
+    # without a rate the same overruns leave the next cycle whole
+    with _ball_mppi(time_budget=1.0, budget_mode=mode) as mppi:
+        x = _state(mppi.model, mujoco.MjData(mppi.model))
+        for _ in range(3):
+            mppi.step(x, started=time.perf_counter() - 10.0)
+        assert mppi.step(x)[1].samples == 30 and mppi.budget_margin == 0.0

@@ -87,6 +87,10 @@ def test_defaults_and_precedence(tmp_path):
     assert cfg.controller.horizon == 25 and cfg.controller.num_samples == 30
     cfg, _ = resolve(_args("--budget-batches", "5", "--latency", "async"))
     assert cfg.controller.budget_batches == 5 and cfg.sim.latency == "async"
+    cfg, _ = resolve(_args("--budget-miss-rate", "0.005"))
+    assert cfg.controller.budget_miss_rate == 0.005
+    cfg, _ = resolve(_args("--budget-miss-rate", "0"))
+    assert cfg.controller.budget_miss_rate is None  # 0: no margin
     # a flag on top of the value's trained controller
     cfg, _ = resolve(_args(*args, "--temperature", "30"))
     assert cfg.controller.temperature == 30.0 and cfg.controller.horizon == 25
@@ -99,6 +103,7 @@ def test_defaults_and_precedence(tmp_path):
         (["--value", "/nonexistent/v.npz"], "does not exist"),
         (["--horizon", "0"], "horizon must be >= 1"),
         (["--budget-batches", "0"], "budget_batches must be >= 1"),
+        (["--budget-miss-rate", "1"], "--budget-miss-rate must be below 1"),
         (["--temperature", "0"], "temperature (beta) must be > 0"),
     ],
 )

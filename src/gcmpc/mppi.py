@@ -61,6 +61,9 @@ _HOLD_RTOL = 1e-9
 BUDGET_MODES = ("batches", "sized")
 #: rollout calls whose slowest rollout per thread sizes a "sized" budget's cycles
 SIZED_WINDOW = 10
+#: with a ``budget_miss_rate``: how far one overrun moves the budget's margin, as
+#: a share of the budget (a cycle on time moves it back by this times the rate)
+MARGIN_STEP = 0.05
 
 # Components of mjSTATE_FULLPHYSICS in the order mj_getState writes them.
 _STATE_PARTS: tuple[tuple[str, mujoco.mjtState], ...] = (
@@ -232,6 +235,14 @@ class MPPIConfig:
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).
+        budget_miss_rate: None: a cycle is sized to end at ``time_budget`` as
+            judged from the cycles before it, and ends past it when its rollouts
+            take longer than theirs. A share in (0, 1): the cycles are sized to
+            end a margin before the budget, a margin learned from the cycles'
+            own overruns so that about this share of them end past it (a quantile
+            tracker: an overrun widens the margin by ``MARGIN_STEP`` of the
+            budget, a cycle on time narrows it by that times the rate; it stays
+            within [0, budget]). Set the budget to the hard deadline then.
 
     The defaults of the warm start (repeat the last knot), the nominal sample (on)
     and the noise form (3 interpolated knots) are what measured best across the
@@ -263,6 +274,7 @@ class MPPIConfig:
     time_budget: float | None = None
     budget_batches: int = 3
     budget_mode: Literal["batches", "sized"] = "sized"
+    budget_miss_rate: float | None = None
 
     def validate(self) -> None:
         """Check the fields that do not depend on the model; ValueError if bad."""
@@ -327,6 +339,12 @@ class MPPIConfig:
                 f"MPPIConfig.budget_batches must be an integer >= 1, got {bb!r}"
             )
         one_of("MPPIConfig.budget_mode", self.budget_mode, BUDGET_MODES)
+        r = self.budget_miss_rate
+        if r is not None and not (is_positive(r) and r < 1):
+            raise ValueError(
+                f"MPPIConfig.budget_miss_rate must be a share in (0, 1), e.g. 0.005, "
+                f"or None (no margin), got {r!r}"
+            )
         nk = self.noise_knots
         if nk is not None and (
             isinstance(nk, bool) or not isinstance(nk, (int, np.integer)) or nk < 2
@@ -496,6 +514,9 @@ class MPPI:
         # "sized": the slowest seconds per rollout per thread of recent cycles
         self._per_round = deque(maxlen=SIZED_WINDOW)
         self._post_s = 0.0  # the last cycle's cost evaluation and update (s)
+        #: with a budget_miss_rate: seconds the cycles are sized to end before the
+        #: budget (learned from their overruns)
+        self.budget_margin = 0.0
         self.rng = np.random.default_rng(cfg.seed)
         self.reset()
 
@@ -622,9 +643,9 @@ class MPPI:
         else:
             deadline = (t_start if started is None else started) + budget
             if self.config.budget_mode == "sized":
-                K = self._rollout_sized(deadline)
+                K = self._rollout_sized(deadline - self.budget_margin)
             else:
-                K = self._rollout_within(deadline)
+                K = self._rollout_within(deadline - self.budget_margin)
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
         S, w, batch = self._S, self._w, self.batch
@@ -680,6 +701,15 @@ class MPPI:
 
         t_end = time.perf_counter()
         self._post_s = t_end - t_post
+        rate = self.config.budget_miss_rate
+        if budget is not None and rate is not None:
+            # the margin's quantile tracker: it settles where a share `rate` of
+            # the cycles end past the budget
+            late = float(t_end > deadline)
+            self.budget_margin = min(
+                budget,
+                max(0.0, self.budget_margin + MARGIN_STEP * budget * (late - rate)),
+            )
         info = MPPIInfo(
             cost=cost,
             nominal_cost=float(S[0]) if self.config.include_nominal else None,

@@ -77,6 +77,10 @@ class ValueMPCConfig:
     budget_batches: int = MPPIConfig.budget_batches
     #: "batches" or "sized" (:attr:`gcmpc.mppi.MPPIConfig.budget_mode`)
     budget_mode: str = MPPIConfig.budget_mode
+    #: the share of cycles that may end past ``time_budget``; a margin learned
+    #: from the overruns keeps them to it (None: no margin;
+    #: :attr:`gcmpc.mppi.MPPIConfig.budget_miss_rate`)
+    budget_miss_rate: float | None = MPPIConfig.budget_miss_rate
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -136,6 +140,7 @@ class ValueMPCConfig:
             time_budget=self.time_budget,
             budget_batches=self.budget_batches,
             budget_mode=self.budget_mode,
+            budget_miss_rate=self.budget_miss_rate,
         )
 
 
@@ -147,7 +152,7 @@ def inert_settings(a: dict[str, Any], b: dict[str, Any]) -> frozenset[str]:
     in these."""
     out = {"nthread"}
     if a.get("time_budget") is None and b.get("time_budget") is None:
-        out |= {"budget_mode", "budget_batches"}
+        out |= {"budget_mode", "budget_batches", "budget_miss_rate"}
     return frozenset(out)
 
 

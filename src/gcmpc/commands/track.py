@@ -136,6 +136,14 @@ def register(subparsers) -> None:
         "for punctuality",
     )
     p.add_argument(
+        "--budget-miss-rate",
+        type=float,
+        default=None,
+        help="under a time budget: the share of cycles that may end past it; the "
+        "cycles keep a margin learned from their overruns (controller."
+        "budget_miss_rate; 0: no margin)",
+    )
+    p.add_argument(
         "--mpc-ground",
         choices=("exact", "coarse", "plane", "wheels"),
         default=None,
@@ -249,6 +257,12 @@ def resolve(args: argparse.Namespace):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)
             set_ctrl.add(key)
+    if args.budget_miss_rate is not None:
+        rate = nonnegative("--budget-miss-rate", args.budget_miss_rate)
+        if rate >= 1:
+            raise ValueError(f"--budget-miss-rate must be below 1, got {rate}")
+        ctrl["budget_miss_rate"] = rate if rate > 0 else None
+        set_ctrl.add("budget_miss_rate")
     if args.time_budget_ms is not None:
         ms = nonnegative("--time-budget-ms", args.time_budget_ms)
         ctrl["time_budget"] = ms / 1e3 if ms > 0 else None
