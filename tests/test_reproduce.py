@@ -270,6 +270,34 @@ def test_slope_temperature_reaches_only_the_slope_value_episodes(tmp_path, value
         rp.reproduce(tmp_path, sections=("e4",), slope_temperature=0.0)
 
 
+def test_e3_runs_at_the_papers_step_unless_told(tmp_path, make_value):
+    from gcmpc.experiments import e3
+
+    def trained_at(name, task, horizon, dt):
+        recipe = {"controller": {"horizon": horizon, "model_dt": dt}}
+        return make_value(
+            tmp_path / name, task, horizon, model_dt=dt, train_config=recipe
+        )
+
+    vals = {
+        "flat": trained_at("f.npz", "flat", 40, 0.01),
+        "slope": trained_at("s.npz", "slope", 46, 0.0025),
+    }
+    paper = e3.plan(vals, runs=1)[0]
+    assert {t.controller.model_dt for t in paper} == {e3.MODEL_DT} == {0.005}
+    own = {
+        t.method: t.controller.model_dt for t in e3.plan(vals, runs=1, model_dt=None)[0]
+    }
+    assert own == {"flat": 0.01, "slope": 0.0025}
+    # the horizon stays in control steps whatever the internal step
+    assert {t.method: t.controller.horizon for t in paper} == {"flat": 40, "slope": 46}
+    with pytest.raises(ValueError, match="model_dt"):
+        rp.reproduce(tmp_path / "r", sections=("e3",), e3_model_dt=-0.005)
+    # the report says which step ran; one from before the setting ran the paper's
+    assert rp._e3_step_text({}) == "5 ms (the paper's)"
+    assert rp._e3_step_text({"e3_model_dt": 0.01}) == "10 ms (`--e3-model-dt`)"
+
+
 def test_terminal_alpha_reaches_the_grid_methods_of_e2(tmp_path, values):
     """E2's methods are EvalSpecs (alone in the section's context, paired with a
     goal point in its items): the proposed slope value's get the mode, the

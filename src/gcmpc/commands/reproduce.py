@@ -135,8 +135,16 @@ def register(subparsers) -> None:
         type=float,
         default=None,
         metavar="T",
-        help="slope values: MPPI's softmax temperature (default: the value's "
-        "training controller's, 10; docs/slope_values.md)",
+        help="slope values: MPPI's softmax temperature (default: the value's own: "
+        "its run setting, else its training controller's; docs/slope_values.md)",
+    )
+    p.add_argument(
+        "--e3-model-dt",
+        type=float,
+        default=None,
+        metavar="S",
+        help="E3's MPC internal step in seconds (default 0.005, the paper's; the "
+        "shipped values were trained at 0.01; docs/slope_values.md)",
     )
     p.add_argument(
         "--compare",
@@ -212,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
                 progress=bar,
                 terminal_alpha=args.terminal_alpha,
                 slope_temperature=args.slope_temperature,
+                e3_model_dt=args.e3_model_dt,
                 compare=args.compare,
             )
         except KeyboardInterrupt:

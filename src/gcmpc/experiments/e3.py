@@ -7,13 +7,17 @@ Two methods, each ``runs`` episodes that differ only in the MPPI seed:
 - ``slope``: the same lemniscate on :class:`gcmpc.diablo.terrain.SlopedField`, the slope
   value (goal ``[v, w, alpha]``), H = 46 steps (0.46 s).
 
-The MPC's internal timestep is 5 ms (the paper's E3 setting) and the other MPPI
-settings are those the value was trained with. Per run we record the largest
-per-cycle compute time of the whole control framework (state conversion, upper
-layer, MPPI) against the 10 ms cycle, the tracking error and falls. The paper:
-max 7.7 ms (flat) and 8.7 ms (slope) over 10 runs, 12-thread C++ on an i9-11900K;
-here it is Python + MuJoCo's rollout on one thread per trial, so the times are not
-on the paper's scale (the plant waits for the controller: no deadline is enforced).
+The MPC's internal timestep is the paper's 5 ms (:data:`MODEL_DT`; ``gcmpc
+reproduce --e3-model-dt S`` sets another; the shipped values were trained at 10
+ms, at which the slope value spun in 2 of 20 runs against 3 of 20 at 5 ms, the
+same two runs and the same fall: ``docs/slope_values.md``) and the other MPPI
+settings are those the value runs with (its training run's and run settings).
+Per run we record the largest per-cycle compute time of the whole control
+framework (state conversion, upper layer, MPPI) against the 10 ms cycle, the
+tracking error and falls. The paper: max 7.7 ms (flat) and 8.7 ms (slope) over
+10 runs, 12-thread C++ on an i9-11900K; here it is Python + MuJoCo's rollout on
+one thread per trial, so the times are not on the paper's scale (the plant waits
+for the controller: no deadline is enforced).
 
 Figure: per task, the base paths of all runs over the terrain map with the
 reference, plan-view snapshots of the robot every 2 s (axle and heading, labelled
@@ -36,7 +40,7 @@ from gcmpc.loop import SimConfig
 
 #: task -> (value name, horizon in control steps)
 METHODS: dict[str, tuple[str, int]] = {"flat": ("flat", 40), "slope": ("slope", 46)}
-#: the MPC's internal step in E3 (s): the paper's
+#: the paper's internal step in E3 (s)
 MODEL_DT = 0.005
 PAPER_MAX_MS = {"flat": 7.7, "slope": 8.7}
 PAPER = (
@@ -52,6 +56,7 @@ def plan(
     runs: int = 10,
     duration_s: float | None = None,
     seed: int = 0,
+    model_dt: float | None = MODEL_DT,
 ) -> tuple[list[Trial], dict[str, str]]:
     """The trials of E3 and the tasks skipped for want of a value.
 
@@ -60,6 +65,8 @@ def plan(
         runs: runs per task (paper: 10).
         duration_s: episode length (None: one lemniscate period, 40 s).
         seed: experiment seed.
+        model_dt: the MPC's internal step (s; the paper's :data:`MODEL_DT` by
+            default; None: each value's own, the one it was trained at).
 
     Returns:
         (trials, {task: reason}) for the tasks without a checkpoint.
@@ -72,9 +79,8 @@ def plan(
         if path is None:
             missing[task] = f"no {task} value checkpoint"
             continue
-        ccfg = replace(
-            load_value(path, kind=task).controller, horizon=horizon, model_dt=MODEL_DT
-        )
+        ccfg = load_value(path, kind=task).controller
+        ccfg = replace(ccfg, horizon=horizon, model_dt=model_dt or ccfg.model_dt)
         sim = SimConfig(duration_s=dur, control_period=ccfg.control_period)
         trials += [
             Trial(

@@ -46,6 +46,7 @@ from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA
 from gcmpc.diablo.values import SHIPPED, run_settings, shipped_value
 from gcmpc.executor import Executor, LocalExecutor
 from gcmpc.experiments.cache import EpisodeCache
+from gcmpc.experiments.e3 import MODEL_DT as E3_MODEL_DT
 from gcmpc.machine import describe as describe_machine
 from gcmpc.value import read_checkpoint, value_digest
 
@@ -137,6 +138,8 @@ class ReproduceConfig:
     terminal_alpha: str = DEFAULT_TERMINAL_ALPHA
     #: the slope values' MPPI temperature (None: their own controller's)
     slope_temperature: float | None = None
+    #: E3's MPC internal step (s; by default the paper's)
+    e3_model_dt: float = E3_MODEL_DT
     #: the first 12 hex digits of each value's SHA-256 (without run settings)
     value_digests: dict[str, str] = field(default_factory=dict)
     #: each value's run settings (``gcmpc value --set``), for those that have some
@@ -389,6 +392,7 @@ class _Context:
     seed: int
     out: Path
     retrain: bool
+    e3_model_dt: float = E3_MODEL_DT
 
     @property
     def slope(self) -> str | None:
@@ -443,6 +447,7 @@ def _plan_e3(name: str, ctx: _Context) -> _Section:
         runs=ctx.budget.trials,
         duration_s=ctx.budget.lemniscate_s,
         seed=ctx.seed,
+        model_dt=ctx.e3_model_dt,
     )
     sec = _Section(name, items=trials)
     if "flat" in miss:
@@ -716,6 +721,15 @@ def _earlier_part(earlier: dict, path: str) -> dict:
     }
 
 
+def _e3_step_text(cfg: dict) -> str:
+    """E3's internal step as a report's config holds it (a report from before the
+    setting was recorded ran the paper's 5 ms)."""
+    dt = float(cfg.get("e3_model_dt", E3_MODEL_DT))
+    if dt == E3_MODEL_DT:
+        return f"{dt * 1e3:g} ms (the paper's)"
+    return f"{dt * 1e3:g} ms (`--e3-model-dt`)"
+
+
 def _run_settings_text(table: dict[str, dict]) -> str:
     """Each value's run settings as ``name: field = value, ...; ...`` ("" if none)."""
     return "; ".join(
@@ -778,6 +792,7 @@ def reproduce(
     progress: Callable[[int, int], None] | None = None,
     terminal_alpha: str | None = None,
     slope_temperature: float | None = None,
+    e3_model_dt: float | None = None,
     compare: str | os.PathLike | None = None,
 ) -> dict:
     """Run the experiments and write ``report.md``, ``report.json``,
@@ -801,6 +816,8 @@ def reproduce(
         slope_temperature: for the same episodes, MPPI's softmax temperature
             (``ControllerConfig.temperature``; None: the value's training
             controller's, 10; ``docs/slope_values.md``).
+        e3_model_dt: E3's MPC internal step (s; None: the paper's 5 ms,
+            :data:`gcmpc.experiments.e3.MODEL_DT`).
         compare: an earlier run's ``report.json`` (or its folder): each section
             then gets a table of its headline numbers with the earlier run's
             beside them (:func:`load_earlier`; checked before anything runs).
@@ -825,6 +842,8 @@ def reproduce(
     if slope_temperature is not None:
         ControllerConfig(temperature=slope_temperature)  # the one check of it
         changes["temperature"] = float(slope_temperature)
+    if e3_model_dt is not None:
+        ControllerConfig(model_dt=e3_model_dt)  # the one check of it
     vals = resolve_values(values or {})
     earlier = load_earlier(compare) if compare else None
     out = Path(out)
@@ -842,6 +861,7 @@ def reproduce(
         budget=budget,
         terminal_alpha=terminal_alpha or DEFAULT_TERMINAL_ALPHA,
         slope_temperature=changes.get("temperature"),
+        e3_model_dt=e3_model_dt or E3_MODEL_DT,
         value_digests=value_digests(vals),
         run_settings=values_run_settings(vals),
         compare=str(compare or ""),
@@ -849,7 +869,14 @@ def reproduce(
     write_config(out / "reproduce.toml", cfg)
     t0 = time.perf_counter()
 
-    ctx = _Context(vals=vals, budget=budget, seed=seed, out=out, retrain=retrain)
+    ctx = _Context(
+        vals=vals,
+        budget=budget,
+        seed=seed,
+        out=out,
+        retrain=retrain,
+        e3_model_dt=e3_model_dt or E3_MODEL_DT,
+    )
     secs: dict[str, _Section] = {
         name: SECTION_KINDS[name].plan(name, ctx)
         for name in SECTIONS
@@ -1013,6 +1040,7 @@ def markdown(report: dict) -> str:
             if cfg.get("slope_temperature") is None
             else f"{float(cfg['slope_temperature']):g} (`--slope-temperature`)"
         ),
+        "- E3's MPC internal step: " + _e3_step_text(cfg),
         "- values' run settings (`gcmpc value`): "
         + (
             _run_settings_text(cfg.get("run_settings", {}))
