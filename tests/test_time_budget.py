@@ -13,7 +13,7 @@ from gcmpc.commands.track import resolve
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.plant import DiabloPlant
 from gcmpc.diablo.values import load_value, shipped_value
-from gcmpc.loop import REALTIME_BUDGET_FRACTION
+from gcmpc.loop import REALTIME_BUDGET_FRACTION, REALTIME_MISS_RATE
 from gcmpc.value_mpc import ValueMPC
 
 
@@ -68,9 +68,13 @@ def test_realtime_runs_get_a_budget_unless_told_otherwise(tmp_path):
 
     period = controller().control_period
     assert controller().time_budget is None  # lock-step: every rollout
+    assert controller().budget_miss_rate is None
     assert controller("--realtime").time_budget == pytest.approx(
         REALTIME_BUDGET_FRACTION * period
     )
+    assert controller("--realtime").budget_miss_rate == REALTIME_MISS_RATE
+    told = controller("--realtime", "--budget-miss-rate", "0", "--time-budget-ms", "9")
+    assert (told.budget_miss_rate, told.time_budget) == (None, pytest.approx(0.009))
     assert controller("--realtime", "--time-budget-ms", "0").time_budget is None
     cfg = tmp_path / "c.toml"
     cfg.write_text("[controller]\ntime_budget = 0.006\n[sim]\nrealtime = true\n")

@@ -70,6 +70,11 @@ LATENCY_WINDOW = 20
 #: overshoot their margin before the 9th millisecond, after which a command is
 #: late; it measured better than no budget on every task (``docs/realtime.md``)
 REALTIME_BUDGET_FRACTION = 0.8
+#: the share of real-time cycles that may end past that budget, where the
+#: controller's own ``budget_miss_rate`` is not set: a margin learned from the
+#: overruns keeps the late commands under 1 % (``docs/realtime.md``, "A margin
+#: learned from the overruns")
+REALTIME_MISS_RATE = 0.005
 
 
 @dataclass(frozen=True)

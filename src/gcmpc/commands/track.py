@@ -51,7 +51,7 @@ from gcmpc.diablo.scenarios import (
     scenario_value,
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
-from gcmpc.loop import LATENCY_MODES, REALTIME_BUDGET_FRACTION
+from gcmpc.loop import LATENCY_MODES, REALTIME_BUDGET_FRACTION, REALTIME_MISS_RATE
 from gcmpc.machine import describe as describe_machine
 from gcmpc.mppi import BUDGET_MODES
 
@@ -141,7 +141,7 @@ def register(subparsers) -> None:
         default=None,
         help="under a time budget: the share of cycles that may end past it; the "
         "cycles keep a margin learned from their overruns (controller."
-        "budget_miss_rate; 0: no margin)",
+        "budget_miss_rate; with --realtime the default is 0.005; 0: no margin)",
     )
     p.add_argument(
         "--mpc-ground",
@@ -289,10 +289,14 @@ def resolve(args: argparse.Namespace):
         # what --config or a flag sets
         user = {k: ctrl.get(k, getattr(cfg.controller, k)) for k in set_ctrl}
         controller = trained_controller(trained.meta, **user)
-    if sim.get("realtime", cfg.sim.realtime) and "time_budget" not in set_ctrl:
-        # real time: a cycle stops early rather than deliver a late command
-        budget = REALTIME_BUDGET_FRACTION * controller.control_period
-        controller = replace(controller, time_budget=budget)
+    if sim.get("realtime", cfg.sim.realtime):
+        # real time: a cycle stops early rather than deliver a late command, a
+        # learned margin before its budget
+        if "time_budget" not in set_ctrl:
+            budget = REALTIME_BUDGET_FRACTION * controller.control_period
+            controller = replace(controller, time_budget=budget)
+        if "budget_miss_rate" not in set_ctrl:
+            controller = replace(controller, budget_miss_rate=REALTIME_MISS_RATE)
     if cfg.task == "ramps" and "duration_s" not in set_sim:
         sim["duration_s"] = ramp_duration(cfg)
     cfg = replace(
