@@ -26,6 +26,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from gcmpc.diablo.scenarios import SPIN_YAW_RATE
 
 
@@ -98,6 +100,47 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def pooled(rows: list[dict]) -> str:
+    """The markdown table of several blocks of runs pooled: per task and variant,
+    the runs, RMS median (range), the median over seeds of the RMS over the
+    lock-step run's of the same task and seed (variant "lockstep", where there is
+    one), the late share's median (range), the runs over 1 % late, falls, spins and
+    the mean rollouts."""
+    lock = {(r["task"], r["seed"]): r for r in rows if r["variant"] == "lockstep"}
+    lines = [
+        "| task | variant | runs | RMS (m): median (range) | RMS / lock-step's "
+        "(median) | late %: median (range) | runs > 1 % late | falls | spins "
+        "| mean rollouts |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for task in dict.fromkeys(r["task"] for r in rows):
+        for name in dict.fromkeys(r["variant"] for r in rows):
+            rs = [r for r in rows if r["task"] == task and r["variant"] == name]
+            if not rs:
+                continue
+            rms = np.array([r["rms_error_m"] for r in rs])
+            late = np.array(
+                [100 * r["deadline_misses"] / max(r.get("plans") or r["cycles"], 1)
+                 for r in rs]
+            )  # fmt: skip
+            ratio = [
+                r["rms_error_m"] / lock[(task, r["seed"])]["rms_error_m"]
+                for r in rs
+                if (task, r["seed"]) in lock
+            ]
+            spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
+            mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
+            lines.append(
+                f"| {task} | {name} | {len(rs)} | {np.median(rms):.3f} "
+                f"({rms.min():.3f}-{rms.max():.3f}) | "
+                f"{f'{np.median(ratio):.2f}' if ratio else '-'} | "
+                f"{np.median(late):.1f} ({late.min():.1f}-{late.max():.1f}) | "
+                f"{int(np.sum(late > 1.0))} | {sum(bool(r['fell']) for r in rs)} | "
+                f"{spins} | {f'{np.mean(mean):.1f}' if mean else '-'} |"
+            )
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default="flat,slope,ramps")
@@ -119,13 +162,22 @@ def main() -> None:
     ap.add_argument(
         "--table",
         type=Path,
+        nargs="+",
         default=None,
         metavar="JSON",
-        help="print the table of runs written earlier with --out, and run nothing",
+        help="print the table of runs written earlier with --out (several: one "
+        "table of them all), and run nothing",
+    )
+    ap.add_argument(
+        "--pooled",
+        action="store_true",
+        help="with --table: pool the runs per task and variant (against the "
+        "lock-step runs of variant 'lockstep' among them)",
     )
     args = ap.parse_args()
     if args.table is not None:
-        print(table(json.loads(args.table.read_text())))
+        rows = [r for p in args.table for r in json.loads(p.read_text())]
+        print(pooled(rows) if args.pooled else table(rows))
         return
     variants = args.variant or [("base", [])]
     extra = [] if args.duration is None else ["--duration", str(args.duration)]
