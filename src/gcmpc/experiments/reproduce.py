@@ -875,7 +875,7 @@ def reproduce(
         seed=seed,
         out=out,
         retrain=retrain,
-        e3_model_dt=e3_model_dt or E3_MODEL_DT,
+        e3_model_dt=cfg.e3_model_dt,
     )
     secs: dict[str, _Section] = {
         name: SECTION_KINDS[name].plan(name, ctx)
