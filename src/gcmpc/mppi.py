@@ -242,7 +242,9 @@ class MPPIConfig:
             own overruns so that about this share of them end past it (a quantile
             tracker: an overrun widens the margin by ``MARGIN_STEP`` of the
             budget, a cycle on time narrows it by that times the rate; it stays
-            within [0, budget]). Set the budget to the hard deadline then.
+            within [0, budget]). Measured in real-time runs: r = 0.005 before an
+            8 ms budget kept the late commands of a 10 ms cycle under 1 %
+            (``docs/realtime.md``).
 
     The defaults of the warm start (repeat the last knot), the nominal sample (on)
     and the noise form (3 interpolated knots) are what measured best across the
