@@ -110,6 +110,14 @@ def register(subparsers) -> None:
         "(default 0: alpha uniform in its range, the paper's form)",
     )
     p.add_argument(
+        "--field-share",
+        type=float,
+        default=None,
+        help="slope task: share of training episodes on rolling ground (a random "
+        "sloped field; needs the heading goal slope of the shipped recipe), 0..1 "
+        "(default 0: planes, the paper's form)",
+    )
+    p.add_argument(
         "--start-heading",
         choices=START_HEADINGS,
         default=None,
@@ -168,6 +176,7 @@ def resolve_config(args: argparse.Namespace):
         "end_state_targets": args.end_state_targets,
         "spin_kick": args.spin_kick,
         "flat_share": args.flat_share,
+        "field_share": args.field_share,
         "start_heading": args.start_heading,
         "buffer_size": args.buffer_size,
         "eval_every": args.eval_every,

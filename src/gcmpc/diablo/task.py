@@ -140,6 +140,15 @@ class DiabloTask(Task):
             about 4 % of the episodes are within 1 deg of flat): with probability
             ``flat_share`` an episode's drawn alpha is set to 0 (stream 5; the
             drawn ``(v, w)`` are those of the same episode without it).
+        field_share: the share of the slope task's training episodes on rolling
+            ground (0, the paper's form: every episode on a plane): with this
+            probability (stream 7; an episode drawn flat by ``flat_share`` stays
+            flat) the episode's ground is a :class:`gcmpc.diablo.terrain.SlopedField`
+            of random amplitudes and wavelengths (``FIELD_AMPLITUDE_M``,
+            ``FIELD_WAVELENGTH_M``; stream 8), for the plant and the MPC, and the
+            goal's alpha is the slope along the predicted heading on it (needs
+            ``slope_goal = "heading"``): goal slopes that change sign along the
+            horizon, as where E3's spins start (``docs/slope_values.md``).
         start_heading: where a training episode starts facing: "zero" (the
             paper's form and the shipped values': at rest at the origin facing
             +x, so that with the world yaw in o every episode starts at one yaw)
@@ -165,6 +174,7 @@ class DiabloTask(Task):
     spin_kick: float = 0.0
     spin_kick_every_s: float = 3.0
     flat_share: float = 0.0
+    field_share: float = 0.0
     start_heading: StartHeading = "zero"
 
     robot = "diablo"
@@ -191,6 +201,13 @@ class DiabloTask(Task):
             raise ValueError(
                 "train.flat_share applies to the slope task only (the flat task is "
                 "all flat ground); leave it 0"
+            )
+        if share("train.field_share", self.field_share) > 0 and (
+            self.kind != "slope" or self.slope_goal != "heading"
+        ):
+            raise ValueError(
+                "train.field_share needs the slope task with train.slope_goal = "
+                "'heading' (on rolling ground alpha is the slope along the heading)"
             )
         object.__setattr__(self, "_sigma_inv", 1.0 / np.asarray(self.sigma, float))
         object.__setattr__(self, "_precision", np.diag(self._sigma_inv))
@@ -332,19 +349,35 @@ class DiabloTask(Task):
         terrain, or with ``dr`` on ``Bumpy(base, max_height=bump_height)`` seeded
         from stream 2; with ``spin_kick`` the episode's :class:`SpinKicks` from
         stream 4; with ``flat_share`` alpha 0 with that probability (stream 5);
-        with ``start_heading = "random"`` the plant's start yaw (stream 6)."""
-        from gcmpc.diablo.terrain import Bumpy, Slope
+        with ``start_heading = "random"`` the plant's start yaw (stream 6); with
+        ``field_share`` rolling ground with that probability (streams 7, 8)."""
+        from gcmpc.diablo.terrain import Bumpy, Slope, SlopedField
 
         goal = self.goal_space.sample(episode_rng(seed, episode, 0))
-        if (
+        flat = (
             self.flat_share > 0
             and episode_rng(seed, episode, 5).random() < self.flat_share
-        ):
+        )
+        if flat:
             goal[2] = 0.0
         base = self.mpc_scene(goal)
         if self.kind == "slope" and self.slope_goal == "heading":
             heading = episode_rng(seed, episode, 3).uniform(-180.0, 180.0)
             base = Slope(float(goal[2]), heading_deg=float(heading))
+        if (
+            self.field_share > 0
+            and not flat
+            and episode_rng(seed, episode, 7).random() < self.field_share
+        ):
+            rng = episode_rng(seed, episode, 8)
+            ax, ay = rng.uniform(*FIELD_AMPLITUDE_M, size=2)
+            lx, ly = rng.uniform(*FIELD_WAVELENGTH_M, size=2)
+            base = SlopedField(
+                amplitude_x=float(ax),
+                amplitude_y=float(ay),
+                wavelength_x=float(lx),
+                wavelength_y=float(ly),
+            )
         plant = base
         if dr:
             bump_seed = int_seed(episode_rng(seed, episode, 2))
@@ -382,6 +415,12 @@ class DiabloTask(Task):
         if self.kind == "flat":
             return [(v, w, 0.0) for v in E1_V for w in E1_W]
         return [(v, w, a) for a in E2_ALPHA for v in E1_V for w in E1_W]
+
+
+#: peak-to-peak heights (m) and wavelengths (m) of the rolling training ground of
+#: ``DiabloTask.field_share``, drawn uniformly; E3's field (0.25 m, 4 m) lies inside
+FIELD_AMPLITUDE_M = (0.1, 0.35)
+FIELD_WAVELENGTH_M = (3.0, 6.0)
 
 
 class SpinKicks:

@@ -47,6 +47,9 @@ class DiabloTrainConfig(TrainConfig):
     #: the share of slope training episodes on flat ground (see
     #: :class:`gcmpc.diablo.task.DiabloTask`; 0: the paper's form)
     flat_share: float = 0.0
+    #: the share of slope training episodes on rolling ground (see
+    #: :class:`gcmpc.diablo.task.DiabloTask`; 0: the paper's form)
+    field_share: float = 0.0
     #: where training episodes start facing (see
     #: :class:`gcmpc.diablo.task.DiabloTask`; "zero": the paper's form)
     start_heading: StartHeading = "zero"
@@ -67,6 +70,7 @@ class DiabloTrainConfig(TrainConfig):
             spin_kick=self.spin_kick,
             spin_kick_every_s=self.spin_kick_every_s,
             flat_share=self.flat_share,
+            field_share=self.field_share,
             start_heading=self.start_heading,
         )
 
