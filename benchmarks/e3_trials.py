@@ -31,13 +31,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--temperatures", default="20")
     ap.add_argument("--first", type=int, default=10, help="first run index")
     ap.add_argument("--last", type=int, default=19, help="last run index")
+    ap.add_argument(
+        "--value", default=None, help="a checkpoint (default: the shipped one)"
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, required=True)
     add_model_dt(ap, e3.MODEL_DT)
     args = ap.parse_args(argv)
     temps = [float(t) for t in args.temperatures.split(",") if t]
     check(temps, args)
-    values = {args.task: str(shipped_value(SHIPPED[args.task]))}
+    values = {args.task: args.value or str(shipped_value(SHIPPED[args.task]))}
     trials, _ = e3.plan(values, runs=args.last + 1)
     trials = [t for t in trials if t.method == args.task and t.index >= args.first]
     jobs = variants(trials, temps, args.model_dt)
@@ -47,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         args.workers,
         lambda job, result: {
             "task": args.task,
+            "value": job.value_path,
             "temperature": job.controller.temperature,
             "model_dt": job.controller.model_dt,
             "index": job.index,
