@@ -56,6 +56,12 @@ def run(
     return json.loads(res.stdout)
 
 
+def calls(r: dict) -> int:
+    """A run's controller calls: with --latency async the planner's plans, else
+    one per cycle (what its late share counts over)."""
+    return max(r.get("plans") or r["cycles"], 1)
+
+
 def table(rows: list[dict]) -> str:
     """The markdown table of runs: one row per task and variant, in first-seen order."""
     tasks = list(dict.fromkeys(r["task"] for r in rows))
@@ -74,10 +80,10 @@ def table(rows: list[dict]) -> str:
             yaw = " / ".join(f"{r['max_abs_yaw_rate']:.2f}" for r in rs)
             # late: the controller calls that took a period or more (with
             # --latency async the planner's plans, else one per cycle)
-            calls = [max(r.get("plans") or r["cycles"], 1) for r in rs]
+            n_calls = [calls(r) for r in rs]
             late = ", ".join(
                 f"{100 * r['deadline_misses'] / n:.1f}"
-                for r, n in zip(rs, calls, strict=True)
+                for r, n in zip(rs, n_calls, strict=True)
             )
             age = ", ".join(
                 f"{r['plan_age_ms']['p50']:.0f}/{r['plan_age_ms']['p99']:.0f}"
@@ -89,7 +95,7 @@ def table(rows: list[dict]) -> str:
             spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
             cut = ", ".join(
                 f"{100 * r['cut_cycles'] / n:.1f}" if "cut_cycles" in r else "-"
-                for r, n in zip(rs, calls, strict=True)
+                for r, n in zip(rs, n_calls, strict=True)
             )
             mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
             mean_s = f"{sum(mean) / len(mean):.1f}" if mean else "-"
@@ -119,10 +125,7 @@ def pooled(rows: list[dict]) -> str:
             if not rs:
                 continue
             rms = np.array([r["rms_error_m"] for r in rs])
-            late = np.array(
-                [100 * r["deadline_misses"] / max(r.get("plans") or r["cycles"], 1)
-                 for r in rs]
-            )  # fmt: skip
+            late = np.array([100 * r["deadline_misses"] / calls(r) for r in rs])
             ratio = [
                 r["rms_error_m"] / lock[(task, r["seed"])]["rms_error_m"]
                 for r in rs

@@ -392,7 +392,7 @@ class _Context:
     seed: int
     out: Path
     retrain: bool
-    e3_model_dt: float = E3_MODEL_DT
+    e3_model_dt: float  # ReproduceConfig's, resolved
 
     @property
     def slope(self) -> str | None:
