@@ -356,9 +356,11 @@ def test_recipes_train_the_shipped_values_or_the_papers_form():
         assert cfg.controller.horizon == meta["controller"]["horizon"]
         assert cfg.controller.model_dt == meta["controller"]["model_dt"]
         assert cfg.buffer_size == meta["buffer_size"] == 30000
+        assert cfg.field_share == meta["field_share"] == 0.5
+    assert parse("--task", "slope", "--field-share", "0").field_share == 0.0
     paper = parse("--task", "slope", "--recipe", "paper")
     assert (paper.slope_goal, paper.controller.obs_yaw) == ("plane", "world")
-    assert paper.buffer_size == 3000
+    assert (paper.buffer_size, paper.field_share) == (3000, 0.0)
     assert parse("--task", "flat") == train_recipe("flat", "paper")
     with pytest.raises(ValueError, match="recipe must be one of"):
         train_recipe("slope", "best")

@@ -82,7 +82,7 @@ def test_bad_run_settings_are_refused_and_nothing_is_written(
     assert read_checkpoint(value)[1] == before
 
 
-def test_value_command_shows_and_sets(tmp_path, value, capsys):
+def test_value_command_shows_and_sets(tmp_path, value, make_value, capsys):
     assert main(["value", value, "--set", "temperature=20", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["run_settings"] == {"temperature": 20.0}
@@ -97,6 +97,14 @@ def test_value_command_shows_and_sets(tmp_path, value, capsys):
     assert "names the shipped value" in err and len(err.strip().splitlines()) == 1
     out = tmp_path / "copy.npz"
     assert main(["value", "flat", "--set", "temperature=12", "--out", str(out)]) == 0
+    capsys.readouterr()
+    # the training ground besides planes, from the training run's config
+    assert d["field_share"] == d["flat_share"] == 0.0 and "episodes on" not in text
+    field = make_value(
+        tmp_path / "field.npz", "slope", 12, train_config={"field_share": 0.5}
+    )
+    assert main(["value", field]) == 0
+    assert "; 50% of episodes on rolling ground\n" in capsys.readouterr().out
     assert load_value(out).controller.temperature == 12.0
     capsys.readouterr()
     assert main(["value", value, "--out", str(out)]) == 2

@@ -115,7 +115,8 @@ def register(subparsers) -> None:
         default=None,
         help="slope task: share of training episodes on rolling ground (a random "
         "sloped field; needs the heading goal slope of the shipped recipe), 0..1 "
-        "(default 0: planes, the paper's form)",
+        "(default: the recipe's, 0.5 for the shipped slope recipe, "
+        "gcmpc.diablo.training.SHIPPED_FIELD_SHARE; 0: planes, the paper's form)",
     )
     p.add_argument(
         "--start-heading",

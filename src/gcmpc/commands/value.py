@@ -87,6 +87,7 @@ def describe(path: Path) -> dict[str, Any]:
     trained = load_value(path)
     meta = trained.meta
     plain = {k: v for k, v in meta.items() if k != RUN_SETTINGS_KEY}
+    trained_on = meta.get("train_config") or {}
     return {
         "path": str(path),
         "value_sha256": value_digest(path),
@@ -101,6 +102,9 @@ def describe(path: Path) -> dict[str, Any]:
         "hidden": meta.get("hidden"),
         "episodes_trained": meta.get("episodes_trained"),
         "domain_randomisation": meta.get("dr"),
+        # the training episodes' ground besides planes (DiabloTask's shares)
+        "flat_share": float(trained_on.get("flat_share", 0.0)),
+        "field_share": float(trained_on.get("field_share", 0.0)),
         "package_version": meta.get("package_version"),
         "run_settings": run_settings(meta),
         "controller": asdict(trained.controller),
@@ -123,7 +127,12 @@ def _text(d: dict[str, Any]) -> str:
         f"  horizon {d['horizon']} knots of {d['control_period'] * ms:g} ms; "
         f"internal step {d['model_dt'] * ms:g} ms; gamma {d['gamma']}; hidden "
         f"{d['hidden']}; {d['episodes_trained']} episodes"
-        + ("; domain randomisation" if d["domain_randomisation"] else ""),
+        + ("; domain randomisation" if d["domain_randomisation"] else "")
+        + "".join(
+            f"; {d[k]:.0%} of episodes on {ground}"
+            for k, ground in (("field_share", "rolling ground"), ("flat_share", "flat"))
+            if d[k]
+        ),
     ]
     run = dotted(d["run_settings"])
     if run:

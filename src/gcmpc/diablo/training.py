@@ -20,6 +20,10 @@ RECIPES: tuple[str, ...] = ("shipped", "paper")
 #: the shipped slope values' replay buffer: the last 30 training episodes of 10 s
 #: (the paper's 3000 holds the last 3; ``docs/slope_values.md``)
 SHIPPED_SLOPE_BUFFER = 30000
+#: the shipped slope values' share of training episodes on rolling ground
+#: (``DiabloTask.field_share``; 0 in the paper's form: ``docs/slope_values.md``,
+#: "Rolling ground in training")
+SHIPPED_FIELD_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -91,8 +95,9 @@ def train_recipe(
     world x (goal alpha = their inclination) and o holds the world yaw.
     ``"shipped"`` is how the shipped values were trained: for the flat task the
     same; for the slope task goal alpha is the slope along the robot's heading, o
-    has no world yaw, and the replay buffer holds :data:`SHIPPED_SLOPE_BUFFER`
-    entries (``docs/slope_values.md`` measures why). Both train at
+    has no world yaw, the replay buffer holds :data:`SHIPPED_SLOPE_BUFFER`
+    entries, and a share :data:`SHIPPED_FIELD_SHARE` of the episodes runs on a
+    random rolling field (``docs/slope_values.md`` measures why). Both train at
     :data:`TRAIN_HORIZON` and :data:`TRAIN_MODEL_DT`, with V asked about the
     planned goal slope (``terminal_alpha = "goal"``; at inference the run's own
     default applies, :data:`gcmpc.diablo.values.RUN_KEYS`).
@@ -110,7 +115,11 @@ def train_recipe(
     )
     form: dict[str, Any] = {}
     if task == "slope" and recipe == "shipped":
-        form = {"slope_goal": "heading", "buffer_size": SHIPPED_SLOPE_BUFFER}
+        form = {
+            "slope_goal": "heading",
+            "buffer_size": SHIPPED_SLOPE_BUFFER,
+            "field_share": SHIPPED_FIELD_SHARE,
+        }
         ctrl = replace(ctrl, obs_yaw="none")
     cfg = DiabloTrainConfig(task=task, controller=ctrl, **form)  # type: ignore[arg-type]
     return replace(cfg, **overrides) if overrides else cfg
