@@ -425,3 +425,25 @@ def test_a_values_run_settings_reach_its_episodes_and_keep_their_cache_keys(
     )
     again = (tmp_path / "again" / "report.md").read_text()
     assert "; run settings: slope_dr: temperature = 20.0)." in again
+
+
+@pytest.mark.slow
+def test_the_timing_pass_runs_again_on_another_machine(tmp_path, values, monkeypatch):
+    out = tmp_path / "rep"
+    kw = dict(budget=TINY, values=values, sections=("e3",))
+    timed = []
+    run = rp.run_item
+    monkeypatch.setattr(rp, "run_item", lambda t: timed.append(t) or run(t))
+    first = _Counting()
+    rp.reproduce(out, executor=first, **kw)
+    # E3's two trials, then their timing pass (on all cores, in this process)
+    assert first.ran == 2 and len(timed) == 4
+    assert [t.nthread for t in timed[2:]] == [None, None]
+    same = _Counting()
+    rp.reproduce(out, executor=same, **kw)
+    assert same.ran == 0 and len(timed) == 4  # this machine: all reused
+    monkeypatch.setattr(rp, "cpu_name", lambda: "Another CPU")
+    other = _Counting()
+    rp.reproduce(out, executor=other, **kw)
+    # on another machine the trials are reused and only the timing pass runs
+    assert other.ran == 0 and timed[4:] == timed[2:4]

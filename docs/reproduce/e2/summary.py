@@ -2,11 +2,12 @@
 proposed value against MPC H = 80 point by point."""
 import collections, json, sys
 from pathlib import Path
-from gcmpc.experiments import reproduce as rp
+from gcmpc.experiments import e3, reproduce as rp
 from gcmpc.experiments.cache import EpisodeCache
 
 out = Path(sys.argv[2] if len(sys.argv) > 2 else "runs/reproduce-e2")
-ctx = rp._Context(vals=rp.resolve_values({}), budget=rp.FULL, seed=0, out=out, retrain=False)
+ctx = rp._Context(vals=rp.resolve_values({}), budget=rp.FULL, seed=0, out=out, retrain=False,
+                  e3_model_dt=e3.MODEL_DT)
 sec = rp.SECTION_KINDS["e2"].plan("e2", ctx)
 cache = EpisodeCache(out / "episodes")
 by = collections.defaultdict(dict)

@@ -47,6 +47,7 @@ from gcmpc.diablo.values import SHIPPED, run_settings, shipped_value
 from gcmpc.executor import Executor, LocalExecutor
 from gcmpc.experiments.cache import EpisodeCache
 from gcmpc.experiments.e3 import MODEL_DT as E3_MODEL_DT
+from gcmpc.machine import cpu_name
 from gcmpc.machine import describe as describe_machine
 from gcmpc.value import read_checkpoint, value_digest
 
@@ -973,21 +974,30 @@ def _timing_jobs(secs: dict) -> dict[str, list]:
     }
 
 
+def timing_key(trial: Any) -> tuple:
+    """A timing-pass trial's cache entry: the trial and the machine that times it
+    (CPU name and core count), since a compute time is of one machine."""
+    return (trial, {"timed_on": cpu_name(), "cores": os.cpu_count()})
+
+
 def _timing_pass(
     jobs: dict[str, list], cache: EpisodeCache, tick: Callable[[], None]
 ) -> dict[str, list[dict]]:
     """Run the timing pass one trial at a time in this process, with the rollouts
     on all cores, after every other episode has ended: the compute times the
     report quotes (the lock-step trials run one rollout thread each, side by
-    side). Cached like every episode."""
+    side). Cached like every episode, but keyed by the machine too
+    (:func:`timing_key`): a run on another machine times them again, where it
+    reuses the lock-step episodes."""
     out: dict[str, list[dict]] = {}
     for name, trials in jobs.items():
         out[name] = []
         for t in trials:
-            r = cache.get(t)
+            key = timing_key(t)
+            r = cache.get(key)
             if r is None:
                 r = run_item(t)
-                cache.put(t, r)
+                cache.put(key, r)
             out[name].append(r)
             tick()
     return out
@@ -1056,8 +1066,9 @@ def markdown(report: dict) -> str:
         "",
         "Compute times are of the whole control framework per 10 ms cycle (state "
         "conversion, upper layer, MPPI), from a timing pass: trial 0 of each "
-        "method run again on its own after all other episodes, with MuJoCo's "
-        "rollouts on all of the machine's cores, in lock-step (the plant waits "
+        "method run again on its own after all other episodes, on the machine "
+        "above (episodes reused from another machine are timed again), with "
+        "MuJoCo's rollouts on all of its cores, in lock-step (the plant waits "
         "for the controller; `gcmpc track --realtime` runs the other way). The "
         "quality columns come from the trials, which run one rollout thread each, "
         "side by side; their own compute times are kept in `report.json` "
@@ -1121,5 +1132,6 @@ __all__ = [
     "reproduce",
     "resolve_values",
     "run_item",
+    "timing_key",
     "value_digests",
 ]
