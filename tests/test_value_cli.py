@@ -97,18 +97,18 @@ def test_value_command_shows_and_sets(tmp_path, value, make_value, capsys):
     assert "names the shipped value" in err and len(err.strip().splitlines()) == 1
     out = tmp_path / "copy.npz"
     assert main(["value", "flat", "--set", "temperature=12", "--out", str(out)]) == 0
+    assert load_value(out).controller.temperature == 12.0
     capsys.readouterr()
+    assert main(["value", value, "--out", str(out)]) == 2
+    assert "give --set or --unset" in capsys.readouterr().err
     # the training ground besides planes, from the training run's config
+    capsys.readouterr()
     assert d["field_share"] == d["flat_share"] == 0.0 and "episodes on" not in text
     field = make_value(
         tmp_path / "field.npz", "slope", 12, train_config={"field_share": 0.5}
     )
     assert main(["value", field]) == 0
     assert "; 50% of episodes on rolling ground\n" in capsys.readouterr().out
-    assert load_value(out).controller.temperature == 12.0
-    capsys.readouterr()
-    assert main(["value", value, "--out", str(out)]) == 2
-    assert "give --set or --unset" in capsys.readouterr().err
 
 
 def test_value_digest_names_the_value_without_its_run_settings(tmp_path, value):
