@@ -3,7 +3,8 @@ cycle under variants, alternated in one sitting (run it on an idle machine).
 
 Variants: the thread pool's chunking (rollouts per task), Python's garbage
 collector off during the timed cycles, and the surrogate's per-step work (solver
-iterations, a fixed number of them with tolerance 0, the PGS solver). Reported per
+iterations, a fixed number of them with tolerance 0, the PGS solver, pipeline
+stages switched off). Reported per
 variant and round: p50, p99, p99 / p50 of the full cycle and of bare physics; then
 the median over the rounds.
 
@@ -18,10 +19,12 @@ import gc
 import json
 import sys
 
+import mujoco
 import numpy as np
 
 from gcmpc.commands.bench import SETTINGS, bench_mppi
 
+_D = mujoco.mjtDisableBit
 #: name -> (bench_mppi keyword arguments, gc off)
 VARIANTS: dict[str, tuple[dict, bool]] = {
     "default": ({}, False),
@@ -34,6 +37,20 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
     "iter-1": ({"model_opt": {"iterations": 1}}, False),
     "fixed-4": ({"model_opt": {"tolerance": 0.0}}, False),
     "pgs": ({"model_opt": {"solver": 0}}, False),
+    # pipeline stages the surrogate may not need: joint limits (the servos keep
+    # the joints inside their ranges), island discovery, the midphase
+    "no-limit": ({"model_opt": {"disableflags": int(_D.mjDSBL_LIMIT)}}, False),
+    "no-island": ({"model_opt": {"disableflags": int(_D.mjDSBL_ISLAND)}}, False),
+    "lean": (
+        {
+            "model_opt": {
+                "disableflags": int(
+                    _D.mjDSBL_LIMIT | _D.mjDSBL_ISLAND | _D.mjDSBL_MIDPHASE
+                )
+            }
+        },
+        False,
+    ),
 }
 
 

@@ -140,7 +140,7 @@ def test_realtime_latency_modes():
         )
     # "plan" and "predict" run with the value MPC (its plan, its predict)
     cfg = ControllerConfig(horizon=10, num_samples=8, nthread=0, seed=0)
-    for latency in ("plan", "predict", "async"):
+    for latency in ("plan", "predict", "next", "async"):
         plant = DiabloPlant(None)
         with DiabloMPC(cfg) as mpc:
             ep = run_episode(
@@ -232,30 +232,47 @@ class Labelled:
 
     def __init__(self, now: list, ms: float):
         self.now, self.ms, self.n = now, ms, 0
+        self.goals = []  # the goals of every call
+        self.predicted = []  # (label of u, duration_s) of every predict call
 
     def reset(self):
         self.n = 0
 
+    def predict(self, state, u, duration_s):
+        self.predicted.append((float(u[0]), duration_s))
+        return state
+
     def act(self, state, goals):
         from types import SimpleNamespace
 
+        self.goals.append(np.array(goals))
         self.now[0] += self.ms * 1e-3
         plan = np.repeat(100.0 * self.n + np.arange(5.0)[:, None], 6, axis=1)
         self.n += 1
         return plan[0], SimpleNamespace(plan=plan, samples=8)
 
 
-def _labelled_run(latency: str, ms: float):
+class Clocked:
+    """Goals that carry their own time: g_i = (t + i dt, 0)."""
+
+    def goals(self, t, pose, *, H, dt):
+        return np.c_[t + dt * np.arange(H + 1), np.zeros(H + 1)]
+
+
+def _labelled_run(latency: str, ms: float, delay_ms: float | None = None):
     now = [0.0]
     plant = LabelledPlant()
+    controller = Labelled(now, ms)
+    sim = SimConfig(duration_s=0.06, realtime=True, latency=latency, delay_ms=delay_ms)
     ep = run_episode(
         plant,
-        Labelled(now, ms),
-        ConstantGoal(np.zeros(2)),
+        controller,
+        Clocked(),
         task=ControllerConfig().task("flat"),
-        sim=SimConfig(duration_s=0.06, realtime=True, latency=latency),
+        sim=sim,
         clock=lambda: now[0],
     )
+    ep.extra["controller"] = controller
     return plant.log, ep
 
 
@@ -295,3 +312,71 @@ def test_late_commands_delay_the_next_cycle_on_the_plants_clock():
     log, ep = _labelled_run("hold", 4.0)
     assert ep.metrics.cycles == 6 and ep.metrics.deadline_misses == 0
     assert log[:14] == [None] * 4 + [0.0] * 10
+
+
+def test_next_applies_each_command_from_the_next_cycle_planned_from_there():
+    log, ep = _labelled_run("next", 4.0)
+    # the first period runs the plant's own command; call n's from period n + 1
+    assert (
+        log
+        == [None] * 10
+        + [0.0] * 10
+        + [100.0] * 10
+        + [200.0] * 10
+        + [300.0] * 10
+        + [400.0] * 10
+    )
+    assert ep.metrics.cycles == 6 and ep.metrics.deadline_misses == 0
+    c = ep.extra["controller"]
+    # from the second cycle on it plans from the state a period ahead, under the
+    # command the plant runs until then
+    assert c.predicted == [(0.0, 0.01), (100.0, 0.01), (200.0, 0.01), (300.0, 0.01),
+                           (400.0, 0.01)]  # fmt: skip
+    # towards the goals from a period ahead on: g_1..g_(H+1); the log keeps g_0
+    for k, g in enumerate(c.goals):
+        np.testing.assert_allclose(g[:, 0], 0.01 * k + 0.01 * np.arange(1, 7))
+    np.testing.assert_allclose(ep.goals[:, 0], 0.01 * np.arange(6))
+
+    # 9.5 ms is on time here (due at 10 ms); 13 ms is late: the cycle after it
+    # starts when it arrives, the plant following the previous plan until then
+    assert _labelled_run("next", 9.5)[1].metrics.deadline_misses == 0
+    log, ep = _labelled_run("next", 13.0)
+    assert log == (
+        [None] * 13
+        + [0.0] * 10 + [1.0] * 3
+        + [100.0] * 10 + [101.0] * 3
+        + [200.0] * 10 + [201.0] * 3
+        + [300.0] * 10 + [301.0] * 3
+    )  # fmt: skip
+    assert ep.metrics.cycles == 5 and ep.metrics.deadline_misses == 5
+
+
+def test_a_fixed_delay_replaces_the_measured_compute_time():
+    # the controller's clock says 13 ms a call; the plant sees 4 ms
+    fixed, ep = _labelled_run("hold", 13.0, delay_ms=4.0)
+    assert fixed == _labelled_run("hold", 4.0)[0]
+    assert ep.metrics.deadline_misses == 0
+    assert np.allclose(ep.compute_ms, 13.0)  # what it took is still reported
+    with pytest.raises(ValueError, match="sim.realtime"):
+        SimConfig(delay_ms=4.0)
+    with pytest.raises(ValueError, match="delay_ms"):
+        SimConfig(realtime=True, delay_ms=-1.0)
+
+
+def test_a_real_time_run_without_delay_is_the_lock_step_run():
+    cfg = ControllerConfig(horizon=10, num_samples=8, nthread=0, seed=3)
+    eps = []
+    for sim in (SimConfig(duration_s=0.2), SimConfig(duration_s=0.2, realtime=True,
+                                                     delay_ms=0.0)):  # fmt: skip
+        with DiabloMPC(cfg) as mpc:
+            eps.append(
+                run_episode(
+                    DiabloPlant(None),
+                    mpc,
+                    ConstantGoal(np.array([0.3, 0.0])),
+                    task=mpc.task,
+                    sim=sim,
+                )
+            )
+    np.testing.assert_array_equal(eps[0].pose, eps[1].pose)
+    np.testing.assert_array_equal(eps[0].stage_cost, eps[1].stage_cost)

@@ -13,7 +13,11 @@ from gcmpc.commands.track import resolve
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.plant import DiabloPlant
 from gcmpc.diablo.values import load_value, shipped_value
-from gcmpc.loop import REALTIME_BUDGET_FRACTION, REALTIME_MISS_RATE
+from gcmpc.loop import (
+    NEXT_BUDGET_FRACTION,
+    REALTIME_BUDGET_FRACTION,
+    REALTIME_MISS_RATE,
+)
 from gcmpc.value_mpc import ValueMPC
 
 
@@ -73,6 +77,17 @@ def test_realtime_runs_get_a_budget_unless_told_otherwise(tmp_path):
         REALTIME_BUDGET_FRACTION * period
     )
     assert controller("--realtime").budget_miss_rate == REALTIME_MISS_RATE
+    # commands due a whole period later: a budget of 0.9 periods
+    assert controller("--realtime", "--latency", "next").time_budget == pytest.approx(
+        NEXT_BUDGET_FRACTION * period
+    )
+    # a fixed delay: the plant never sees the compute time, every rollout runs
+    fixed = controller("--delay-ms", "8")
+    assert (fixed.time_budget, fixed.budget_miss_rate) == (None, None)
+    sim = resolve(build_parser().parse_args(["track", "--delay-ms", "8"]))[0].sim
+    assert (sim.realtime, sim.delay_ms) == (True, 8.0)
+    with pytest.raises(ValueError, match="--delay-ms"):
+        resolve(build_parser().parse_args(["track", "--delay-ms", "-2"]))
     told = controller("--realtime", "--budget-miss-rate", "0", "--time-budget-ms", "9")
     assert (told.budget_miss_rate, told.time_budget) == (None, pytest.approx(0.009))
     assert controller("--realtime", "--time-budget-ms", "0").time_budget is None

@@ -61,7 +61,7 @@ class Push:
             raise ValueError("push.duration_s must be > 0")
 
 
-LATENCY_MODES = ("hold", "plan", "predict", "async")
+LATENCY_MODES = ("hold", "plan", "predict", "next", "async")
 #: cycles whose delays set the expected latency of ``latency = "predict"``
 LATENCY_WINDOW = 20
 #: the cycle time budget of real-time runs, as a share of the control period,
@@ -70,6 +70,19 @@ LATENCY_WINDOW = 20
 #: overshoot their margin before the 9th millisecond, after which a command is
 #: late; it measured better than no budget on every task (``docs/realtime.md``)
 REALTIME_BUDGET_FRACTION = 0.8
+#: the same with ``latency = "next"``, whose commands are due a whole period after
+#: the cycle's start (a command of 9.5 ms is on time there)
+NEXT_BUDGET_FRACTION = 0.9
+
+
+def realtime_budget(latency: str, control_period: float) -> float:
+    """The time budget (s) of a real-time run's cycles under ``latency``, where the
+    controller sets none."""
+    one_of("sim.latency", latency, LATENCY_MODES)
+    share = NEXT_BUDGET_FRACTION if latency == "next" else REALTIME_BUDGET_FRACTION
+    return share * control_period
+
+
 #: the share of real-time cycles that may end past that budget, where the
 #: controller's own ``budget_miss_rate`` is not set: a margin learned from the
 #: overruns keeps the late commands under 1 % (``docs/realtime.md``, "A margin
@@ -91,12 +104,20 @@ class SimConfig:
     #: time; "predict" as "plan", and the controller plans from the state it
     #: predicts at the expected latency (the median of the last 20 cycles'),
     #: which needs a controller with ``predict(state, u, duration_s)``;
+    #: "next": a command is applied from the next cycle's start, a fixed delay of
+    #: one period, and the controller plans from the state it predicts there
+    #: under the command the plant runs until then, towards the goals from then
+    #: on (it needs ``predict`` too); a command later than that period is late,
+    #: and the plant follows the previous plan in time until it arrives;
     #: "async" the planner plans back to back, as on a thread of its own, and
     #: every cycle the plant follows the newest plan that has arrived, knot by
     #: knot in time from the state it was planned from (MuJoCo MPC's agent);
-    #: none measured better than "hold" beyond the run-to-run spread
-    #: (``docs/realtime.md``)
-    latency: Literal["hold", "plan", "predict", "async"] = "hold"
+    #: ``docs/realtime.md`` has what each measured
+    latency: Literal["hold", "plan", "predict", "next", "async"] = "hold"
+    #: with ``realtime``: every controller call takes this many milliseconds
+    #: instead of its measured compute time, so that a real-time run is the same
+    #: on any machine (a robot whose cycle always takes this long); None: measured
+    delay_ms: float | None = None
     #: the Diablo's start (x, y, yaw), which `gcmpc track` passes to the plant
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     push: Push | None = None
@@ -105,6 +126,16 @@ class SimConfig:
         if self.duration_s <= 0:
             raise ValueError(f"sim.duration_s must be > 0, got {self.duration_s}")
         one_of("sim.latency", self.latency, LATENCY_MODES)
+        if self.delay_ms is not None:
+            if not (math.isfinite(self.delay_ms) and self.delay_ms >= 0):
+                raise ValueError(
+                    f"sim.delay_ms must be a finite number >= 0, got {self.delay_ms}"
+                )
+            if not self.realtime:
+                raise ValueError(
+                    "sim.delay_ms delays commands in real-time runs only; set "
+                    "sim.realtime = true (gcmpc track --delay-ms sets both)"
+                )
         if self.plant_dt <= 0 or self.control_period <= 0:
             raise ValueError("sim.plant_dt and sim.control_period must be > 0")
         ratio = self.control_period / self.plant_dt
@@ -332,17 +363,19 @@ class Episode:
 
 
 def _run_until_arrival(
-    plant: Plant, delay: int, sub: int, plan: np.ndarray | None
+    plant: Plant, delay: int, sub: int, plan: np.ndarray | None, first: int = 1
 ) -> None:
     """Step the plant ``delay`` steps, the time a new command takes to arrive: on
     the command it has (``plan`` None), or on the previous plan's knots in time
-    (knot 1 from this cycle's start, knot 2 after one more period, ...)."""
+    (knot ``first`` from this cycle's start, the one after it after one more
+    period, ...; ``first`` 1 for a plan made a period ago from the state then, 0
+    for one made from the state predicted at this cycle's start)."""
     done = 0
     while done < delay:
         period = done // sub
         end = min(delay, (period + 1) * sub)
         if plan is not None:
-            plant.set_command(plan[min(period + 1, len(plan) - 1)])
+            plant.set_command(plan[min(period + first, len(plan) - 1)])
         plant.step(end - done)
         done = end
 
@@ -420,10 +453,11 @@ def run_episode(
     interrupted = False
     follow = sim.realtime and sim.latency in ("plan", "predict")
     predict = sim.realtime and sim.latency == "predict"
-    if predict and not callable(getattr(controller, "predict", None)):
+    ahead = sim.realtime and sim.latency == "next"
+    if (predict or ahead) and not callable(getattr(controller, "predict", None)):
         raise ValueError(
-            "sim.latency = 'predict' needs a controller with predict(state, u, "
-            "duration_s); use 'plan' or 'hold' with this one"
+            f"sim.latency = {sim.latency!r} needs a controller with predict(state, "
+            "u, duration_s); use 'plan' or 'hold' with this one"
         )
     # a controller that takes the cycle's start counts its time budget from there
     timed = "started" in inspect.signature(controller.act).parameters
@@ -434,7 +468,10 @@ def run_episode(
         tic = clock()
         if state is None:
             state = plant.mpc_state()
-        goals = planner.goals(t, pose, H=H, dt=dt)
+        if ahead:  # the plan starts a period from now: g_1..g_(H+1), g_0 first
+            goals = planner.goals(t, pose, H=H + 1, dt=dt)
+        else:
+            goals = planner.goals(t, pose, H=H, dt=dt)
         return state, goals, tic
 
     def act(state: np.ndarray, goals: np.ndarray, tic: float):
@@ -445,6 +482,10 @@ def run_episode(
         comp.append((clock() - tic) * 1e3)
         used.append(int(getattr(info, "samples", 0)))
         return u, info
+
+    def delay_ms() -> float:
+        """How long the last controller call took, as the plant sees it."""
+        return comp[-1] if sim.delay_ms is None else float(sim.delay_ms)
 
     def record(k: int, t: float, pose: Any, sd: np.ndarray, g0: np.ndarray) -> bool:
         """Log cycle ``k``; True when the plant has fallen (the rest is charged)."""
@@ -507,7 +548,7 @@ def run_episode(
                     t_s = steps * sim.plant_dt
                     x, goals, tic = plan_now(t_s, plant.pose())
                     u, info = act(x, goals, tic)
-                    d = max(1, delay_of(comp[-1]))  # a plan takes a step at least
+                    d = max(1, delay_of(delay_ms()))  # a plan takes a step at least
                     misses += d >= sub
                     pending = (_plan_of(u, info), steps, steps + d)
                 if pending[2] <= steps:  # it arrives
@@ -526,6 +567,7 @@ def run_episode(
                 on_cycle(k, plant)
     else:
         prev_plan: np.ndarray | None = None  # the last plan (H, nu)
+        committed: np.ndarray | None = None  # "next": the command of this period
         # the last cycles' delays, in plant steps
         delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
         for k in range(n_cycles):
@@ -545,7 +587,13 @@ def run_episode(
                 break
             tic += clock() - upper  # as if the counted work had run just now
             plan_from = state
-            if predict and prev_plan is not None and delays:
+            if ahead:
+                # plan from where the plant will be at the next cycle's start,
+                # on the command it runs until then
+                goals = goals[1:]
+                if committed is not None:
+                    plan_from = controller.predict(state, committed, dt)
+            elif predict and prev_plan is not None and delays:
                 # plan from where the plant will be when the command arrives
                 lead = int(np.median(delays))
                 if lead > 0:
@@ -553,13 +601,27 @@ def run_episode(
                     plan_from = controller.predict(state, nxt, lead * sim.plant_dt)
             u, info = act(plan_from, goals, tic)
             push_at(t, pose)
-            if sim.realtime:
+            if ahead:
+                # due at the next cycle's start; a later one delays the next
+                # cycle, the plant following the previous plan until it arrives
+                delay = delay_of(delay_ms())
+                if delay > sub:
+                    misses += 1
+                    plant.step(sub)
+                    _run_until_arrival(plant, delay - sub, sub, prev_plan, first=1)
+                else:
+                    plant.step(sub)
+                plant.set_command(u)
+                committed = np.array(u, dtype=float)
+                steps += max(delay, sub)
+                prev_plan = _plan_of(u, info)
+            elif sim.realtime:
                 # the command computed from this cycle's state arrives after the
                 # compute time; until then the plant runs on the previous command
                 # ("hold") or the previous plan's knots in time ("plan",
                 # "predict"); a command later than the period misses the deadline
                 # and delays the next cycle
-                delay = delay_of(comp[-1])
+                delay = delay_of(delay_ms())
                 if delay >= sub:
                     misses += 1
                 _run_until_arrival(plant, delay, sub, prev_plan if follow else None)

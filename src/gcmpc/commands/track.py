@@ -51,7 +51,7 @@ from gcmpc.diablo.scenarios import (
     scenario_value,
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
-from gcmpc.loop import LATENCY_MODES, REALTIME_BUDGET_FRACTION, REALTIME_MISS_RATE
+from gcmpc.loop import LATENCY_MODES, REALTIME_MISS_RATE, realtime_budget
 from gcmpc.machine import describe as describe_machine
 from gcmpc.mppi import BUDGET_MODES
 
@@ -94,8 +94,18 @@ def register(subparsers) -> None:
         default=None,
         help="with --realtime, until a command arrives: hold the previous one, "
         "follow the previous plan in time, or that and plan from the state "
-        "predicted at the expected latency; or 'async': plan back to back while "
-        "the plant follows the newest plan in time (default: sim.latency)",
+        "predicted at the expected latency; 'next': every command applies from "
+        "the next cycle's start, planned from the state predicted there; or "
+        "'async': plan back to back while the plant follows the newest plan in "
+        "time (default: sim.latency)",
+    )
+    p.add_argument(
+        "--delay-ms",
+        type=float,
+        default=None,
+        help="a real-time run in which every command takes this many ms instead "
+        "of its measured compute time: the same on any machine (implies "
+        "--realtime; no time budget unless --time-budget-ms; sim.delay_ms)",
     )
     p.add_argument(
         "--support-z",
@@ -117,7 +127,8 @@ def register(subparsers) -> None:
         default=None,
         help="a cycle runs fewer rollouts rather than run past this many ms "
         "(controller.time_budget); with --realtime the default is 0.8 of the "
-        "control period; 0: no budget, every rollout every cycle",
+        "control period (0.9 with --latency next); 0: no budget, every rollout "
+        "every cycle",
     )
     p.add_argument(
         "--budget-mode",
@@ -275,6 +286,9 @@ def resolve(args: argparse.Namespace):
         sim["realtime"] = True
     if args.latency is not None:
         sim["latency"] = args.latency
+    if args.delay_ms is not None:
+        sim["delay_ms"] = nonnegative("--delay-ms", args.delay_ms)
+        sim["realtime"] = True
     cfg = replace(cfg, **top)
 
     trained = scenario_value(cfg.task, cfg.value)
@@ -289,11 +303,13 @@ def resolve(args: argparse.Namespace):
         # what --config or a flag sets
         user = {k: ctrl.get(k, getattr(cfg.controller, k)) for k in set_ctrl}
         controller = trained_controller(trained.meta, **user)
-    if sim.get("realtime", cfg.sim.realtime):
+    fixed_delay = sim.get("delay_ms", cfg.sim.delay_ms) is not None
+    if sim.get("realtime", cfg.sim.realtime) and not fixed_delay:
         # real time: a cycle stops early rather than deliver a late command, a
         # learned margin before its budget
         if "time_budget" not in set_ctrl:
-            budget = REALTIME_BUDGET_FRACTION * controller.control_period
+            latency = sim.get("latency", cfg.sim.latency)
+            budget = realtime_budget(latency, controller.control_period)
             controller = replace(controller, time_budget=budget)
         if "budget_miss_rate" not in set_ctrl:
             controller = replace(controller, budget_miss_rate=REALTIME_MISS_RATE)
