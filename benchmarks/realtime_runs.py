@@ -106,13 +106,13 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def pooled(rows: list[dict]) -> str:
+def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
     """The markdown table of several blocks of runs pooled: per task and variant,
     the runs, RMS median (range), the median over seeds of the RMS over the
-    lock-step run's of the same task and seed (variant "lockstep", where there is
-    one), the late share's median (range), the runs over 1 % late, falls, spins and
-    the mean rollouts."""
-    lock = {(r["task"], r["seed"]): r for r in rows if r["variant"] == "lockstep"}
+    lock-step run's of the same task and seed (variant ``baseline``, where there
+    is one), the late share's median (range), the runs over 1 % late, falls, spins
+    and the mean rollouts."""
+    lock = {(r["task"], r["seed"]): r for r in rows if r["variant"] == baseline}
     lines = [
         "| task | variant | runs | RMS (m): median (range) | RMS / lock-step's "
         "(median) | late %: median (range) | runs > 1 % late | falls | spins "
@@ -175,12 +175,18 @@ def main() -> None:
         "--pooled",
         action="store_true",
         help="with --table: pool the runs per task and variant (against the "
-        "lock-step runs of variant 'lockstep' among them)",
+        "lock-step runs of variant --baseline among them)",
+    )
+    ap.add_argument(
+        "--baseline",
+        default="lockstep",
+        help="with --pooled: the variant whose runs are the lock-step ones "
+        "('lockstep'; a real-time run with --delay-ms 0 is the same run)",
     )
     args = ap.parse_args()
     if args.table is not None:
         rows = [r for p in args.table for r in json.loads(p.read_text())]
-        print(pooled(rows) if args.pooled else table(rows))
+        print(pooled(rows, args.baseline) if args.pooled else table(rows))
         return
     variants = args.variant or [("base", [])]
     extra = [] if args.duration is None else ["--duration", str(args.duration)]

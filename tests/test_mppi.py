@@ -753,6 +753,23 @@ def test_a_sized_budget_fits_whole_rounds_of_rollouts_per_thread():
         assert mppi._rollout_sized(time.perf_counter() + 7.5) == 30  # at most K
 
 
+def test_a_refined_budget_sizes_its_second_call_by_the_first_calls_speed():
+    with _ball_mppi(time_budget=1.0, budget_mode="refined") as mppi:
+        mppi._x0[...] = _state(mppi.model, mujoco.MjData(mppi.model))
+        mppi._post_s = 0.0
+        # recent calls said 1 s a round: "sized" would run 14 of 7.5 s, "refined"
+        # sizes its first call to half of that (3 rounds, floored at the first
+        # batch, 10), which measures milliseconds: the second call runs the rest
+        mppi._per_round.append(1.0)
+        assert mppi._rollout_refined(time.perf_counter() + 7.5) == 30
+        assert len(mppi._per_round) == 3  # both calls measured
+        # no time left after the first call: the first batch alone
+        mppi._per_round.clear()
+        mppi._per_round.append(1.0)
+        assert mppi._rollout_refined(time.perf_counter()) == 10
+        assert len(mppi._per_round) == 2
+
+
 @pytest.mark.parametrize("mode", BUDGET_MODES)
 def test_a_budget_counts_from_the_cycle_start(mode):
     # a 1 s budget is never reached from this call, but is spent from a cycle

@@ -58,9 +58,13 @@ _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
 _HOLD_RTOL = 1e-9
 #: how a time budget cuts a cycle (:attr:`MPPIConfig.budget_mode`)
-BUDGET_MODES = ("batches", "sized")
+BUDGET_MODES = ("batches", "sized", "refined")
 #: rollout calls whose slowest rollout per thread sizes a "sized" budget's cycles
 SIZED_WINDOW = 10
+#: "refined": the share of the time left that the first of a cycle's two rollout
+#: calls is sized to fill (judged by the recent calls); the second fills the rest
+#: at the speed the first measured
+REFINE_FIRST_SHARE = 0.5
 #: with a ``budget_miss_rate``: how far one overrun moves the budget's margin, as
 #: a share of the budget (a cycle on time moves it back by this times the rate)
 MARGIN_STEP = 0.05
@@ -232,6 +236,12 @@ class MPPIConfig:
             previous cycle's cost evaluation; at least the first batch, at most
             K, a whole number per thread where it can; before anything is
             measured, as "batches" (so a budget never reached changes nothing).
+            "refined": as "sized", in two calls: the first sized so to fill
+            :data:`REFINE_FIRST_SHARE` of the time left, the second to fill the
+            rest at the speed per rollout the first call measured in this
+            cycle, whose states set how dear its rollouts are (the rollouts of
+            a cycle are the same whatever the calls, so a budget never reached
+            still changes nothing).
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).
@@ -275,7 +285,7 @@ class MPPIConfig:
     noise_knots: int | None = 3
     time_budget: float | None = None
     budget_batches: int = 3
-    budget_mode: Literal["batches", "sized"] = "sized"
+    budget_mode: Literal["batches", "sized", "refined"] = "sized"
     budget_miss_rate: float | None = None
 
     def validate(self) -> None:
@@ -644,8 +654,11 @@ class MPPI:
             self._rollout()
         else:
             deadline = (t_start if started is None else started) + budget
-            if self.config.budget_mode == "sized":
+            mode = self.config.budget_mode
+            if mode == "sized":
                 K = self._rollout_sized(deadline - self.budget_margin)
+            elif mode == "refined":
+                K = self._rollout_refined(deadline - self.budget_margin)
             else:
                 K = self._rollout_within(deadline - self.budget_margin)
         t_post = time.perf_counter()
@@ -820,10 +833,35 @@ class MPPI:
         self._note_rounds(time.perf_counter() - t0, rows)
         return rows
 
+    def _rollout_refined(self, deadline: float) -> int:
+        """As :meth:`_rollout_sized`, in two calls: the first sized to fill
+        :data:`REFINE_FIRST_SHARE` of the time left by the recent calls' slowest
+        speed, the second to fill the rest by the first call's own speed.
+        Returns the rows done."""
+        if not self._per_round:
+            return self._rollout_within(deadline)
+        threads = max(1, self.nthread)
+        left = deadline - time.perf_counter() - self._post_s
+        rounds = int(REFINE_FIRST_SHARE * left // max(self._per_round))
+        rows = min(self.K, max(self._first, rounds * threads))
+        t0 = time.perf_counter()
+        self._rollout(0, rows)
+        t1 = time.perf_counter()
+        per_round = (t1 - t0) / -(-rows // threads)
+        self._note_rounds(t1 - t0, rows)
+        if rows < self.K:
+            more = int((deadline - t1 - self._post_s) // per_round) * threads
+            if more > 0:
+                end = min(self.K, rows + more)
+                self._rollout(rows, end)
+                self._note_rounds(time.perf_counter() - t1, end - rows)
+                rows = end
+        return rows
+
     def _note_rounds(self, seconds: float, rows: int) -> None:
-        """Record, for a "sized" budget, the seconds per rollout per thread of a
-        rollout call of ``rows`` rows."""
-        if self.config.budget_mode == "sized":
+        """Record, for a "sized" or "refined" budget, the seconds per rollout per
+        thread of a rollout call of ``rows`` rows."""
+        if self.config.budget_mode in ("sized", "refined"):
             self._per_round.append(seconds / -(-rows // max(1, self.nthread)))
 
     def _shift(self) -> None:
