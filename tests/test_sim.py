@@ -138,6 +138,17 @@ def test_realtime_latency_modes():
             task=ControllerConfig().task("flat"),
             sim=SimConfig(duration_s=0.05, realtime=True, latency="predict"),
         )
+    # the default, "next", plans such a controller's commands from the state
+    # measured now, a period before they apply
+    assert SimConfig().latency == "next"
+    ep = run_episode(
+        DiabloPlant(None),
+        NoPredict(),
+        ConstantGoal(np.zeros(2)),
+        task=ControllerConfig().task("flat"),
+        sim=SimConfig(duration_s=0.05, realtime=True),
+    )
+    assert ep.metrics.cycles == 5
     # "plan" and "predict" run with the value MPC (its plan, its predict)
     cfg = ControllerConfig(horizon=10, num_samples=8, nthread=0, seed=0)
     for latency in ("plan", "predict", "next", "async"):
@@ -366,8 +377,8 @@ def test_a_fixed_delay_replaces_the_measured_compute_time():
 def test_a_real_time_run_without_delay_is_the_lock_step_run():
     cfg = ControllerConfig(horizon=10, num_samples=8, nthread=0, seed=3)
     eps = []
-    for sim in (SimConfig(duration_s=0.2), SimConfig(duration_s=0.2, realtime=True,
-                                                     delay_ms=0.0)):  # fmt: skip
+    zero = SimConfig(duration_s=0.2, realtime=True, latency="hold", delay_ms=0.0)
+    for sim in (SimConfig(duration_s=0.2), zero):
         with DiabloMPC(cfg) as mpc:
             eps.append(
                 run_episode(

@@ -73,13 +73,14 @@ def test_realtime_runs_get_a_budget_unless_told_otherwise(tmp_path):
     period = controller().control_period
     assert controller().time_budget is None  # lock-step: every rollout
     assert controller().budget_miss_rate is None
+    # the default latency, "next": commands due a whole period later, a budget
+    # of 0.9 periods; with the others, 0.8
     assert controller("--realtime").time_budget == pytest.approx(
-        REALTIME_BUDGET_FRACTION * period
+        NEXT_BUDGET_FRACTION * period
     )
     assert controller("--realtime").budget_miss_rate == REALTIME_MISS_RATE
-    # commands due a whole period later: a budget of 0.9 periods
-    assert controller("--realtime", "--latency", "next").time_budget == pytest.approx(
-        NEXT_BUDGET_FRACTION * period
+    assert controller("--realtime", "--latency", "hold").time_budget == pytest.approx(
+        REALTIME_BUDGET_FRACTION * period
     )
     # a fixed delay: the plant never sees the compute time, every rollout runs
     fixed = controller("--delay-ms", "8")

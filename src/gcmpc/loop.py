@@ -104,16 +104,18 @@ class SimConfig:
     #: time; "predict" as "plan", and the controller plans from the state it
     #: predicts at the expected latency (the median of the last 20 cycles'),
     #: which needs a controller with ``predict(state, u, duration_s)``;
-    #: "next": a command is applied from the next cycle's start, a fixed delay of
-    #: one period, and the controller plans from the state it predicts there
-    #: under the command the plant runs until then, towards the goals from then
-    #: on (it needs ``predict`` too); a command later than that period is late,
+    #: "next" (the default): a command is applied from the next cycle's start, a
+    #: fixed delay of one period, and the controller plans from the state it
+    #: predicts there under the command the plant runs until then (with its
+    #: ``predict``; a controller without one plans from the state measured now),
+    #: towards the goals from then on; a command later than that period is late,
     #: and the plant follows the previous plan in time until it arrives;
     #: "async" the planner plans back to back, as on a thread of its own, and
     #: every cycle the plant follows the newest plan that has arrived, knot by
-    #: knot in time from the state it was planned from (MuJoCo MPC's agent);
-    #: ``docs/realtime.md`` has what each measured
-    latency: Literal["hold", "plan", "predict", "next", "async"] = "hold"
+    #: knot in time from the state it was planned from (MuJoCo MPC's agent).
+    #: "next" measured best: it gives the cycle the whole period and tracked the
+    #: ramp course as in lock-step, where "hold" lagged (``docs/realtime.md``)
+    latency: Literal["hold", "plan", "predict", "next", "async"] = "next"
     #: with ``realtime``: every controller call takes this many milliseconds
     #: instead of its measured compute time, so that a real-time run is the same
     #: on any machine (a robot whose cycle always takes this long); None: measured
@@ -454,10 +456,11 @@ def run_episode(
     follow = sim.realtime and sim.latency in ("plan", "predict")
     predict = sim.realtime and sim.latency == "predict"
     ahead = sim.realtime and sim.latency == "next"
-    if (predict or ahead) and not callable(getattr(controller, "predict", None)):
+    can_predict = callable(getattr(controller, "predict", None))
+    if predict and not can_predict:
         raise ValueError(
-            f"sim.latency = {sim.latency!r} needs a controller with predict(state, "
-            "u, duration_s); use 'plan' or 'hold' with this one"
+            "sim.latency = 'predict' needs a controller with predict(state, u, "
+            "duration_s); use 'next', 'plan' or 'hold' with this one"
         )
     # a controller that takes the cycle's start counts its time budget from there
     timed = "started" in inspect.signature(controller.act).parameters
@@ -591,7 +594,7 @@ def run_episode(
                 # plan from where the plant will be at the next cycle's start,
                 # on the command it runs until then
                 goals = goals[1:]
-                if committed is not None:
+                if committed is not None and can_predict:
                     plan_from = controller.predict(state, committed, dt)
             elif predict and prev_plan is not None and delays:
                 # plan from where the plant will be when the command arrives

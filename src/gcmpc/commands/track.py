@@ -92,12 +92,12 @@ def register(subparsers) -> None:
         "--latency",
         choices=LATENCY_MODES,
         default=None,
-        help="with --realtime, until a command arrives: hold the previous one, "
-        "follow the previous plan in time, or that and plan from the state "
-        "predicted at the expected latency; 'next': every command applies from "
-        "the next cycle's start, planned from the state predicted there; or "
-        "'async': plan back to back while the plant follows the newest plan in "
-        "time (default: sim.latency)",
+        help="with --realtime: 'next' (default, sim.latency): every command "
+        "applies from the next cycle's start, planned from the state predicted "
+        "there; or, until a command arrives, 'hold' the previous one, follow the "
+        "previous 'plan' in time, or that and 'predict' the state at the expected "
+        "latency to plan from; or 'async': plan back to back while the plant "
+        "follows the newest plan in time",
     )
     p.add_argument(
         "--delay-ms",
@@ -126,16 +126,17 @@ def register(subparsers) -> None:
         type=float,
         default=None,
         help="a cycle runs fewer rollouts rather than run past this many ms "
-        "(controller.time_budget); with --realtime the default is 0.8 of the "
-        "control period (0.9 with --latency next); 0: no budget, every rollout "
-        "every cycle",
+        "(controller.time_budget); with --realtime the default is 0.9 of the "
+        "control period with --latency next, else 0.8; 0: no budget, every "
+        "rollout every cycle",
     )
     p.add_argument(
         "--budget-mode",
         choices=BUDGET_MODES,
         default=None,
         help="how a time budget cuts a cycle: one rollout call 'sized' to the time "
-        "left (default), or whole 'batches' of the rollouts in turn "
+        "left (default), two calls 'refined' (the second sized by the first's "
+        "speed), or whole 'batches' of the rollouts in turn "
         "(controller.budget_mode)",
     )
     p.add_argument(
