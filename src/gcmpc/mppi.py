@@ -236,12 +236,13 @@ class MPPIConfig:
             previous cycle's cost evaluation; at least the first batch, at most
             K, a whole number per thread where it can; before anything is
             measured, as "batches" (so a budget never reached changes nothing).
-            "refined": as "sized", in two calls: the first sized so to fill
+            "refined": as "sized", in two calls: the first sized to fill
             :data:`REFINE_FIRST_SHARE` of the time left, the second to fill the
             rest at the speed per rollout the first call measured in this
             cycle, whose states set how dear its rollouts are (the rollouts of
             a cycle are the same whatever the calls, so a budget never reached
-            still changes nothing).
+            still changes nothing); measured: a rollout or so more a cycle than
+            "sized", no better tracking.
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).
