@@ -1,14 +1,14 @@
 """The flat figure eight (``gcmpc track --task flat``'s reference and ground) driven
 by values of either task: the flat value, or a slope value on flat ground (its
 goals' slope alpha = 0, what the upper layer gives there), each with the
-controller it was trained with, in lock-step, over seeds.
+controller it was trained with, in lock-step (or ``--realtime``), over seeds.
 
 A slope value is trained for every slope, flat ground included; this asks whether
 it also drives the flat task's figure eight, and how it compares with the value
 trained for it (tracking, spins, falls).
 
     python benchmarks/flat_eight_values.py --values flat,slope_dr --seeds 0,1,2 \\
-        [--duration 20] [--out runs.json]
+        [--duration 20] [--realtime] [--out runs.json]
 
 prints one line per run and a summary per value; ``--out`` writes every run's
 metrics as JSON (the rows of ``benchmarks/realtime_runs.py --table``).
@@ -37,7 +37,7 @@ from gcmpc.machine import describe
 from gcmpc.value.checkpoint import read_checkpoint
 
 
-def run(value: str, seed: int, duration: float) -> dict:
+def run(value: str, seed: int, duration: float, realtime: bool = False) -> dict:
     """One lock-step figure eight on flat ground with ``value`` (a shipped name,
     e.g. ``flat`` or ``slope_dr``, or a path): a value of the flat task runs as
     ``gcmpc track --task flat``, a slope value as ``gcmpc track --task slope`` on
@@ -48,6 +48,7 @@ def run(value: str, seed: int, duration: float) -> dict:
     task = "slope" if meta.get("task") == "slope" else "flat"
     argv = ["track", "--task", task, "--value", path, "--seed", str(seed)]
     argv += ["--duration", str(duration), "--no-video"]
+    argv += ["--realtime"] if realtime else []
     cfg, trained = resolve(build_parser().parse_args(argv))
     cfg = replace(cfg, out_dir="")
     task_, terrain, reference, planner, controller = build(cfg, trained, terrain=Flat())
@@ -71,7 +72,9 @@ def run(value: str, seed: int, duration: float) -> dict:
         "seed": seed,
         **m,
         "max_abs_yaw_rate": max_abs_yaw_rate(ep),
-        "mean_samples": float(cfg.controller.num_samples),
+        "mean_samples": float(
+            ep.samples.mean() if len(ep.samples) else cfg.controller.num_samples
+        ),
         "machine": describe(),
     }
 
@@ -82,18 +85,26 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument(
+        "--realtime",
+        action="store_true",
+        help="real-time runs (gcmpc track --realtime's defaults) instead of "
+        "lock-step; run them on an idle machine",
+    )
     args = ap.parse_args()
     values = [v for v in args.values.split(",") if v]
     seeds = [int(s) for s in args.seeds.split(",") if s]
     rows = []
     for seed in seeds:
         for value in values:
-            r = run(value, seed, args.duration)
+            r = run(value, seed, args.duration, args.realtime)
             rows.append(r)
             print(
                 f"{value} seed {seed}: RMS {r['rms_error_m']:.3f} m, max |w| "
                 f"{r['max_abs_yaw_rate']:.2f} rad/s, fell {r['fell']}, cost "
-                f"{r['cumulative_cost']:.0f}",
+                f"{r['cumulative_cost']:.0f}, late "
+                f"{100 * r['deadline_misses'] / max(r['cycles'], 1):.1f} %, "
+                f"{r['mean_samples']:.1f} rollouts",
                 flush=True,
             )
             if args.out is not None:
