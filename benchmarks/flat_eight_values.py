@@ -26,13 +26,11 @@ from gcmpc.cli import build_parser
 from gcmpc.commands.track import resolve
 from gcmpc.diablo.scenarios import (
     SPIN_YAW_RATE,
-    build,
     max_abs_yaw_rate,
-    planar_tracking,
+    run_scenario,
 )
 from gcmpc.diablo.terrain import Flat
 from gcmpc.diablo.values import shipped_value
-from gcmpc.loop import run_episode
 from gcmpc.machine import describe
 from gcmpc.value.checkpoint import read_checkpoint
 
@@ -51,20 +49,7 @@ def run(value: str, seed: int, duration: float, realtime: bool = False) -> dict:
     argv += ["--realtime"] if realtime else []
     cfg, trained = resolve(build_parser().parse_args(argv))
     cfg = replace(cfg, out_dir="")
-    task_, terrain, reference, planner, controller = build(cfg, trained, terrain=Flat())
-    plant = task_.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
-    try:
-        ep = run_episode(
-            plant,
-            controller,
-            planner,
-            task=task_,
-            sim=cfg.sim,
-            tracking=planar_tracking(reference),
-            start=cfg.sim.start_pose,
-        )
-    finally:
-        controller.close()
+    ep, _task = run_scenario(cfg, trained, terrain=Flat())
     m = ep.metrics.to_dict()
     return {
         "task": "flat",

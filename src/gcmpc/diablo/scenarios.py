@@ -212,6 +212,31 @@ def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
     return task, terrain, reference, planner, controller
 
 
+def run_scenario(
+    cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
+):
+    """Build a resolved config's scenario (:func:`build`), run one episode of it
+    from ``cfg.sim.start_pose`` with its tracking error, and close the
+    controller. Returns ``(episode, task)``."""
+    from gcmpc.loop import run_episode
+
+    task, terrain, reference, planner, controller = build(cfg, trained, terrain=terrain)
+    plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
+    try:
+        ep = run_episode(
+            plant,
+            controller,
+            planner,
+            task=task,
+            sim=cfg.sim,
+            tracking=planar_tracking(reference),
+            start=cfg.sim.start_pose,
+        )
+    finally:
+        controller.close()
+    return ep, task
+
+
 def reference_path(reference, terrain, duration_s: float, *, lift: float = 0.02):
     """(N, 3) points of the reference path over ``duration_s``, ``lift`` m above the
     ground (for the viewer and the video)."""
@@ -242,6 +267,7 @@ __all__ = [
     "planar_tracking",
     "ramp_duration",
     "reference_path",
+    "run_scenario",
     "scenario_value",
     "spins",
     "task_terrain",

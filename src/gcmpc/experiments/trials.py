@@ -27,12 +27,11 @@ from gcmpc.diablo.scenarios import (
     VALUE_TASK,
     ReferenceConfig,
     TrackConfig,
-    build,
     max_abs_yaw_rate,
-    planar_tracking,
+    run_scenario,
 )
 from gcmpc.diablo.values import load_value
-from gcmpc.loop import SimConfig, run_episode
+from gcmpc.loop import SimConfig
 
 
 def trial_seed(seed: int, experiment: str, method: str, index: int) -> int:
@@ -101,22 +100,7 @@ def run_trial(trial: Trial) -> dict[str, Any]:
         controller=ccfg,
         sim=trial.sim,
     )
-    task, terrain, reference, planner, controller = build(
-        cfg, trained, terrain=trial.terrain
-    )
-    plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
-    try:
-        ep = run_episode(
-            plant,
-            controller,
-            planner,
-            task=task,
-            sim=cfg.sim,
-            tracking=planar_tracking(reference),
-            start=cfg.sim.start_pose,
-        )
-    finally:
-        controller.close()
+    ep, task = run_scenario(cfg, trained, terrain=trial.terrain)
     m = ep.metrics
     n_cycles = int(round(cfg.sim.duration_s / cfg.sim.control_period))
     worst = task.max_stage_cost * n_cycles
