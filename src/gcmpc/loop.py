@@ -365,19 +365,18 @@ class Episode:
 
 
 def _run_until_arrival(
-    plant: Plant, delay: int, sub: int, plan: np.ndarray | None, first: int = 1
+    plant: Plant, delay: int, sub: int, plan: np.ndarray | None
 ) -> None:
     """Step the plant ``delay`` steps, the time a new command takes to arrive: on
     the command it has (``plan`` None), or on the previous plan's knots in time
-    (knot ``first`` from this cycle's start, the one after it after one more
-    period, ...; ``first`` 1 for a plan made a period ago from the state then, 0
-    for one made from the state predicted at this cycle's start)."""
+    (knot 1 from now, knot 2 after one more period, ...: a plan whose knot 0 was
+    the period before)."""
     done = 0
     while done < delay:
         period = done // sub
         end = min(delay, (period + 1) * sub)
         if plan is not None:
-            plant.set_command(plan[min(period + first, len(plan) - 1)])
+            plant.set_command(plan[min(period + 1, len(plan) - 1)])
         plant.step(end - done)
         done = end
 
@@ -608,14 +607,15 @@ def run_episode(
                 # due at the next cycle's start; a later one delays the next
                 # cycle, the plant following the previous plan until it arrives
                 delay = delay_of(delay_ms())
+                plant.step(sub)  # on the command planned for this period
                 if delay > sub:
                     misses += 1
-                    plant.step(sub)
-                    _run_until_arrival(plant, delay - sub, sub, prev_plan, first=1)
-                else:
-                    plant.step(sub)
+                    # the previous plan's knot 0 was this period: knot 1 on
+                    _run_until_arrival(plant, delay - sub, sub, prev_plan)
                 plant.set_command(u)
-                committed = np.array(u, dtype=float)
+                if committed is None:
+                    committed = np.empty(len(u))
+                committed[:] = u
                 steps += max(delay, sub)
                 prev_plan = _plan_of(u, info)
             elif sim.realtime:
