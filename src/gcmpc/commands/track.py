@@ -45,9 +45,9 @@ from gcmpc.diablo.scenarios import (
     TrackConfig,
     build,
     max_abs_yaw_rate,
-    planar_tracking,
     ramp_duration,
     reference_path,
+    run_built,
     scenario_value,
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
@@ -366,12 +366,12 @@ def run_track(
     from tqdm import tqdm
 
     from gcmpc.config import atomic_write_bytes, atomic_write_text, write_config
-    from gcmpc.loop import run_episode
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {"config": str(write_config(out / "config.toml", cfg))}
-    task, terrain, reference, planner, controller = build(cfg, trained)
+    built = build(cfg, trained)
+    task, terrain, reference, planner, controller = built
     plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
 
     path = reference_path(reference, terrain, cfg.sim.duration_s)
@@ -403,20 +403,10 @@ def run_track(
         with _StopOnSigint() as stop:
             if recorder is not None:
                 recorder.maybe_capture(plant.data)
-            ep = run_episode(
-                plant,
-                controller,
-                planner,
-                task=task,
-                sim=cfg.sim,
-                tracking=planar_tracking(reference),
-                on_cycle=on_cycle,
-                stop=stop,
-                start=cfg.sim.start_pose,
-            )
+            ep = run_built(cfg, built, plant, on_cycle=on_cycle, stop=stop)
     finally:
         bar.close()
-        controller.close()
+        controller.close()  # closing twice is harmless
         if view is not None:
             view.close()
 

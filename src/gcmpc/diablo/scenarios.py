@@ -212,29 +212,39 @@ def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
     return task, terrain, reference, planner, controller
 
 
-def run_scenario(
-    cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
-):
-    """Build a resolved config's scenario (:func:`build`), run one episode of it
-    from ``cfg.sim.start_pose`` with its tracking error, and close the
-    controller. Returns ``(episode, task)``."""
+def run_built(cfg: TrackConfig, built: tuple, plant, *, on_cycle=None, stop=None):
+    """One episode of a scenario :func:`build` made, on ``plant``, from
+    ``cfg.sim.start_pose`` with its tracking error (``on_cycle`` and ``stop`` as
+    :func:`gcmpc.loop.run_episode` takes them); the controller is closed after.
+    Returns the episode."""
     from gcmpc.loop import run_episode
 
-    task, terrain, reference, planner, controller = build(cfg, trained, terrain=terrain)
-    plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
+    task, _terrain, reference, planner, controller = built
     try:
-        ep = run_episode(
+        return run_episode(
             plant,
             controller,
             planner,
             task=task,
             sim=cfg.sim,
             tracking=planar_tracking(reference),
+            on_cycle=on_cycle,
+            stop=stop,
             start=cfg.sim.start_pose,
         )
     finally:
         controller.close()
-    return ep, task
+
+
+def run_scenario(
+    cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
+):
+    """Build a resolved config's scenario (:func:`build`) and run one episode of it
+    (:func:`run_built`). Returns ``(episode, task)``."""
+    built = build(cfg, trained, terrain=terrain)
+    task, terrain = built[0], built[1]
+    plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
+    return run_built(cfg, built, plant), task
 
 
 def reference_path(reference, terrain, duration_s: float, *, lift: float = 0.02):
@@ -267,6 +277,7 @@ __all__ = [
     "planar_tracking",
     "ramp_duration",
     "reference_path",
+    "run_built",
     "run_scenario",
     "scenario_value",
     "spins",
