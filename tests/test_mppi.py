@@ -761,12 +761,12 @@ def test_a_refined_budget_sizes_its_second_call_by_the_first_calls_speed():
         # sizes its first call to half of that (3 rounds, floored at the first
         # batch, 10), which measures milliseconds: the second call runs the rest
         mppi._per_round.append(1.0)
-        assert mppi._rollout_refined(time.perf_counter() + 7.5) == 30
+        assert mppi._rollout_sized(time.perf_counter() + 7.5, refine=True) == 30
         assert len(mppi._per_round) == 3  # both calls measured
         # no time left after the first call: the first batch alone
         mppi._per_round.clear()
         mppi._per_round.append(1.0)
-        assert mppi._rollout_refined(time.perf_counter()) == 10
+        assert mppi._rollout_sized(time.perf_counter(), refine=True) == 10
         assert len(mppi._per_round) == 2
 
 

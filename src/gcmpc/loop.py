@@ -569,7 +569,6 @@ def run_episode(
                 on_cycle(k, plant)
     else:
         prev_plan: np.ndarray | None = None  # the last plan (H, nu)
-        committed: np.ndarray | None = None  # "next": the command of this period
         # the last cycles' delays, in plant steps
         delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
         for k in range(n_cycles):
@@ -593,8 +592,9 @@ def run_episode(
                 # plan from where the plant will be at the next cycle's start,
                 # on the command it runs until then
                 goals = goals[1:]
-                if committed is not None and can_predict:
-                    plan_from = controller.predict(state, committed, dt)
+                if prev_plan is not None and can_predict:
+                    # the command of this period: the last plan's knot 0
+                    plan_from = controller.predict(state, prev_plan[0], dt)
             elif predict and prev_plan is not None and delays:
                 # plan from where the plant will be when the command arrives
                 lead = int(np.median(delays))
@@ -613,9 +613,6 @@ def run_episode(
                     # the previous plan's knot 0 was this period: knot 1 on
                     _run_until_arrival(plant, delay - sub, sub, prev_plan)
                 plant.set_command(u)
-                if committed is None:
-                    committed = np.empty(len(u))
-                committed[:] = u
                 steps += max(delay, sub)
                 prev_plan = _plan_of(u, info)
             elif sim.realtime:

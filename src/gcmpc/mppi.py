@@ -656,12 +656,11 @@ class MPPI:
         else:
             deadline = (t_start if started is None else started) + budget
             mode = self.config.budget_mode
-            if mode == "sized":
-                K = self._rollout_sized(deadline - self.budget_margin)
-            elif mode == "refined":
-                K = self._rollout_refined(deadline - self.budget_margin)
-            else:
+            if mode == "batches":
                 K = self._rollout_within(deadline - self.budget_margin)
+            else:
+                refine = mode == "refined"
+                K = self._rollout_sized(deadline - self.budget_margin, refine=refine)
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
         S, w, batch = self._S, self._w, self.batch
@@ -819,38 +818,25 @@ class MPPI:
             done = e
         return done
 
-    def _rollout_sized(self, deadline: float) -> int:
+    def _rollout_sized(self, deadline: float, *, refine: bool = False) -> int:
         """Roll out, in one call, as many rows as ``deadline`` (perf_counter
-        seconds) less the cost evaluation's time is expected to allow; before
-        anything is measured, the batches in turn. Returns the rows done."""
+        seconds) less the cost evaluation's time is expected to allow by the
+        recent calls' slowest speed; before anything is measured, the batches in
+        turn. With ``refine`` ("refined"), that call fills
+        :data:`REFINE_FIRST_SHARE` of the time left, and a second one the rest at
+        the speed the first just measured. Returns the rows done."""
         if not self._per_round:
             return self._rollout_within(deadline)
         threads = max(1, self.nthread)
+        share = REFINE_FIRST_SHARE if refine else 1.0
         left = deadline - time.perf_counter() - self._post_s
-        rounds = int(left // max(self._per_round))
-        rows = min(self.K, max(self._first, rounds * threads))
-        t0 = time.perf_counter()
-        self._rollout(0, rows)
-        self._note_rounds(time.perf_counter() - t0, rows)
-        return rows
-
-    def _rollout_refined(self, deadline: float) -> int:
-        """As :meth:`_rollout_sized`, in two calls: the first sized to fill
-        :data:`REFINE_FIRST_SHARE` of the time left by the recent calls' slowest
-        speed, the second to fill the rest by the first call's own speed.
-        Returns the rows done."""
-        if not self._per_round:
-            return self._rollout_within(deadline)
-        threads = max(1, self.nthread)
-        left = deadline - time.perf_counter() - self._post_s
-        rounds = int(REFINE_FIRST_SHARE * left // max(self._per_round))
+        rounds = int(share * left // max(self._per_round))
         rows = min(self.K, max(self._first, rounds * threads))
         t0 = time.perf_counter()
         self._rollout(0, rows)
         t1 = time.perf_counter()
-        per_round = (t1 - t0) / -(-rows // threads)
-        self._note_rounds(t1 - t0, rows)
-        if rows < self.K:
+        per_round = self._note_rounds(t1 - t0, rows)
+        if refine and rows < self.K:
             more = int((deadline - t1 - self._post_s) // per_round) * threads
             if more > 0:
                 end = min(self.K, rows + more)
@@ -859,11 +845,13 @@ class MPPI:
                 rows = end
         return rows
 
-    def _note_rounds(self, seconds: float, rows: int) -> None:
-        """Record, for a "sized" or "refined" budget, the seconds per rollout per
-        thread of a rollout call of ``rows`` rows."""
+    def _note_rounds(self, seconds: float, rows: int) -> float:
+        """The seconds per rollout per thread of a rollout call of ``rows`` rows
+        that took ``seconds``; recorded for a "sized" or "refined" budget."""
+        per_round = seconds / -(-rows // max(1, self.nthread))
         if self.config.budget_mode in ("sized", "refined"):
-            self._per_round.append(seconds / -(-rows // max(1, self.nthread)))
+            self._per_round.append(per_round)
+        return per_round
 
     def _shift(self) -> None:
         """Warm start: drop the applied knot, append u_nominal or repeat the last."""
