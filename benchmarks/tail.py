@@ -35,6 +35,13 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
     "gc-off": ({}, True),
     "iter-2": ({"model_opt": {"iterations": 2}}, False),
     "iter-1": ({"model_opt": {"iterations": 1}}, False),
+    "iter-3": ({"model_opt": {"iterations": 3}}, False),
+    # Newton's stopping tolerance (the surrogate's 1e-6) and its line search
+    "tol-1e-5": ({"model_opt": {"tolerance": 1e-5}}, False),
+    "tol-1e-4": ({"model_opt": {"tolerance": 1e-4}}, False),
+    "tol-1e-3": ({"model_opt": {"tolerance": 1e-3}}, False),
+    "ls-3": ({"model_opt": {"ls_iterations": 3}}, False),
+    "ls-1": ({"model_opt": {"ls_iterations": 1}}, False),
     "fixed-4": ({"model_opt": {"tolerance": 0.0}}, False),
     "pgs": ({"model_opt": {"solver": 0}}, False),
     # pipeline stages the surrogate may not need: joint limits (the servos keep

@@ -136,3 +136,14 @@ def test_value_mpc_poses_the_planes_every_cycle():
 def test_bad_ground_name_is_refused():
     with pytest.raises(ValueError, match="mpc_ground"):
         ControllerConfig(mpc_ground="hfield")
+
+
+def test_the_mpc_solver_is_the_controllers():
+    cfg = ControllerConfig(mpc_solver="pgs")
+    assert cfg.task("flat").mpc_model(FIELD, timestep=0.005).opt.solver == int(
+        mujoco.mjtSolver.mjSOL_PGS
+    )
+    newton = ControllerConfig().task("slope").mpc_model(None, timestep=0.01)
+    assert newton.opt.solver == int(mujoco.mjtSolver.mjSOL_NEWTON)
+    with pytest.raises(ValueError, match="mpc_solver"):
+        ControllerConfig(mpc_solver="cg")

@@ -181,3 +181,64 @@ def test_only_wheels_collide_in_the_surrogate():
     assert d.ncon == 2
     for c in d.contact[: d.ncon]:
         assert {int(c.geom[0]), int(c.geom[1])} - wheels == {ground}
+
+
+def _islands(model: mujoco.MjModel, on: bool) -> mujoco.MjModel:
+    bit = int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
+    model.opt.disableflags = (
+        model.opt.disableflags & ~bit if on else model.opt.disableflags | bit
+    )
+    return model
+
+
+@pytest.mark.parametrize("field", [False, True])
+def test_the_mpcs_copy_rolls_out_as_the_drawn_surrogate_with_islands(field):
+    # the MPC's model drops the geoms that only draw the robot and island
+    # discovery; neither may change a rollout (on flat ground and on the sloped
+    # field's heightfield, where the wheels make and break contact)
+    from mujoco import rollout
+
+    from gcmpc.diablo.terrain import SlopedField
+
+    terrain = SlopedField() if field else None
+    drawn = _islands(load_surrogate(terrain), on=True)
+    mpc = load_surrogate(terrain, visual=False)
+    assert mpc.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
+    assert mpc.ngeom == drawn.ngeom - 5  # base and four links
+    assert {mpc.geom(w).id for w in ("left_wheel", "right_wheel")}
+    rng = np.random.default_rng(3)
+    d = mujoco.MjData(drawn)
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    states = np.empty((6, mujoco.mj_stateSize(drawn, full)))
+    for k in range(len(states)):
+        mujoco.mj_resetDataKeyframe(drawn, d, drawn.key("stand").id)
+        d.qpos[:2] = rng.uniform(-1.0, 1.0, 2)
+        if field:
+            d.qpos[2] += float(
+                terrain.height(d.qpos[0], d.qpos[1] + [-0.25, 0.25]).max()
+            )
+        d.qvel[:] += rng.normal(0.0, 0.3, drawn.nv)
+        mujoco.mj_forward(drawn, d)
+        mujoco.mj_getState(drawn, d, states[k], full)
+    ctrl = drawn.key_ctrl[0] + rng.normal(0.0, 1.0, (len(states), 120, drawn.nu))
+    a, sa = rollout.rollout(drawn, mujoco.MjData(drawn), states, ctrl)
+    b, sb = rollout.rollout(mpc, mujoco.MjData(mpc), states, ctrl)
+    assert np.abs(a[:, -1] - a[:, 0]).max() > 0.1  # the rollouts went somewhere
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(sa, sb)
+
+
+def test_the_plant_without_island_discovery_steps_as_with_it():
+    a, b = load_plant(), _islands(load_plant(), on=True)
+    assert a.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
+    da, db = mujoco.MjData(a), mujoco.MjData(b)
+    for m, d in ((a, da), (b, db)):
+        mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    rng = np.random.default_rng(4)
+    for _ in range(50):  # 0.5 s of random servo targets: contacts and the chains
+        da.ctrl[:] = db.ctrl[:] = a.key_ctrl[0] + rng.normal(0.0, 0.05, a.nu)
+        mujoco.mj_step(a, da, nstep=10)
+        mujoco.mj_step(b, db, nstep=10)
+    assert da.nefc > 0
+    np.testing.assert_array_equal(da.qpos, db.qpos)
+    np.testing.assert_array_equal(da.qvel, db.qvel)

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from gcmpc.checks import nonnegative, positive
+from gcmpc.diablo.model import SURROGATE_SOLVERS
 from gcmpc.diablo.scenarios import (
     PLAIN_HORIZON,
     PLAIN_SAMPLES,
@@ -161,6 +162,12 @@ def register(subparsers) -> None:
         default=None,
         help="the MPC's model of uneven ground (default: controller.mpc_ground)",
     )
+    p.add_argument(
+        "--mpc-solver",
+        choices=tuple(SURROGATE_SOLVERS),
+        default=None,
+        help="the surrogate's constraint solver (default: controller.mpc_solver)",
+    )
     p.add_argument("--radius", type=float, default=None, help="lemniscate r (m)")
     p.add_argument("--period", type=float, default=None, help="lemniscate T (s)")
     p.add_argument("--speed", type=float, default=None, help="ramps speed (m/s)")
@@ -261,6 +268,7 @@ def resolve(args: argparse.Namespace):
         ("seed", "seed"),
         ("nthread", "nthread"),
         ("mpc_ground", "mpc_ground"),
+        ("mpc_solver", "mpc_solver"),
         ("support_z", "support_z"),
         ("budget_mode", "budget_mode"),
         ("budget_batches", "budget_batches"),

@@ -50,6 +50,9 @@ class ControllerConfig(ValueMPCConfig):
     #: under both wheels, "wheels" one tangent plane per wheel, posed every cycle
     #: (:mod:`gcmpc.diablo.ground`)
     mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = DEFAULT_MPC_GROUND
+    #: the surrogate's constraint solver: "newton" (surrogate.xml's) or "pgs"
+    #: (cheaper per step, the same open-loop error: docs/realtime.md)
+    mpc_solver: Literal["newton", "pgs"] = "newton"
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:

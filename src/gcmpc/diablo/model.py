@@ -53,6 +53,15 @@ SURROGATE_ACTUATORS = (
 )
 
 
+#: the constraint solvers the MPC's surrogate may run (``controller.mpc_solver``;
+#: surrogate.xml's own is Newton): PGS costs about 8 % less per step for the same
+#: open-loop error (docs/realtime.md, "Solver work per step")
+SURROGATE_SOLVERS: dict[str, int] = {
+    "newton": int(mujoco.mjtSolver.mjSOL_NEWTON),
+    "pgs": int(mujoco.mjtSolver.mjSOL_PGS),
+}
+
+
 def _check_timestep(timestep: float) -> float:
     timestep = float(timestep)
     if not math.isfinite(timestep) or timestep <= 0.0:
@@ -98,13 +107,25 @@ def plant_spec(terrain=None, *, timestep: float = 0.001) -> mujoco.MjSpec:
     return _spec(PLANT_XML, terrain, nominal=False, timestep=timestep)
 
 
-def surrogate_spec(terrain=None, *, timestep: float = 0.005) -> mujoco.MjSpec:
+def surrogate_spec(
+    terrain=None, *, timestep: float = 0.005, visual: bool = True
+) -> mujoco.MjSpec:
     """The surrogate's MjSpec with ground added (``add_to_spec(spec, nominal=True)``).
+
+    ``visual=False`` drops the robot's geoms that collide with nothing (links and
+    base, which carry no mass: every body has its ``<inertial>``): the MPC's copy,
+    which rolls out the same bit for bit, about 5 % cheaper per step, and cannot be
+    drawn as a robot.
 
     Raises:
         ValueError: if ``timestep`` is not a positive finite number.
     """
-    return _spec(SURROGATE_XML, terrain, nominal=True, timestep=timestep)
+    spec = _spec(SURROGATE_XML, terrain, nominal=True, timestep=timestep)
+    if not visual:
+        for geom in list(spec.geoms):
+            if geom.contype == 0 and geom.conaffinity == 0:
+                spec.delete(geom)
+    return spec
 
 
 def load_plant(terrain=None, *, timestep: float = 0.001) -> mujoco.MjModel:
@@ -124,15 +145,19 @@ def load_plant(terrain=None, *, timestep: float = 0.001) -> mujoco.MjModel:
     return plant_spec(terrain, timestep=timestep).compile()
 
 
-def load_surrogate(terrain=None, *, timestep: float = 0.005) -> mujoco.MjModel:
+def load_surrogate(
+    terrain=None, *, timestep: float = 0.005, visual: bool = True
+) -> mujoco.MjModel:
     """The prismatic-leg surrogate (nq 13, nv 12, nu 6), the MPC's internal model.
 
     Args:
         terrain: a ``gcmpc.diablo.terrain.Terrain`` (the surrogate sees its nominal,
             smooth form), or None for flat ground at z = 0.
         timestep: physics timestep (s), > 0 (5 ms and 2.5 ms are the tested ones).
+        visual: False for the MPC's copy without the geoms that only draw it
+            (:func:`surrogate_spec`).
 
     Raises:
         ValueError: if ``timestep`` is not a positive finite number.
     """
-    return surrogate_spec(terrain, timestep=timestep).compile()
+    return surrogate_spec(terrain, timestep=timestep, visual=visual).compile()

@@ -12,7 +12,10 @@
 -->
 <mujoco model="diablo_plant">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast"/>
+  <!-- one robot is one island: island discovery would only cost time -->
+  <option timestep="0.001" integrator="implicitfast">
+    <flag island="disable"/>
+  </option>
 
   <default>
     <joint axis="0 1 0"/>

@@ -5,13 +5,15 @@
   the plant's leg angle (motor0 + motor1) / 2), a slide along the leg whose qpos is
   the hip-to-axle length r, and the wheel. Masses lumped per docs/robot.md; servo
   gains are the plant's motor gains mapped through the leg Jacobian at the stance.
-  Built for speed: only the wheels collide, dense Jacobian, few solver iterations.
+  Built for speed: only the wheels collide, dense Jacobian, few solver iterations, no
+  island discovery (one robot is one island); the MPC's copy drops the visual geoms
+  (load_surrogate(visual=False)).
 -->
 <mujoco model="diablo_surrogate">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.005" integrator="implicitfast" jacobian="dense" cone="pyramidal"
           iterations="4" ls_iterations="6" tolerance="1e-6">
-    <flag energy="disable" filterparent="enable"/>
+    <flag energy="disable" filterparent="enable" island="disable"/>
   </option>
 
   <default>

@@ -42,7 +42,7 @@ from gcmpc.diablo.ground import (
     mpc_terrain,
 )
 from gcmpc.diablo.kinematics import nominal_surrogate_ctrl
-from gcmpc.diablo.model import load_surrogate
+from gcmpc.diablo.model import SURROGATE_SOLVERS, load_surrogate
 from gcmpc.mppi import DIABLO_SIGMA, RolloutBatch, noise_cost
 from gcmpc.task import EpisodeDraw, GoalSpace, Task, episode_rng, int_seed
 
@@ -160,6 +160,8 @@ class DiabloTask(Task):
             cycle under the robot, "plane" (one, under both wheels) or "wheels" (one
             per wheel):
             :mod:`gcmpc.diablo.ground`.
+        mpc_solver: the surrogate's constraint solver, "newton" (surrogate.xml's)
+            or "pgs" (:data:`gcmpc.diablo.model.SURROGATE_SOLVERS`).
     """
 
     kind: Literal["flat", "slope"] = "flat"
@@ -171,6 +173,7 @@ class DiabloTask(Task):
     obs_yaw: Literal["world", "none"] = "world"
     slope_goal: Literal["plane", "heading"] = "plane"
     mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = DEFAULT_MPC_GROUND
+    mpc_solver: Literal["newton", "pgs"] = "newton"
     spin_kick: float = 0.0
     spin_kick_every_s: float = 3.0
     flat_share: float = 0.0
@@ -185,6 +188,7 @@ class DiabloTask(Task):
         one_of("controller.obs_yaw", self.obs_yaw, ("world", "none"))
         one_of("train.slope_goal", self.slope_goal, ("plane", "heading"))
         one_of("controller.mpc_ground", self.mpc_ground, MPC_GROUNDS)
+        one_of("controller.mpc_solver", self.mpc_solver, tuple(SURROGATE_SOLVERS))
         one_of("train.start_heading", self.start_heading, START_HEADINGS)
         if self.bump_height < 0:
             raise ValueError("train.bump_height must be >= 0")
@@ -223,6 +227,7 @@ class DiabloTask(Task):
             terminal_alpha=controller.terminal_alpha,
             obs_yaw=controller.obs_yaw,
             mpc_ground=controller.mpc_ground,
+            mpc_solver=controller.mpc_solver,
             **kwargs,
         )
 
@@ -249,9 +254,14 @@ class DiabloTask(Task):
                 "the Diablo's scene must be a gcmpc.diablo.terrain.Terrain (it needs "
                 f"slope_ahead), got {type(scene).__name__}"
             )
-        if is_local(scene, self.mpc_ground):
-            return load_surrogate(LocalPlanes(self.mpc_ground), timestep=timestep)
-        return load_surrogate(mpc_terrain(scene, self.mpc_ground), timestep=timestep)
+        ground = (
+            LocalPlanes(self.mpc_ground)
+            if is_local(scene, self.mpc_ground)
+            else mpc_terrain(scene, self.mpc_ground)
+        )
+        model = load_surrogate(ground, timestep=timestep, visual=False)
+        model.opt.solver = SURROGATE_SOLVERS[self.mpc_solver]
+        return model
 
     def scene_refresh(self, model: mujoco.MjModel, scene: Any):
         """With a local ``mpc_ground`` on a terrain that is not one plane: the
