@@ -24,6 +24,7 @@ import shlex
 import subprocess
 import sys
 import tempfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,7 @@ def run(
     task: str, seed: int, flags: list[str], tmp: Path, *, realtime: bool = True
 ) -> dict:
     """One ``gcmpc track`` run's metrics."""
-    out = tmp / f"{task}-{seed}-{abs(hash(tuple(flags)))}"
+    out = tmp / f"{task}-{seed}-{zlib.crc32(' '.join(flags).encode()):08x}"
     mode = ["--realtime"] if realtime else []
     cmd = [
         sys.executable, "-m", "gcmpc.cli", "track", "--task", task, "--seed",
@@ -158,6 +159,14 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=None, help="run length (s)")
     ap.add_argument("--out", type=Path, default=None, help="write all runs as JSON")
     ap.add_argument(
+        "--keep",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep every run's folder (episode.npz, track.png, ...) under DIR "
+        "instead of a temporary one",
+    )
+    ap.add_argument(
         "--lockstep",
         action="store_true",
         help="run in lock-step (no --realtime): issue 12's tracking goal lines",
@@ -194,6 +203,9 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",") if s]
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
+        if args.keep is not None:
+            args.keep.mkdir(parents=True, exist_ok=True)
+            tmp = args.keep
         for seed in seeds:
             for task in tasks:
                 for name, flags in variants:

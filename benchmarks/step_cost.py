@@ -8,7 +8,7 @@ discovery), each of the two cuts alone, the MPC's model now (``DiabloTask.
 mpc_model``: neither), and that with the PGS solver. Every variant's rollouts are
 compared with the first's (``max |diff|``: 0 where the cut changes nothing).
 
-    python benchmarks/step_cost.py [--reps 200] [--dt 0.005] [--json]
+    python benchmarks/step_cost.py [--reps 200] [--dt 0.005] [--ground wheels] [--json]
 
 Reported: per variant the median call time (ms), us per step per thread, and the
 median over repetitions of its time over the first variant's in the same
@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
+from gcmpc.diablo.ground import LocalPlanes
 from gcmpc.diablo.model import surrogate_spec
 
 _D = mujoco.mjtDisableBit
@@ -40,8 +41,8 @@ VARIANTS = {
 }
 
 
-def build(visual: bool, islands: bool, solver, dt: float) -> mujoco.MjModel:
-    model = surrogate_spec(None, timestep=dt, visual=visual).compile()
+def build(visual: bool, islands: bool, solver, dt: float, ground) -> mujoco.MjModel:
+    model = surrogate_spec(ground, timestep=dt, visual=visual).compile()
     if islands:
         model.opt.disableflags &= ~int(_D.mjDSBL_ISLAND)
     else:
@@ -57,10 +58,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--knots", type=int, default=40, help="10 ms knots (SH: 40)")
     ap.add_argument("--dt", type=float, default=0.005)
     ap.add_argument("--nthread", type=int, default=os.cpu_count() or 1)
+    ap.add_argument(
+        "--ground",
+        choices=("flat", "wheels"),
+        default="flat",
+        help="flat ground, or the per-wheel planes the MPC has on the sloped field "
+        "(posed flat here)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    models = {n: build(*v, args.dt) for n, v in VARIANTS.items()}
+    ground = None if args.ground == "flat" else LocalPlanes(args.ground)
+    models = {n: build(*v, args.dt, ground) for n, v in VARIANTS.items()}
     first = next(iter(models.values()))
     K = args.samples
     nstep = args.knots * int(round(0.01 / args.dt)) + 1
@@ -109,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
     report = {
+        "ground": args.ground,
         "samples": K,
         "steps_per_rollout": nstep,
         "model_dt": args.dt,

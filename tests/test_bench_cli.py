@@ -3,6 +3,8 @@ never asserted: they are measurements, not tests)."""
 
 import json
 
+import numpy as np
+
 from gcmpc.cli import main
 
 
@@ -24,6 +26,21 @@ def test_bench_mppi_reports_every_field(capsys):
     assert r["p50_ms"] <= r["p99_ms"] <= r["max_ms"]
     assert 1.0 <= r["mean_ess"] <= 30.0
     assert r["resets"] >= 0
+    assert r["tipping_cycles"] == 0 or r["resets"] > 0
+    assert r["upright_p50_ms"] <= r["upright_p99_ms"]
+
+
+def test_tipping_cycles_are_the_last_tenths_before_each_tip_over():
+    from gcmpc.commands.bench import TIPPING_S, tipping_cycles
+
+    n = round(TIPPING_S / 0.01)
+    mask = tipping_cycles([5, 100], 200)
+    # the fall that began before the run counts from cycle 0; cycle 100 ends one
+    assert np.flatnonzero(mask).tolist() == [
+        *range(6),
+        *range(100 - n + 1, 101),
+    ]
+    assert not tipping_cycles([], 10).any()
 
 
 def test_bench_mppi_field_settings_use_their_ground(capsys):

@@ -20,7 +20,10 @@ Reported per setting: p50/p99/max of ``step`` (ms), ``physics_ms`` (p50 of
 ``rollout_in_step_ms`` (p50 of the rollout inside ``step``) and
 ``python_ms`` (p50 of ``step`` minus its rollout: sampling, cost, update), and
 ``mean_samples``, the rollouts per cycle (K, less where a setting's time budget
-cut a cycle short; its ``physics`` is still all K).
+cut a cycle short; its ``physics`` is still all K); ``resets``, the copy's
+tip-overs, and ``upright_p50_ms`` / ``upright_p99_ms``, the step's percentiles
+without the ``tipping_cycles`` (the last 0.3 s before each tip-over, where the
+rollouts make and break contact and the solver works hardest).
 The machine's load average is recorded, since other processes share the cores.
 """
 
@@ -86,6 +89,9 @@ SETTINGS: dict[str, BenchSetting] = {
 #: what ``--settings`` runs by default (the field's ground variants on request)
 DEFAULT_SETTINGS = ("SH-5ms", "SH-5ms-field", "LH-5ms", "SH-2.5ms", "LH-2.5ms")
 CONTROL_PERIOD = 0.01
+#: the seconds before a tip-over of the controlled copy that count as its fall
+#: (``tipping_cycles``; the ``upright_*`` figures leave them out)
+TIPPING_S = 0.3
 
 
 def register(subparsers) -> None:
@@ -138,6 +144,16 @@ def _goal_sequence(t0: float, H: int) -> np.ndarray:
     v = 0.4 * np.sign(np.sin(2 * np.pi * t / 6.0))
     w = 0.3 * np.sin(2 * np.pi * t / 4.0)
     return np.stack([v, w], axis=-1)
+
+
+def tipping_cycles(reset_at: list[int], total: int) -> np.ndarray:
+    """(total,) bool: the cycles of the last :data:`TIPPING_S` before each
+    tip-over, ``reset_at`` the cycles after which the copy was found fallen."""
+    tipping = np.zeros(total, bool)
+    n = int(round(TIPPING_S / CONTROL_PERIOD))
+    for i in reset_at:
+        tipping[max(0, i + 1 - n) : i + 1] = True
+    return tipping
 
 
 def bench_mppi(
@@ -214,7 +230,7 @@ def bench_mppi(
     roll_s = np.empty(total)
     ess = np.empty(total)
     used = np.empty(total)
-    resets = 0
+    reset_at: list[int] = []  # the cycles after which the copy had tipped over
     bar = None
     if progress:
         from tqdm import tqdm
@@ -243,7 +259,7 @@ def bench_mppi(
             mujoco.mj_step(sim, simdata, nstep=hold)
             t_sim += CONTROL_PERIOD
             if not np.isfinite(simdata.qpos).all() or task.fallen(simdata.sensordata):
-                resets += 1
+                reset_at.append(i)
                 reset_sim()
                 mppi.reset(np.tile(stand_ctrl, (setting.horizon, 1)))
             if bar is not None:
@@ -256,6 +272,8 @@ def bench_mppi(
     step, phys, roll = step_s[warmup:] * ms, phys_s[warmup:] * ms, roll_s[warmup:] * ms
     p50 = float(np.percentile(step, 50))
     physics = float(np.percentile(phys, 50))
+    tipping = tipping_cycles(reset_at, total)[warmup:]
+    upright = step[~tipping]
     return {
         "setting": setting.name,
         "num_samples": setting.num_samples,
@@ -279,7 +297,10 @@ def bench_mppi(
         "rollout_in_step_ms": float(np.percentile(roll, 50)),
         "python_ms": float(np.percentile(step - roll, 50)),
         "python_p99_ms": float(np.percentile(step - roll, 99)),
-        "resets": resets,
+        "resets": len(reset_at),
+        "tipping_cycles": int(tipping.sum()),
+        "upright_p50_ms": float(np.percentile(upright, 50)) if upright.size else None,
+        "upright_p99_ms": float(np.percentile(upright, 99)) if upright.size else None,
         "mean_ess": float(ess[warmup:].mean()),
         "time_budget_ms": setting.time_budget_ms,
         "budget_mode": cfg.budget_mode,
@@ -347,11 +368,16 @@ def run_mppi(args: argparse.Namespace) -> int:
         ("overhead_ratio", "{:>14.3f}"),
         ("python_ms", "{:>9.3f}"),
         ("resets", "{:>6d}"),
+        ("upright_p99_ms", "{:>14.2f}"),
         ("mean_samples", "{:>12.1f}"),
     )
-    print(" ".join(f"{c:>{len(f.format(results[0][c]))}}" for c, f in cols))
+
+    def cell(f: str, v) -> str:
+        return f.format(v) if v is not None else f"{'-':>{len(f.format(0.0))}}"
+
+    print(" ".join(f"{c:>{len(f.format(0))}}" for c, f in cols))
     for r in results:
-        print(" ".join(f.format(r[c]) for c, f in cols))
+        print(" ".join(cell(f, r[c]) for c, f in cols))
     for name, c in checks.items():
         print(
             f"{name} targets p99 <= {c['p99_ms_target']} ms and overhead ratio <= "
