@@ -346,3 +346,37 @@ def test_a_slope_rises_along_its_heading(heading: float) -> None:
     gx, gy = t.gradient(np.array([1.0]), np.array([2.0]))
     want = np.array([-gx[0], -gy[0], 1.0])
     np.testing.assert_allclose(n, want / np.linalg.norm(want), atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "terrain",
+    [Flat(), Slope(-17.0), RampCourse(), SlopedField(), Bumpy(Slope(12.0))],
+    ids=["flat", "slope", "ramps", "field", "bumpy"],
+)
+def test_height_and_gradient_at_once_are_each_alone(terrain: Terrain) -> None:
+    rng = np.random.default_rng(2)
+    x, y = rng.uniform(-6, 15, 200), rng.uniform(-7, 3, 200)
+    h, gx, gy = terrain.height_gradient(x, y)
+    np.testing.assert_array_equal(h, terrain.height(x, y))
+    np.testing.assert_array_equal(np.stack([gx, gy]), terrain.gradient(x, y))
+
+
+def test_the_field_point_by_point_is_the_field_in_a_batch() -> None:
+    # a batch within the core takes the window's flat top without computing it;
+    # one with points in the fall-off computes the window everywhere: the same
+    # numbers either way
+    field = SlopedField()
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-4.0, 4.0, 300), rng.uniform(-6.0, 2.0, 300)
+    x0, x1, y0, y1 = field.core
+    inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+    assert 50 < inside.sum() < 250  # both kinds of points
+    batch = np.stack(field.height_gradient(x, y))
+    alone = np.stack(
+        [
+            np.array(field.height_gradient(x[i : i + 1], y[i : i + 1]))[:, 0]
+            for i in range(300)
+        ],
+        axis=1,
+    )
+    np.testing.assert_array_equal(alone, batch)

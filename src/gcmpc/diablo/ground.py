@@ -174,8 +174,7 @@ class GroundRefresh:
         mujoco.mj_setState(m, d, state, _FULLPHYSICS)
         mujoco.mj_kinematics(m, d)
         x, y = self.contact_points()
-        h = self.terrain.height(x, y)
-        gx, gy = self.terrain.gradient(x, y)
+        h, gx, gy = self.terrain.height_gradient(x, y)
         if self.mode == "plane":
             # through both points: the secant across the axle, and along the
             # heading (perpendicular to it) the mean of the two gradients

@@ -293,6 +293,20 @@ class Terrain(abc.ABC):
         xa, ya = _xy(x, y)
         return self._gradient(xa, ya)
 
+    def height_gradient(
+        self, x: ArrayLike, y: ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``height(x, y)`` and ``gradient(x, y)`` of the nominal ground at once
+        (what the MPC's ground refresh asks every cycle; a terrain whose two share
+        their work computes it once)."""
+        xa, ya = _xy(x, y)
+        return self._height_gradient(xa, ya)
+
+    def _height_gradient(
+        self, x: FloatArray, y: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return (self._height(x, y), *self._gradient(x, y))
+
     @abc.abstractmethod
     def _height(self, x: FloatArray, y: FloatArray) -> FloatArray: ...
 
@@ -506,6 +520,9 @@ def _taper(
 
     Returns the window and its derivative with respect to s.
     """
+    lowest, highest = s.min(initial=lo), s.max(initial=hi)
+    if lowest >= lo and highest <= hi:  # all inside: the window's flat top
+        return np.ones_like(s), np.zeros_like(s)
     # Distance outside [lo, hi], as a fraction of the margin, clipped to [0, 1].
     below = (lo - s) / margin
     above = (s - hi) / margin
@@ -597,8 +614,14 @@ class SlopedField(Terrain):
         return wx * wy * core
 
     def _gradient(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return self._height_gradient(x, y)[1:]
+
+    def _height_gradient(
+        self, x: FloatArray, y: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
         core, dcx, dcy, wx, dwx, wy, dwy = self._parts(x, y)
-        return dwx * wy * core + wx * wy * dcx, wx * dwy * core + wx * wy * dcy
+        w = wx * wy
+        return w * core, dwx * wy * core + w * dcx, wx * dwy * core + w * dcy
 
     @cached_property
     def _grid(self) -> _Grid:
