@@ -61,3 +61,23 @@ def test_models_reports_both_models(capsys):
     doc = json.loads(capsys.readouterr().out)
     text = json.dumps(doc)
     assert "plant" in text and "surrogate" in text
+
+
+def test_a_budget_no_cycle_meets_counts_every_cycle_over_it():
+    from dataclasses import replace
+
+    from gcmpc.commands.bench import SETTINGS, bench_mppi
+    from gcmpc.loop import REALTIME_MISS_RATE, realtime_budget
+
+    rt = SETTINGS["SH-5ms-rt"]
+    # the setting is the real-time run's cycle: its budget and its learned margin
+    assert rt.time_budget_ms == realtime_budget("next", 0.01) * 1e3
+    assert rt.budget_miss_rate == REALTIME_MISS_RATE
+    # a microsecond: every cycle runs only its first batch and ends past it
+    tight = replace(rt, name="tight", time_budget_ms=1e-3)
+    r = bench_mppi(tight, cycles=4, warmup=1, nthread=1, progress=False)
+    assert r["over_budget_cycles"] == 4 == r["cut_cycles"]
+    assert r["mean_samples"] == 10.0  # K / budget_batches
+    assert r["budget_miss_rate"] == REALTIME_MISS_RATE
+    free = bench_mppi(SETTINGS["SH-5ms"], cycles=2, warmup=0, nthread=1, progress=False)
+    assert free["over_budget_cycles"] is None

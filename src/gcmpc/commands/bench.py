@@ -20,7 +20,8 @@ Reported per setting: p50/p99/max of ``step`` (ms), ``physics_ms`` (p50 of
 ``rollout_in_step_ms`` (p50 of the rollout inside ``step``) and
 ``python_ms`` (p50 of ``step`` minus its rollout: sampling, cost, update), and
 ``mean_samples``, the rollouts per cycle (K, less where a setting's time budget
-cut a cycle short; its ``physics`` is still all K); ``resets``, the copy's
+cut a cycle short; its ``physics`` is still all K), ``over_budget_cycles``
+(cycles whose step ended past the budget; None without one); ``resets``, the copy's
 tip-overs, and ``upright_p50_ms`` / ``upright_p99_ms``, the step's percentiles
 without the ``tipping_cycles`` (the last 0.3 s before each tip-over, where the
 rollouts make and break contact and the solver works hardest).
@@ -38,6 +39,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from gcmpc.loop import REALTIME_MISS_RATE, realtime_budget
 from gcmpc.machine import describe as describe_machine
 
 #: p99 and overhead-ratio targets, by setting.
@@ -46,14 +48,19 @@ TARGETS: dict[str, dict[str, float]] = {
 }
 
 
+CONTROL_PERIOD = 0.01
+
+
 @dataclass(frozen=True)
 class BenchSetting:
     """One MPPI size: K rollouts of H knots (10 ms each) at internal step model_dt,
     on ``terrain`` ("flat" or "field": the E3 sloped field, which the controlled
     copy always sees exactly) with the MPC's ground model ``ground`` (None: the
     controller's default ``mpc_ground``), and optionally a cycle time budget
-    (``MPPIConfig.time_budget``, in ms: slow cycles use fewer rollouts) and how
-    it cuts a cycle (``MPPIConfig.budget_mode``)."""
+    (``MPPIConfig.time_budget``, in ms: slow cycles use fewer rollouts), how
+    it cuts a cycle (``MPPIConfig.budget_mode``) and the share of cycles that may
+    end past it (``MPPIConfig.budget_miss_rate``: a margin learned from the
+    overruns)."""
 
     name: str
     num_samples: int
@@ -64,6 +71,8 @@ class BenchSetting:
     time_budget_ms: float | None = None
     #: None: MPPIConfig's default
     budget_mode: str | None = None
+    #: None: no learned margin (MPPIConfig's default)
+    budget_miss_rate: float | None = None
 
 
 SETTINGS: dict[str, BenchSetting] = {
@@ -77,6 +86,17 @@ SETTINGS: dict[str, BenchSetting] = {
         BenchSetting(
             "SH-5ms-sized10", 30, 40, 0.005, time_budget_ms=10.0, budget_mode="sized"
         ),
+        # the cycle `gcmpc track --realtime` runs: its budget (commands due a
+        # period later) and the margin it learns from its overruns
+        BenchSetting(
+            "SH-5ms-rt",
+            30,
+            40,
+            0.005,
+            time_budget_ms=realtime_budget("next", CONTROL_PERIOD) * 1e3,
+            budget_mode="sized",
+            budget_miss_rate=REALTIME_MISS_RATE,
+        ),
         *(
             BenchSetting(f"SH-5ms-field-{g}", 30, 40, 0.005, "field", g)
             for g in ("exact", "coarse", "plane", "wheels")
@@ -88,7 +108,6 @@ SETTINGS: dict[str, BenchSetting] = {
 }
 #: what ``--settings`` runs by default (the field's ground variants on request)
 DEFAULT_SETTINGS = ("SH-5ms", "SH-5ms-field", "LH-5ms", "SH-2.5ms", "LH-2.5ms")
-CONTROL_PERIOD = 0.01
 #: the seconds before a tip-over of the controlled copy that count as its fall
 #: (``tipping_cycles``; the ``upright_*`` figures leave them out)
 TIPPING_S = 0.3
@@ -205,6 +224,7 @@ def bench_mppi(
             None if setting.time_budget_ms is None else setting.time_budget_ms / 1e3
         ),
         budget_mode=setting.budget_mode or MPPIConfig.budget_mode,
+        budget_miss_rate=setting.budget_miss_rate,
     )
     task = DiabloTask(
         sigma=DIABLO_SIGMA, temperature=cfg.temperature, mpc_ground=ground
@@ -306,6 +326,12 @@ def bench_mppi(
         "budget_mode": cfg.budget_mode,
         "mean_samples": float(used[warmup:].mean()),
         "cut_cycles": int(np.sum(used[warmup:] < setting.num_samples)),
+        "budget_miss_rate": setting.budget_miss_rate,
+        "over_budget_cycles": (
+            None
+            if setting.time_budget_ms is None
+            else int(np.sum(step > setting.time_budget_ms))
+        ),
     }
 
 
@@ -370,6 +396,7 @@ def run_mppi(args: argparse.Namespace) -> int:
         ("resets", "{:>6d}"),
         ("upright_p99_ms", "{:>14.2f}"),
         ("mean_samples", "{:>12.1f}"),
+        ("over_budget_cycles", "{:>18d}"),
     )
 
     def cell(f: str, v) -> str:
