@@ -63,6 +63,12 @@ def calls(r: dict) -> int:
     return max(r.get("plans") or r["cycles"], 1)
 
 
+def stolen_share(r: dict) -> float | None:
+    """The share of CPU time the machine's hypervisor took during a run (None
+    where the kernel did not say, or the run predates the figure)."""
+    return r.get("machine", {}).get("cpu_steal_share")
+
+
 def table(rows: list[dict]) -> str:
     """The markdown table of runs: one row per task and variant, in first-seen order."""
     tasks = list(dict.fromkeys(r["task"] for r in rows))
@@ -71,9 +77,9 @@ def table(rows: list[dict]) -> str:
     lines.append(
         "| task | variant | RMS (m) per seed | max |w| (rad/s) per seed "
         "| late % per seed | plan age p50/p99 ms | falls | spins | cut cycles % "
-        "| mean rollouts |"
+        "| mean rollouts | CPU stolen % per seed |"
     )
-    lines.append("|---|---|---|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for task in tasks:
         for name in names:
             rs = [r for r in rows if r["task"] == task and r["variant"] == name]
@@ -100,9 +106,13 @@ def table(rows: list[dict]) -> str:
             )
             mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
             mean_s = f"{sum(mean) / len(mean):.1f}" if mean else "-"
+            stolen = ", ".join(
+                "-" if (v := stolen_share(r)) is None else f"{100 * v:.1f}" for r in rs
+            )
             lines.append(
                 f"| {task} | {name} | {rms} | {yaw} | {late} | {age} | "
-                f"{falls}/{len(rs)} | {spins}/{len(rs)} | {cut} | {mean_s} |"
+                f"{falls}/{len(rs)} | {spins}/{len(rs)} | {cut} | {mean_s} | "
+                f"{stolen} |"
             )
     return "\n".join(lines)
 
@@ -220,7 +230,8 @@ def main() -> None:
                     print(
                         f"{task} seed {seed} {name}: RMS {m['rms_error_m']:.3f} m, "
                         f"late {m['deadline_misses']}/{m['cycles']}, "
-                        f"p50 {m['compute_ms']['p50']:.2f} ms",
+                        f"p50 {m['compute_ms']['p50']:.2f} ms, CPU stolen "
+                        f"{100 * (stolen_share(m) or 0.0):.1f} %",
                         file=sys.stderr,
                     )
     print(table(rows))

@@ -32,3 +32,20 @@ def test_simd_targets_follow_what_numpy_was_told_to_use():
     child = _describe_in_child({"NPY_DISABLE_CPU_FEATURES": off})
     assert child["numpy_simd"] == []
     assert child["env"]["NPY_DISABLE_CPU_FEATURES"] == off
+
+
+def test_the_stolen_share_is_the_steal_ticks_over_all_ticks(tmp_path):
+    from gcmpc.machine import CpuClock
+
+    stat = tmp_path / "stat"
+    # cpu user nice system idle iowait irq softirq steal guest guest_nice
+    stat.write_text("cpu  100 0 20 300 5 0 1 10 0 0\ncpu0 50 0 10 150 2 0 0 5 0 0\n")
+    clock = CpuClock(str(stat))
+    stat.write_text("cpu  160 0 30 330 5 0 1 30 0 0\ncpu0 80 0 15 165 2 0 0 15 0 0\n")
+    # 20 of the 120 ticks since were stolen
+    assert clock.share() == 20 / 120
+    clock.start()  # nothing since
+    assert clock.share() is None
+    assert CpuClock(str(tmp_path / "missing")).share() is None
+    stat.write_text("intr 1 2 3\n")
+    assert CpuClock(str(stat)).share() is None

@@ -17,7 +17,7 @@ import platform
 import mujoco
 import numpy as np
 
-__all__ = ["cpu_name", "describe", "numpy_simd"]
+__all__ = ["CpuClock", "cpu_name", "describe", "numpy_simd"]
 
 
 def cpu_name() -> str:
@@ -62,3 +62,42 @@ def describe() -> dict:
             if k in os.environ
         },
     }
+
+
+class CpuClock:
+    """The share of the machine's CPU time that its hypervisor gave to others
+    (*steal*) between :meth:`start` and :meth:`share`, from ``/proc/stat``.
+
+    On a virtual machine a stolen tick is time a thread wanted to run and could
+    not: the jitter of every timing taken meanwhile. ``share`` is None where the
+    kernel does not say (not Linux, or no steal column).
+    """
+
+    def __init__(self, stat: str = "/proc/stat") -> None:
+        self._stat = stat
+        self._start = self._read()
+
+    def _read(self) -> tuple[int, int] | None:
+        try:
+            with open(self._stat) as f:
+                fields = f.readline().split()
+        except OSError:
+            return None
+        # cpu user nice system idle iowait irq softirq steal [guest guest_nice]
+        if len(fields) < 9 or fields[0] != "cpu":
+            return None
+        try:
+            ticks = [int(v) for v in fields[1:9]]
+        except ValueError:
+            return None
+        return ticks[7], sum(ticks)
+
+    def start(self) -> None:
+        self._start = self._read()
+
+    def share(self) -> float | None:
+        """Stolen ticks over all ticks since :meth:`start` (or construction)."""
+        now = self._read()
+        if now is None or self._start is None or now[1] <= self._start[1]:
+            return None
+        return (now[0] - self._start[0]) / (now[1] - self._start[1])

@@ -25,7 +25,9 @@ cut a cycle short; its ``physics`` is still all K), ``over_budget_cycles``
 tip-overs, and ``upright_p50_ms`` / ``upright_p99_ms``, the step's percentiles
 without the ``tipping_cycles`` (the last 0.3 s before each tip-over, where the
 rollouts make and break contact and the solver works hardest).
-The machine's load average is recorded, since other processes share the cores.
+The machine's load average is recorded, since other processes share the cores,
+and per setting ``cpu_steal_share``, the share of the CPU time its hypervisor
+gave to other machines meanwhile (``/proc/stat``; None where it does not say).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ import mujoco
 import numpy as np
 
 from gcmpc.loop import REALTIME_MISS_RATE, realtime_budget
+from gcmpc.machine import CpuClock
 from gcmpc.machine import describe as describe_machine
 
 #: p99 and overhead-ratio targets, by setting.
@@ -256,6 +259,7 @@ def bench_mppi(
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc=setting.name, unit="cycle", leave=False)
+    clock = CpuClock()
     with MPPI(model, task.running_cost, config=cfg) as mppi:
         # MPPI rolls out its own copy of the model: the one to pose the ground in
         refresh = task.scene_refresh(mppi.model, terrain)
@@ -285,6 +289,7 @@ def bench_mppi(
             if bar is not None:
                 bar.update()
         nthread_used, chunk_used, nstep = mppi.nthread, mppi.chunk_size, mppi.nstep
+    steal = clock.share()
     if bar is not None:
         bar.close()
 
@@ -317,6 +322,7 @@ def bench_mppi(
         "rollout_in_step_ms": float(np.percentile(roll, 50)),
         "python_ms": float(np.percentile(step - roll, 50)),
         "python_p99_ms": float(np.percentile(step - roll, 99)),
+        "cpu_steal_share": steal,
         "resets": len(reset_at),
         "tipping_cycles": int(tipping.sum()),
         "upright_p50_ms": float(np.percentile(upright, 50)) if upright.size else None,

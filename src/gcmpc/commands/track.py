@@ -53,6 +53,7 @@ from gcmpc.diablo.scenarios import (
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
 from gcmpc.loop import LATENCY_MODES, REALTIME_MISS_RATE, realtime_budget
+from gcmpc.machine import CpuClock
 from gcmpc.machine import describe as describe_machine
 from gcmpc.mppi import BUDGET_MODES
 
@@ -407,11 +408,14 @@ def run_track(
                 marks.draw(view.user_scn, marker=marker)
             view.sync()
 
+    clock = CpuClock()
     try:
         with _StopOnSigint() as stop:
             if recorder is not None:
                 recorder.maybe_capture(plant.data)
+            clock.start()
             ep = run_built(cfg, built, plant, on_cycle=on_cycle, stop=stop)
+            steal = clock.share()
     finally:
         bar.close()
         controller.close()  # closing twice is harmless
@@ -447,7 +451,7 @@ def run_track(
         **m.to_dict(),
         "max_abs_yaw_rate": max_abs_yaw_rate(ep),
         **_sample_counts(ep, cfg.controller.num_samples),
-        "machine": describe_machine(),
+        "machine": {**describe_machine(), "cpu_steal_share": steal},
     }
     buf = io.BytesIO()
     np.savez_compressed(buf, **ep.traces())
