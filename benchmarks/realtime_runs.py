@@ -12,13 +12,17 @@ exactly (the delays are measured), so run several seeds, on an idle machine.
 prints one row per task and variant (RMS and max |yaw rate| per seed, late %,
 the age of the plan followed with ``--latency async``, falls, spins, cycles cut
 by the budget) and with ``--out FILE`` writes every
-run's metrics as JSON. ``--lockstep`` runs without ``--realtime`` (the plant waits
-for the controller), as issue 12's tracking goal lines do.
+run's metrics as JSON. ``--neighbour 3/30`` runs each run beside a noisy
+neighbour (``benchmarks/neighbour.py``). ``--lockstep`` runs without
+``--realtime`` (the plant waits for the controller), as issue 12's tracking goal
+lines do.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import json
 import shlex
 import subprocess
@@ -39,6 +43,20 @@ def _variant(text: str) -> tuple[str, list[str]]:
             f"--variant {text!r}: give NAME=FLAGS, e.g. budget8=--time-budget-ms=8"
         )
     return name, shlex.split(flags)
+
+
+def _neighbour(text: str) -> tuple[float, float]:
+    burst, _, period = text.partition("/")
+    try:
+        b, p = float(burst), float(period)
+    except ValueError:
+        b = p = -1.0
+    if not 0 < b < p:
+        raise argparse.ArgumentTypeError(
+            f"--neighbour {text!r}: give BURST/PERIOD in ms with 0 < BURST < PERIOD, "
+            f"e.g. 3/30"
+        )
+    return b, p
 
 
 def run(
@@ -177,6 +195,14 @@ def main() -> None:
         "instead of a temporary one",
     )
     ap.add_argument(
+        "--neighbour",
+        type=_neighbour,
+        default=None,
+        metavar="BURST/PERIOD",
+        help="run every run beside a noisy neighbour (benchmarks/neighbour.py): "
+        "one process per core spinning BURST ms every PERIOD ms, e.g. 3/30",
+    )
+    ap.add_argument(
         "--lockstep",
         action="store_true",
         help="run in lock-step (no --realtime): issue 12's tracking goal lines",
@@ -203,6 +229,12 @@ def main() -> None:
         "('lockstep'; a real-time run with --delay-ms 0 is the same run)",
     )
     args = ap.parse_args()
+    neighbour = contextlib.nullcontext
+    if args.neighbour is not None:
+        from neighbour import Neighbour  # benchmarks/neighbour.py
+
+        burst, period = args.neighbour
+        neighbour = functools.partial(Neighbour, burst, period)
     if args.table is not None:
         rows = [r for p in args.table for r in json.loads(p.read_text())]
         print(pooled(rows, args.baseline) if args.pooled else table(rows))
@@ -219,13 +251,14 @@ def main() -> None:
         for seed in seeds:
             for task in tasks:
                 for name, flags in variants:
-                    m = run(
-                        task,
-                        seed,
-                        [*flags, *extra],
-                        Path(tmp),
-                        realtime=not args.lockstep,
-                    )
+                    with neighbour():
+                        m = run(
+                            task,
+                            seed,
+                            [*flags, *extra],
+                            Path(tmp),
+                            realtime=not args.lockstep,
+                        )
                     rows.append({"task": task, "seed": seed, "variant": name, **m})
                     print(
                         f"{task} seed {seed} {name}: RMS {m['rms_error_m']:.3f} m, "
