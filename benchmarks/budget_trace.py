@@ -8,7 +8,11 @@ call's own, and the cycle's compute and rollout times; and over the run, the sha
 of CPU time the machine's hypervisor took (``gcmpc.machine.CpuClock``).
 
     python benchmarks/budget_trace.py [--tasks flat,slope,ramps] [--seeds 1,2] \\
-        [--duration 10] [--json]
+        [--duration 10] [--sizing slowest|median] [--json]
+
+``--sizing median`` sizes each cycle by the median time per rollout of the recent
+calls instead of the slowest (the shipped rule), leaving the tail to the margin:
+a variant to measure, patched in for the run.
 
 prints one block per run: late commands, RMS, CPU stolen, and p10/p50/p90/p99/max
 of each trace. Run it on an idle machine.
@@ -22,6 +26,7 @@ import io
 import json
 import sys
 import tempfile
+from collections import deque
 
 import numpy as np
 
@@ -39,13 +44,24 @@ TRACES = (
 QUANTILES = (10, 50, 90, 99, 100)
 
 
-def one_run(task: str, seed: int, duration: float) -> dict:
+class _Median(deque):
+    """The recent speeds, whose ``max`` (what the "sized" budget asks of them)
+    is their median."""
+
+    def __iter__(self):
+        xs = sorted(super().__iter__())
+        return iter([xs[len(xs) // 2]] if xs else [])
+
+
+def one_run(task: str, seed: int, duration: float, sizing: str = "slowest") -> dict:
     rows: list[tuple[float, ...]] = []
     step = mppi.MPPI.step
 
     def traced(self, *args, **kwargs):
+        if sizing == "median" and not isinstance(self._per_round, _Median):
+            self._per_round = _Median(self._per_round, maxlen=self._per_round.maxlen)
         u, info = step(self, *args, **kwargs)
-        speeds = list(self._per_round)
+        speeds = list(deque.__iter__(self._per_round))
         rows.append(
             (
                 info.samples,
@@ -74,6 +90,7 @@ def one_run(task: str, seed: int, duration: float) -> dict:
     return {
         "task": task,
         "seed": seed,
+        "sizing": sizing,
         "cycles": m["cycles"],
         "late": m["deadline_misses"],
         "rms_error_m": m["rms_error_m"],
@@ -91,10 +108,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tasks", default="flat,slope,ramps")
     ap.add_argument("--seeds", default="1,2")
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--sizing", choices=("slowest", "median"), default="slowest")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     runs = [
-        one_run(task, int(seed), args.duration)
+        one_run(task, int(seed), args.duration, args.sizing)
         for seed in args.seeds.split(",")
         for task in args.tasks.split(",")
         if task
@@ -105,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in runs:
         stolen = r["cpu_steal_share"]
         print(
-            f"{r['task']} seed {r['seed']}: late {r['late']} of {r['cycles']}, RMS "
+            f"{r['task']} seed {r['seed']} ({r['sizing']}): late {r['late']} of "
+            f"{r['cycles']}, RMS "
             f"{r['rms_error_m']:.3f} m, CPU stolen "
             f"{'-' if stolen is None else f'{100 * stolen:.1f} %'}"
         )
