@@ -183,3 +183,19 @@ def test_shipped_values_are_the_defaults_per_task():
         assert meta["horizon"] == 46 and meta["train_config"]["dr"] is True
         assert trained.controller.horizon == 46
     assert scenario_value("flat", "none") is None
+
+
+@pytest.mark.parametrize("stolen", [0.0, 0.2])
+def test_the_summary_says_when_the_hypervisor_took_the_cpu(
+    tmp_path, capsys, monkeypatch, stolen
+):
+    import gcmpc.commands.track as track
+
+    monkeypatch.setattr(track.CpuClock, "share", lambda self: stolen)
+    out = tmp_path / "run"
+    argv = ["track", *TINY, "--value", "none", "--no-video", "--out", str(out)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["machine"]["cpu_steal_share"] == stolen
+    assert ("hypervisor took 20.0 % of the CPU" in printed) == (stolen > 0)

@@ -17,7 +17,7 @@ import platform
 import mujoco
 import numpy as np
 
-__all__ = ["CpuClock", "cpu_name", "describe", "numpy_simd"]
+__all__ = ["STOLEN_NOTICE", "CpuClock", "cpu_name", "describe", "numpy_simd"]
 
 
 def cpu_name() -> str:
@@ -62,6 +62,12 @@ def describe() -> dict:
             if k in os.environ
         },
     }
+
+
+#: the stolen share of CPU time from which ``gcmpc track`` says that its timings
+#: include the hypervisor's stalls (real-time runs at 0-2.7 % stolen kept their
+#: late commands under 1 %, not all runs above: ``docs/realtime.md``)
+STOLEN_NOTICE = 0.01
 
 
 class CpuClock:

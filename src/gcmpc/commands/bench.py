@@ -403,6 +403,7 @@ def run_mppi(args: argparse.Namespace) -> int:
         ("upright_p99_ms", "{:>14.2f}"),
         ("mean_samples", "{:>12.1f}"),
         ("over_budget_cycles", "{:>18d}"),
+        ("cpu_steal_share", "{:>15.3f}"),
     )
 
     def cell(f: str, v) -> str:

@@ -53,7 +53,7 @@ from gcmpc.diablo.scenarios import (
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
 from gcmpc.loop import LATENCY_MODES, REALTIME_MISS_RATE, realtime_budget
-from gcmpc.machine import CpuClock
+from gcmpc.machine import STOLEN_NOTICE, CpuClock
 from gcmpc.machine import describe as describe_machine
 from gcmpc.mppi import BUDGET_MODES
 
@@ -558,6 +558,13 @@ def run(args: argparse.Namespace) -> int:
             f"time budget {cfg.controller.time_budget * 1e3:.1f} ms: "
             f"{metrics['cut_cycles']} {calls} stopped early, "
             f"{metrics['mean_samples']:.1f} rollouts per {calls[:-1]} on average"
+        )
+    stolen = metrics["machine"].get("cpu_steal_share")
+    if stolen is not None and stolen >= STOLEN_NOTICE:
+        print(
+            f"note: the machine's hypervisor took {100 * stolen:.1f} % of the CPU "
+            f"time during the run; the timings above include its stalls "
+            f"(docs/realtime.md, 'Stolen CPU time')"
         )
     for k, v in files.items():
         print(f"{k}: {v}")
