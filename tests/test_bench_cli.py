@@ -81,3 +81,16 @@ def test_a_budget_no_cycle_meets_counts_every_cycle_over_it():
     assert r["budget_miss_rate"] == REALTIME_MISS_RATE
     free = bench_mppi(SETTINGS["SH-5ms"], cycles=2, warmup=0, nthread=1, progress=False)
     assert free["over_budget_cycles"] is None
+
+
+def test_the_table_prints_settings_with_and_without_a_budget(capsys):
+    argv = ["bench", "mppi", "--settings", "SH-5ms,SH-5ms-rt", "--cycles", "2"]
+    assert main([*argv, "--warmup", "0", "--nthread", "1", "--no-progress"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    header = lines[1].split()
+    assert "over_budget_cycles" in header and "cpu_steal_share" in header
+    rows = {line.split()[0]: line.split() for line in lines[2:4]}
+    assert set(rows) == {"SH-5ms", "SH-5ms-rt"}
+    col = header.index("over_budget_cycles")
+    assert rows["SH-5ms"][col] == "-"  # no budget
+    assert 0 <= int(rows["SH-5ms-rt"][col]) <= 2

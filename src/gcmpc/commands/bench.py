@@ -407,7 +407,7 @@ def run_mppi(args: argparse.Namespace) -> int:
     )
 
     def cell(f: str, v) -> str:
-        return f.format(v) if v is not None else f"{'-':>{len(f.format(0.0))}}"
+        return f.format(v) if v is not None else f"{'-':>{len(f.format(0))}}"
 
     print(" ".join(f"{c:>{len(f.format(0))}}" for c, f in cols))
     for r in results:
