@@ -49,8 +49,6 @@ from gcmpc.machine import describe as describe_machine
 TARGETS: dict[str, dict[str, float]] = {
     "SH-5ms": {"p99_ms": 7.7, "overhead_ratio": 1.15},
 }
-
-
 CONTROL_PERIOD = 0.01
 
 
@@ -332,7 +330,7 @@ def bench_mppi(
         "budget_mode": cfg.budget_mode,
         "mean_samples": float(used[warmup:].mean()),
         "cut_cycles": int(np.sum(used[warmup:] < setting.num_samples)),
-        "budget_miss_rate": setting.budget_miss_rate,
+        "budget_miss_rate": cfg.budget_miss_rate,
         "over_budget_cycles": (
             None
             if setting.time_budget_ms is None

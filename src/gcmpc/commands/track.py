@@ -408,12 +408,11 @@ def run_track(
                 marks.draw(view.user_scn, marker=marker)
             view.sync()
 
-    clock = CpuClock()
     try:
         with _StopOnSigint() as stop:
             if recorder is not None:
                 recorder.maybe_capture(plant.data)
-            clock.start()
+            clock = CpuClock()
             ep = run_built(cfg, built, plant, on_cycle=on_cycle, stop=stop)
             steal = clock.share()
     finally:

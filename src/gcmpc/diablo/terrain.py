@@ -520,8 +520,7 @@ def _taper(
 
     Returns the window and its derivative with respect to s.
     """
-    lowest, highest = s.min(initial=lo), s.max(initial=hi)
-    if lowest >= lo and highest <= hi:  # all inside: the window's flat top
+    if s.min(initial=lo) >= lo and s.max(initial=hi) <= hi:  # all on the flat top
         return np.ones_like(s), np.zeros_like(s)
     # Distance outside [lo, hi], as a fraction of the margin, clipped to [0, 1].
     below = (lo - s) / margin
