@@ -8,7 +8,7 @@ call's own, and the cycle's compute and rollout times; and over the run, the sha
 of CPU time the machine's hypervisor took (``gcmpc.machine.CpuClock``).
 
     python benchmarks/budget_trace.py [--tasks flat,slope,ramps] [--seeds 1,2] \\
-        [--duration 10] [--sizing slowest|median] [--json]
+        [--duration 10] [--sizing slowest|median] [--flags "..."] [--json]
 
 ``--sizing median`` sizes each cycle by the median time per rollout of the recent
 calls instead of the slowest (the shipped rule), leaving the tail to the margin:
@@ -53,7 +53,13 @@ class _Median(deque):
         return iter([xs[len(xs) // 2]] if xs else [])
 
 
-def one_run(task: str, seed: int, duration: float, sizing: str = "slowest") -> dict:
+def one_run(
+    task: str,
+    seed: int,
+    duration: float,
+    sizing: str = "slowest",
+    flags: tuple[str, ...] = (),
+) -> dict:
     rows: list[tuple[float, ...]] = []
     step = mppi.MPPI.step
 
@@ -79,6 +85,7 @@ def one_run(task: str, seed: int, duration: float, sizing: str = "slowest") -> d
         with tempfile.TemporaryDirectory() as tmp:
             argv = ["track", "--task", task, "--seed", str(seed), "--realtime"]
             argv += ["--duration", str(duration), "--no-video", "--json", "--out", tmp]
+            argv += list(flags)
             out = io.StringIO()
             with contextlib.redirect_stdout(out):
                 if gcmpc_main(argv) != 0:
@@ -91,6 +98,7 @@ def one_run(task: str, seed: int, duration: float, sizing: str = "slowest") -> d
         "task": task,
         "seed": seed,
         "sizing": sizing,
+        "flags": " ".join(flags),
         "cycles": m["cycles"],
         "late": m["deadline_misses"],
         "rms_error_m": m["rms_error_m"],
@@ -109,10 +117,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="1,2")
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--sizing", choices=("slowest", "median"), default="slowest")
+    ap.add_argument(
+        "--flags",
+        default="",
+        help="more gcmpc track flags, e.g. '--budget-mode filled'",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    flags = tuple(args.flags.split())
     runs = [
-        one_run(task, int(seed), args.duration, args.sizing)
+        one_run(task, int(seed), args.duration, args.sizing, flags)
         for seed in args.seeds.split(",")
         for task in args.tasks.split(",")
         if task
@@ -123,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in runs:
         stolen = r["cpu_steal_share"]
         print(
-            f"{r['task']} seed {r['seed']} ({r['sizing']}): late {r['late']} of "
+            f"{r['task']} seed {r['seed']} ({r['sizing']}{' ' + r['flags'] if r['flags'] else ''}): "
+            f"late {r['late']} of "
             f"{r['cycles']}, RMS "
             f"{r['rms_error_m']:.3f} m, CPU stolen "
             f"{'-' if stolen is None else f'{100 * stolen:.1f} %'}"

@@ -770,6 +770,52 @@ def test_a_refined_budget_sizes_its_second_call_by_the_first_calls_speed():
         assert len(mppi._per_round) == 2
 
 
+class _RolloutClock:
+    """A fake clock for ``gcmpc.mppi``: a rollout call takes one second per round
+    of one rollout per thread, and records its rows."""
+
+    def __init__(self, mppi: MPPI) -> None:
+        self.now = 0.0
+        self.calls: list[tuple[int, int]] = []
+        self.threads = mppi.nthread
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def rollout(self, a: int = 0, e: int | None = None) -> None:
+        self.calls.append((a, e))
+        self.now += -(-(e - a) // self.threads)
+
+
+def test_a_filled_budget_halves_its_calls_down_to_single_rounds(monkeypatch):
+    # K = 60 on 2 threads, the recent calls at 1 s a round, 16 s left: the first
+    # call is half the 16 rounds, floored at the first batch (20 rows, 10 rounds);
+    # then half of what still fits, at the speed just measured, down to single
+    # rounds, and none that would end past the deadline
+    import gcmpc.mppi as mppi_module
+
+    with _ball_mppi(num_samples=60, time_budget=1.0, budget_mode="filled") as mppi:
+        clock = _RolloutClock(mppi)
+        monkeypatch.setattr(mppi_module, "time", clock)
+        monkeypatch.setattr(mppi, "_rollout", clock.rollout)
+        mppi._post_s = 0.0
+        mppi._per_round.append(1.0)
+        assert mppi._rollout_filled(16.0) == 32
+        assert clock.calls == [(0, 20), (20, 26), (26, 28), (28, 30), (30, 32)]
+        assert clock.now == 16.0
+        assert list(mppi._per_round) == [1.0, 1.0]  # the first call sizes the next
+        # the cost evaluation's time counts against the deadline
+        clock.calls.clear()
+        clock.now, mppi._post_s = 0.0, 6.0
+        assert mppi._rollout_filled(16.0) == 20  # the first batch alone
+        assert clock.calls == [(0, 20)]
+        # time for twice K: all K in one call, as "sized" would run them
+        clock.calls.clear()
+        clock.now, mppi._post_s = 0.0, 0.0
+        assert mppi._rollout_filled(60.0) == 60
+        assert clock.calls == [(0, 60)]
+
+
 @pytest.mark.parametrize("mode", BUDGET_MODES)
 def test_a_budget_counts_from_the_cycle_start(mode):
     # a 1 s budget is never reached from this call, but is spent from a cycle

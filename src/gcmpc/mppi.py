@@ -58,13 +58,17 @@ _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
 _HOLD_RTOL = 1e-9
 #: how a time budget cuts a cycle (:attr:`MPPIConfig.budget_mode`)
-BUDGET_MODES = ("batches", "sized", "refined")
+BUDGET_MODES = ("batches", "sized", "refined", "filled")
 #: rollout calls whose slowest rollout per thread sizes a "sized" budget's cycles
 SIZED_WINDOW = 10
 #: "refined": the share of the time left that the first of a cycle's two rollout
 #: calls is sized to fill (judged by the recent calls); the second fills the rest
 #: at the speed the first measured
 REFINE_FIRST_SHARE = 0.5
+#: "filled": the share of the rounds of rollouts still fitting the time left that
+#: each of a cycle's rollout calls runs (the first judged by the recent calls'
+#: slowest speed, each later one by the call before it), down to single rounds
+FILL_SHARE = 0.5
 #: with a ``budget_miss_rate``: how far one overrun moves the budget's margin, as
 #: a share of the budget (a cycle on time moves it back by this times the rate)
 MARGIN_STEP = 0.05
@@ -243,6 +247,12 @@ class MPPIConfig:
             a cycle are the same whatever the calls, so a budget never reached
             still changes nothing); measured: a rollout or so more a cycle than
             "sized", no better tracking.
+            "filled": the budget filled in calls of shrinking size: each runs
+            :data:`FILL_SHARE` of the rounds of rollouts that still fit (the
+            first judged as "sized" does, each later one by the speed the call
+            before it measured), the last ones a single round each, until no
+            round fits; a late cycle then overruns by at most the tail of its
+            last small call, not of the whole cycle's rollouts.
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).
@@ -286,7 +296,7 @@ class MPPIConfig:
     noise_knots: int | None = 3
     time_budget: float | None = None
     budget_batches: int = 3
-    budget_mode: Literal["batches", "sized", "refined"] = "sized"
+    budget_mode: Literal["batches", "sized", "refined", "filled"] = "sized"
     budget_miss_rate: float | None = None
 
     def validate(self) -> None:
@@ -658,6 +668,8 @@ class MPPI:
             mode = self.config.budget_mode
             if mode == "batches":
                 K = self._rollout_within(deadline - self.budget_margin)
+            elif mode == "filled":
+                K = self._rollout_filled(deadline - self.budget_margin)
             else:
                 refine = mode == "refined"
                 K = self._rollout_sized(deadline - self.budget_margin, refine=refine)
@@ -845,11 +857,41 @@ class MPPI:
                 rows = end
         return rows
 
+    def _rollout_filled(self, deadline: float) -> int:
+        """Fill the time to ``deadline`` (perf_counter seconds) less the cost
+        evaluation's with rollout calls of shrinking size ("filled"): each runs
+        :data:`FILL_SHARE` of the whole rounds (one rollout per thread) still
+        expected to fit, at least one, the first at least the first batch; the
+        first is judged by the recent calls' slowest speed, each later one by the
+        call before it (a cycle's rollouts cost alike). Before anything is
+        measured, the batches in turn. Returns the rows done."""
+        if not self._per_round:
+            return self._rollout_within(deadline)
+        threads = max(1, self.nthread)
+        per_round = max(self._per_round)
+        done = 0
+        while done < self.K:
+            t0 = time.perf_counter()
+            fit = int((deadline - t0 - self._post_s) // per_round)
+            if done and fit < 1:
+                break
+            rounds = max(1, int(FILL_SHARE * fit)) if done else int(FILL_SHARE * fit)
+            end = min(self.K, max(self._first, done + rounds * threads))
+            self._rollout(done, end)
+            took = time.perf_counter() - t0
+            if done:
+                per_round = took / -(-(end - done) // threads)
+            else:  # the first call sizes the next cycle's, as "sized" does
+                per_round = self._note_rounds(took, end)
+            done = end
+        return done
+
     def _note_rounds(self, seconds: float, rows: int) -> float:
         """The seconds per rollout per thread of a rollout call of ``rows`` rows
-        that took ``seconds``; recorded for a "sized" or "refined" budget."""
+        that took ``seconds``; recorded for a "sized", "refined" or "filled"
+        budget."""
         per_round = seconds / -(-rows // max(1, self.nthread))
-        if self.config.budget_mode in ("sized", "refined"):
+        if self.config.budget_mode in ("sized", "refined", "filled"):
             self._per_round.append(per_round)
         return per_round
 

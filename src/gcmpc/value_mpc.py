@@ -75,7 +75,8 @@ class ValueMPCConfig:
     #: what lock-step runs need to repeat exactly
     time_budget: float | None = None
     budget_batches: int = MPPIConfig.budget_batches
-    #: "batches", "sized" or "refined" (:attr:`gcmpc.mppi.MPPIConfig.budget_mode`)
+    #: "batches", "sized", "refined" or "filled"
+    #: (:attr:`gcmpc.mppi.MPPIConfig.budget_mode`)
     budget_mode: str = MPPIConfig.budget_mode
     #: the share of cycles that may end past ``time_budget``; a margin learned
     #: from the overruns keeps them to it (None: no margin;

@@ -138,7 +138,8 @@ def register(subparsers) -> None:
         default=None,
         help="how a time budget cuts a cycle: one rollout call 'sized' to the time "
         "left (default), two calls 'refined' (the second sized by the first's "
-        "speed), or whole 'batches' of the rollouts in turn "
+        "speed), calls of shrinking size that 'filled' it, or whole 'batches' of "
+        "the rollouts in turn "
         "(controller.budget_mode)",
     )
     p.add_argument(
