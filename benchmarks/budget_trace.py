@@ -136,9 +136,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for r in runs:
         stolen = r["cpu_steal_share"]
+        how = " ".join(x for x in (r["sizing"], r["flags"]) if x)
         print(
-            f"{r['task']} seed {r['seed']} ({r['sizing']}{' ' + r['flags'] if r['flags'] else ''}): "
-            f"late {r['late']} of "
+            f"{r['task']} seed {r['seed']} ({how}): late {r['late']} of "
             f"{r['cycles']}, RMS "
             f"{r['rms_error_m']:.3f} m, CPU stolen "
             f"{'-' if stolen is None else f'{100 * stolen:.1f} %'}"
