@@ -11,9 +11,9 @@ exactly (the delays are measured), so run several seeds, on an idle machine.
 
 prints one row per task and variant (RMS and max |yaw rate| per seed, late %,
 the age of the plan followed with ``--latency async``, falls, spins, cycles cut
-by the budget) and with ``--out FILE`` writes every
-run's metrics as JSON. ``--neighbour 3/30`` runs each run beside a noisy
-neighbour (``benchmarks/neighbour.py``). ``--lockstep`` runs without
+by the budget) and with ``--out FILE`` writes every run's metrics as JSON, after
+each run (an interrupted block keeps what it ran). ``--neighbour 3/30`` runs each
+run beside a noisy neighbour (``benchmarks/neighbour.py``). ``--lockstep`` runs without
 ``--realtime`` (the plant waits for the controller), as issue 12's tracking goal
 lines do.
 """
@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmpc.config import atomic_write_text
 from gcmpc.diablo.scenarios import SPIN_YAW_RATE
 
 
@@ -267,9 +268,9 @@ def main() -> None:
                         f"{100 * (stolen_share(m) or 0.0):.1f} %",
                         file=sys.stderr,
                     )
+                    if args.out is not None:  # every finished run is kept
+                        atomic_write_text(args.out, json.dumps(rows, indent=2) + "\n")
     print(table(rows))
-    if args.out is not None:
-        args.out.write_text(json.dumps(rows, indent=2) + "\n")
 
 
 if __name__ == "__main__":
