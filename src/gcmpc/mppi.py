@@ -252,7 +252,9 @@ class MPPIConfig:
             first judged as "sized" does, each later one by the speed the call
             before it measured), the last ones a single round each, until no
             round fits; a late cycle then overruns by at most the tail of its
-            last small call, not of the whole cycle's rollouts.
+            last small call, not of the whole cycle's rollouts; measured on a
+            slow, shared machine where cycles ran near the first batch: the same
+            tracking and late commands as "sized" (``docs/realtime.md``).
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).
