@@ -199,3 +199,24 @@ def test_the_summary_says_when_the_hypervisor_took_the_cpu(
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["machine"]["cpu_steal_share"] == stolen
     assert ("hypervisor took 20.0 % of the CPU" in printed) == (stolen > 0)
+
+
+def test_the_summary_says_when_the_budget_left_only_its_least_rollouts(
+    tmp_path, capsys
+):
+    base = ["track", *TINY, "--value", "none", "--no-video"]
+    # a budget no cycle can keep: every cycle runs its first batch, 3 of K = 8
+    assert main([*base, "--time-budget-ms", "0.001", "--out", str(tmp_path / "a")]) == 0
+    printed = capsys.readouterr().out
+    metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert metrics["floor_samples"] == 3
+    assert metrics["floor_cycles"] == metrics["cycles"] > 0
+    assert metrics["mean_samples"] == 3.0
+    n = metrics["cycles"]
+    assert f"note: {n} of {n} cycles ran only the least rollouts" in printed
+    # without a budget every cycle runs all K: nothing to note
+    assert main([*base, "--out", str(tmp_path / "b")]) == 0
+    printed = capsys.readouterr().out
+    metrics = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert "floor_cycles" not in metrics and metrics["mean_samples"] == 8.0
+    assert "least rollouts" not in printed

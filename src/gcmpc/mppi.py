@@ -153,6 +153,14 @@ def noise_cost(noise: np.ndarray, precision: np.ndarray) -> np.ndarray:
     return np.einsum("khi,ij,khj->kh", noise, precision, noise, optimize=True)
 
 
+def budget_batch_ends(num_samples: int, budget_batches: int) -> list[int]:
+    """The end rows of the batches a time budget splits the K rollouts into
+    (:attr:`MPPIConfig.budget_batches`, as evenly as K allows); the first is the
+    least a budgeted cycle runs."""
+    n_b = min(int(budget_batches), num_samples)
+    return sorted({round(num_samples * (b + 1) / n_b) for b in range(n_b)} - {0})
+
+
 @dataclass(slots=True)
 class RolloutBatch:
     """The rollouts of one cycle, as the costs see them.
@@ -528,8 +536,8 @@ class MPPI:
         # Under a time budget: the batches' end rows (without one, one batch: all
         # K), and, made on first use, the rollout arguments and batch views of the
         # first e rows for each number e of rollouts a cycle can stop at
-        n_b = min(int(cfg.budget_batches), K) if cfg.time_budget is not None else 1
-        self._ends = sorted({round(K * (b + 1) / n_b) for b in range(n_b)} - {0})
+        n_b = cfg.budget_batches if cfg.time_budget is not None else 1
+        self._ends = budget_batch_ends(K, n_b)
         self._first = self._ends[0]  # the rollouts a budgeted cycle always runs
         self._all_rows = (
             self._models, self._x0, self._ctrl, self._state_out, self._sens_out

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from gcmpc.checks import nonnegative, positive
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.model import SURROGATE_SOLVERS
 from gcmpc.diablo.scenarios import (
     PLAIN_HORIZON,
@@ -55,7 +56,11 @@ from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
 from gcmpc.loop import LATENCY_MODES, REALTIME_MISS_RATE, realtime_budget
 from gcmpc.machine import STOLEN_NOTICE, CpuClock
 from gcmpc.machine import describe as describe_machine
-from gcmpc.mppi import BUDGET_MODES
+from gcmpc.mppi import BUDGET_MODES, budget_batch_ends
+
+#: the summary notes when at least this share of a budgeted run's cycles ran only
+#: the budget's least rollouts (the machine's speed, not the controller, set them)
+FLOOR_NOTICE = 0.5
 
 
 def register(subparsers) -> None:
@@ -450,7 +455,7 @@ def run_track(
         "num_samples": cfg.controller.num_samples,
         **m.to_dict(),
         "max_abs_yaw_rate": max_abs_yaw_rate(ep),
-        **_sample_counts(ep, cfg.controller.num_samples),
+        **_sample_counts(ep, cfg.controller),
         "machine": {**describe_machine(), "cpu_steal_share": steal},
     }
     buf = io.BytesIO()
@@ -462,15 +467,22 @@ def run_track(
     return metrics, files
 
 
-def _sample_counts(ep, num_samples: int) -> dict:
-    """What a time budget cut: the cycles that used fewer than K rollouts and
-    the mean rollouts per cycle (nothing when the controller does not say)."""
+def _sample_counts(ep, controller: ControllerConfig) -> dict:
+    """What a time budget cut: the cycles that used fewer than K rollouts, the
+    mean rollouts per cycle, and under a budget the cycles that ran no more than
+    its least, the first batch (nothing when the controller does not say)."""
     if ep.samples.size == 0:
         return {}
-    return {
-        "cut_cycles": int(np.sum(ep.samples < num_samples)),
+    K = controller.num_samples
+    out = {
+        "cut_cycles": int(np.sum(ep.samples < K)),
         "mean_samples": float(np.mean(ep.samples)),
     }
+    if controller.time_budget is not None:
+        floor = budget_batch_ends(K, controller.budget_batches)[0]
+        out["floor_samples"] = floor
+        out["floor_cycles"] = int(np.sum(ep.samples <= floor)) if floor < K else 0
+    return out
 
 
 def _recorder(cfg: TrackConfig, plant, path: Path, ref_path: np.ndarray):
@@ -559,6 +571,17 @@ def run(args: argparse.Namespace) -> int:
             f"{metrics['cut_cycles']} {calls} stopped early, "
             f"{metrics['mean_samples']:.1f} rollouts per {calls[:-1]} on average"
         )
+        floor = metrics.get("floor_cycles", 0)
+        if floor and floor >= FLOOR_NOTICE * metrics[calls]:
+            print(
+                f"note: {floor} of {metrics[calls]} {calls} ran only the least "
+                f"rollouts, the first of {cfg.controller.budget_batches} batches "
+                f"({metrics['floor_samples']} of K={cfg.controller.num_samples}): "
+                f"on this machine the budget left room for no more, and the "
+                f"tracking pays for it "
+                f"(docs/realtime.md, 'Filling the budget'); `gcmpc bench mppi` "
+                f"measures the machine, `--delay-ms D` runs the latency with all K"
+            )
     stolen = metrics["machine"].get("cpu_steal_share")
     if stolen is not None and stolen >= STOLEN_NOTICE:
         print(
