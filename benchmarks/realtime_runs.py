@@ -11,8 +11,9 @@ exactly (the delays are measured), so run several seeds, on an idle machine.
 
 prints one row per task and variant (RMS and max |yaw rate| per seed, late %,
 the age of the plan followed with ``--latency async``, falls, spins, cycles cut
-by the budget) and with ``--out FILE`` writes every run's metrics as JSON, after
-each run (an interrupted block keeps what it ran). ``--neighbour 3/30`` runs each
+by the budget and those at its floor, its least rollouts) and with ``--out FILE``
+writes every run's metrics as JSON, after each run (an interrupted block keeps
+what it ran). ``--neighbour 3/30`` runs each
 run beside a noisy neighbour (``benchmarks/neighbour.py``). ``--lockstep`` runs without
 ``--realtime`` (the plant waits for the controller), as issue 12's tracking goal
 lines do.
@@ -95,8 +96,8 @@ def table(rows: list[dict]) -> str:
     lines = []
     lines.append(
         "| task | variant | RMS (m) per seed | max |w| (rad/s) per seed "
-        "| late % per seed | plan age p50/p99 ms | falls | spins | cut cycles % "
-        "| mean rollouts | CPU stolen % per seed |"
+        "| late % per seed | plan age p50/p99 ms | falls | spins "
+        "| cut / floor cycles % | mean rollouts | CPU stolen % per seed |"
     )
     lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for task in tasks:
@@ -119,8 +120,11 @@ def table(rows: list[dict]) -> str:
             )
             falls = sum(bool(r["fell"]) for r in rs)
             spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
+            # cut: the cycles a budget stopped early; floor: those of them that
+            # ran only its least rollouts (gcmpc track's floor_cycles)
             cut = ", ".join(
-                f"{100 * r['cut_cycles'] / n:.1f}" if "cut_cycles" in r else "-"
+                (f"{100 * r['cut_cycles'] / n:.1f}" if "cut_cycles" in r else "-")
+                + (f"/{100 * r['floor_cycles'] / n:.1f}" if "floor_cycles" in r else "")
                 for r, n in zip(rs, n_calls, strict=True)
             )
             mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
