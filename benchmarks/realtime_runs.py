@@ -13,10 +13,9 @@ prints one row per task and variant (RMS and max |yaw rate| per seed, late %,
 the age of the plan followed with ``--latency async``, falls, spins, cycles cut
 by the budget and those at its floor, its least rollouts) and with ``--out FILE``
 writes every run's metrics as JSON, after each run (an interrupted block keeps
-what it ran). ``--neighbour 3/30`` runs each
-run beside a noisy neighbour (``benchmarks/neighbour.py``). ``--lockstep`` runs without
-``--realtime`` (the plant waits for the controller), as issue 12's tracking goal
-lines do.
+what it ran). ``--neighbour 3/30`` runs each run beside a noisy neighbour
+(``benchmarks/neighbour.py``). ``--lockstep`` runs without ``--realtime`` (the
+plant waits for the controller), as issue 12's tracking goal lines do.
 """
 
 from __future__ import annotations
