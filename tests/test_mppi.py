@@ -17,6 +17,7 @@ from gcmpc.mppi import (
     MPPI,
     MPPIConfig,
     RolloutBatch,
+    budget_batch_ends,
     noise_cost,
     sensor_slice,
     state_layout,
@@ -713,6 +714,13 @@ def test_a_budget_already_spent_keeps_the_first_batch(mode):
     np.testing.assert_allclose(part.plan, np.einsum("k,khu->hu", w, controls[:10]))
     assert part.nominal_cost == full.nominal_cost  # sample 0 is in the first batch
     assert not np.allclose(part.plan, full.plan)
+
+
+def test_budget_batch_ends_are_the_rows_each_batch_ends_at():
+    assert budget_batch_ends(30, 3) == [10, 20, 30]
+    assert budget_batch_ends(7, 3) == [2, 5, 7]
+    assert budget_batch_ends(4, 9) == [1, 2, 3, 4]  # no more batches than rollouts
+    assert budget_batch_ends(5, 1) == [5]
 
 
 @pytest.mark.parametrize("mode", BUDGET_MODES)
