@@ -213,7 +213,7 @@ def test_the_summary_says_when_the_budget_left_only_its_least_rollouts(
     assert metrics["floor_cycles"] == metrics["cycles"] > 0
     assert metrics["mean_samples"] == 3.0
     n = metrics["cycles"]
-    assert f"note: {n} of {n} cycles ran only the least rollouts" in printed
+    assert f"note: {n} of {n} cycles ran only the budget's least rollouts" in printed
     # without a budget every cycle runs all K: nothing to note
     assert main([*base, "--out", str(tmp_path / "b")]) == 0
     printed = capsys.readouterr().out

@@ -574,8 +574,8 @@ def run(args: argparse.Namespace) -> int:
         floor = metrics.get("floor_cycles", 0)
         if floor and floor >= FLOOR_NOTICE * metrics[calls]:
             print(
-                f"note: {floor} of {metrics[calls]} {calls} ran only the least "
-                f"rollouts, the first of {cfg.controller.budget_batches} batches "
+                f"note: {floor} of {metrics[calls]} {calls} ran only the budget's "
+                f"least rollouts, its first batch "
                 f"({metrics['floor_samples']} of K={cfg.controller.num_samples}): "
                 f"on this machine the budget left room for no more, and the "
                 f"tracking pays for it "
