@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from mujoco import rollout as mj_rollout
 
+import gcmpc.mppi
 from gcmpc.mppi import (
     BUDGET_MODES,
     DIABLO_SIGMA,
@@ -835,27 +836,71 @@ def test_a_budget_counts_from_the_cycle_start(mode):
     assert late.samples == 10
 
 
-@pytest.mark.parametrize("mode", BUDGET_MODES)
+def _overrun_whole(mppi, x):
+    """A cycle of all K rollouts that ends past its budget: sized as if a rollout
+    and the cost evaluation took no time, begun so that the budget less the
+    margin leaves 2 ms, and its rollouts held up until 1 ms past the budget."""
+    budget = mppi.config.time_budget
+    started = time.perf_counter() - budget + mppi.budget_margin + 0.002
+
+    def held_up(a=0, e=None):
+        MPPI._rollout(mppi, a, e)
+        time.sleep(max(0.0, started + budget - time.perf_counter()) + 0.001)
+
+    mppi._rollout = held_up
+    mppi._per_round.clear()
+    mppi._per_round.append(1e-12)
+    mppi._post_s = 0.0
+    try:
+        return mppi.step(x, started=started)[1]
+    finally:
+        del mppi._rollout
+
+
+@pytest.mark.parametrize("mode", ["sized", "refined", "filled"])
 def test_overruns_teach_a_margin_that_shrinks_the_next_cycles(mode):
-    # a 1 s budget, overrun by cycles said to have begun 10 s ago: each widens
-    # the margin by MARGIN_STEP of the budget (less the rate), up to the budget;
-    # then a cycle begun now, well on time, is cut to the first batch by the
-    # margin alone, and narrows it by MARGIN_STEP x the rate
+    # a 0.1 s budget overrun by a cycle of all 30 rollouts: the overrun widens
+    # the margin by MARGIN_STEP of the budget (less the rate), at most to the
+    # budget; then a cycle begun now, well on time, is cut to the first batch
+    # by the margin alone, and narrows it by MARGIN_STEP x the rate
+    rate, budget = 0.01, 0.1
+    step = MARGIN_STEP * budget
+    with _ball_mppi(time_budget=budget, budget_mode=mode, budget_miss_rate=rate) as m:
+        x = _state(m.model, mujoco.MjData(m.model))
+        assert m.step(x)[1].samples == 30 and m.budget_margin == 0.0
+        assert _overrun_whole(m, x).samples == 30
+        assert m.budget_margin == pytest.approx(step * (1 - rate))
+        m.budget_margin = budget - 0.5 * step
+        assert _overrun_whole(m, x).samples == 30
+        assert m.budget_margin == budget  # at most the budget
+        assert m.step(x)[1].samples == 10
+        assert m.budget_margin == pytest.approx(budget - step * rate)
+    # without a rate the same overruns leave the next cycle whole
+    with _ball_mppi(time_budget=budget, budget_mode=mode) as m:
+        x = _state(m.model, mujoco.MjData(m.model))
+        m.step(x)
+        for _ in range(3):
+            assert _overrun_whole(m, x).samples == 30
+        assert m.step(x)[1].samples == 30 and m.budget_margin == 0.0
+
+
+@pytest.mark.parametrize("mode", BUDGET_MODES)
+def test_overruns_of_the_first_batch_alone_leave_the_margin(mode, monkeypatch):
+    # cycles begun 10 s before a 1 s budget run their first batch only and end
+    # past it: no margin could have cut them, so the margin stays 0 and the next
+    # cycle on time runs all 30; counting them (MARGIN_FLOOR_OVERRUNS) widens it
     rate = 0.01
     with _ball_mppi(time_budget=1.0, budget_mode=mode, budget_miss_rate=rate) as mppi:
         x = _state(mppi.model, mujoco.MjData(mppi.model))
-        assert mppi.step(x)[1].samples == 30 and mppi.budget_margin == 0.0
-        mppi.step(x, started=time.perf_counter() - 10.0)
-        assert mppi.budget_margin == pytest.approx(MARGIN_STEP * (1 - rate))
-        for _ in range(30):
-            mppi.step(x, started=time.perf_counter() - 10.0)
-        assert mppi.budget_margin == 1.0  # at most the budget
-        on_time = mppi.step(x)[1]
-        assert on_time.samples == 10
-        assert mppi.budget_margin == pytest.approx(1.0 - MARGIN_STEP * rate)
-    # without a rate the same overruns leave the next cycle whole
-    with _ball_mppi(time_budget=1.0, budget_mode=mode) as mppi:
+        mppi.step(x)
+        for _ in range(3):
+            assert mppi.step(x, started=time.perf_counter() - 10.0)[1].samples == 10
+        assert mppi.budget_margin == 0.0
+        assert mppi.step(x)[1].samples == 30
+    monkeypatch.setattr(gcmpc.mppi, "MARGIN_FLOOR_OVERRUNS", True)
+    with _ball_mppi(time_budget=1.0, budget_mode=mode, budget_miss_rate=rate) as mppi:
         x = _state(mppi.model, mujoco.MjData(mppi.model))
+        mppi.step(x)
         for _ in range(3):
             mppi.step(x, started=time.perf_counter() - 10.0)
-        assert mppi.step(x)[1].samples == 30 and mppi.budget_margin == 0.0
+        assert mppi.budget_margin == pytest.approx(3 * MARGIN_STEP * (1 - rate))

@@ -72,6 +72,10 @@ FILL_SHARE = 0.5
 #: with a ``budget_miss_rate``: how far one overrun moves the budget's margin, as
 #: a share of the budget (a cycle on time moves it back by this times the rate)
 MARGIN_STEP = 0.05
+#: whether an overrun of a cycle that ran only the budget's first batch widens the
+#: margin (False: it does not, the margin could not have cut that cycle; True:
+#: every overrun does, as before; ``docs/realtime.md``)
+MARGIN_FLOOR_OVERRUNS = False
 
 # Components of mjSTATE_FULLPHYSICS in the order mj_getState writes them.
 _STATE_PARTS: tuple[tuple[str, mujoco.mjtState], ...] = (
@@ -273,9 +277,10 @@ class MPPIConfig:
             own overruns so that about this share of them end past it (a quantile
             tracker: an overrun widens the margin by ``MARGIN_STEP`` of the
             budget, a cycle on time narrows it by that times the rate; it stays
-            within [0, budget]). Measured in real-time runs: r = 0.005 before an
-            8 ms budget kept the late commands of a 10 ms cycle under 1 %
-            (``docs/realtime.md``).
+            within [0, budget]; the overrun of a cycle that ran only the first
+            batch, which no margin could have cut, leaves it as it is).
+            Measured in real-time runs: r = 0.005 before an 8 ms budget kept
+            the late commands of a 10 ms cycle under 1 % (``docs/realtime.md``).
 
     The defaults of the warm start (repeat the last knot), the nominal sample (on)
     and the noise form (3 interpolated knots) are what measured best across the
@@ -741,12 +746,15 @@ class MPPI:
         rate = self.config.budget_miss_rate
         if budget is not None and rate is not None:
             # the margin's quantile tracker: it settles where a share `rate` of
-            # the cycles end past the budget
-            late = float(t_end > deadline)
-            self.budget_margin = min(
-                budget,
-                max(0.0, self.budget_margin + MARGIN_STEP * budget * (late - rate)),
-            )
+            # the cycles it could have cut end past the budget. A cycle that ran
+            # only its first batch could not have been cut: its overrun says the
+            # machine is slow, which the sizing already learns, not that the
+            # margin is short, and widening on it would pin the margin at the
+            # budget through a slow stretch (MARGIN_FLOOR_OVERRUNS)
+            late = t_end > deadline
+            if not late or K > self._first or MARGIN_FLOOR_OVERRUNS:
+                moved = self.budget_margin + MARGIN_STEP * budget * (late - rate)
+                self.budget_margin = min(budget, max(0.0, moved))
         info = MPPIInfo(
             cost=cost,
             nominal_cost=float(S[0]) if self.config.include_nominal else None,
