@@ -839,9 +839,9 @@ def test_a_budget_counts_from_the_cycle_start(mode):
 def _overrun_whole(mppi, x):
     """A cycle of all K rollouts that ends past its budget: sized as if a rollout
     and the cost evaluation took no time, begun so that the budget less the
-    margin leaves 2 ms, and its rollouts held up until 1 ms past the budget."""
+    margin leaves 20 ms, and its rollouts held up until 1 ms past the budget."""
     budget = mppi.config.time_budget
-    started = time.perf_counter() - budget + mppi.budget_margin + 0.002
+    started = time.perf_counter() - budget + mppi.budget_margin + 0.02
 
     def held_up(a=0, e=None):
         MPPI._rollout(mppi, a, e)
