@@ -9,18 +9,21 @@ of CPU time the machine's hypervisor took (``gcmpc.machine.CpuClock``).
 
     python benchmarks/budget_trace.py [--tasks flat,slope,ramps] [--seeds 1,2] \\
         [--duration 10] [--sizing slowest|median] [--floor-overruns skip|count] \\
-        [--hog START,SECONDS] [--flags "..."] [--json]
+        [--margin-step S] [--hog START,SECONDS] [--flags "..."] [--json]
 
 ``--sizing median`` sizes each cycle by the median time per rollout of the recent
 calls instead of the slowest (the shipped rule), leaving the tail to the margin:
 a variant to measure, patched in for the run. ``--floor-overruns count`` lets the
 overrun of a cycle that ran only the budget's first batch widen the margin as
 every overrun once did (``gcmpc.mppi.MARGIN_FLOOR_OVERRUNS``; ``skip``, the
-shipped rule, leaves the margin then). ``--hog START,SECONDS`` loads every core
-with a noisy neighbour (``benchmarks/neighbour.py``, spinning 29 ms of every 30)
-from START seconds into the run for SECONDS, a slow stretch of the machine made
-on purpose; the run is then also summed up before, during
-and after it (cycles, late commands, median rollouts and margin).
+shipped rule, leaves the margin then). ``--margin-step S`` moves the margin by S
+of the budget per overrun instead of ``gcmpc.mppi.MARGIN_STEP`` (the same share
+of late cycles, learned and unlearned S / MARGIN_STEP times as fast).
+``--hog START,SECONDS`` loads every core with a noisy neighbour
+(``benchmarks/neighbour.py``, spinning 29 ms of every 30) from START seconds into
+the run for SECONDS, a slow stretch of the machine made on purpose; the run is
+then also summed up before, during and after it (cycles, late commands, median
+rollouts and margin).
 
 prints one block per run: late commands, RMS, CPU stolen, and p10/p50/p90/p99/max
 of each trace. Run it on an idle machine.
@@ -118,6 +121,7 @@ def one_run(
     flags: tuple[str, ...] = (),
     floor_overruns: str = "skip",
     hog: tuple[float, float] | None = None,
+    margin_step: float | None = None,
 ) -> dict:
     rows: list[tuple[float, ...]] = []
     wall: list[float] = []
@@ -146,8 +150,10 @@ def one_run(
         return u, info
 
     mppi.MPPI.step = traced
-    counted = mppi.MARGIN_FLOOR_OVERRUNS
+    counted, shipped_step = mppi.MARGIN_FLOOR_OVERRUNS, mppi.MARGIN_STEP
     mppi.MARGIN_FLOOR_OVERRUNS = floor_overruns == "count"
+    if margin_step is not None:
+        mppi.MARGIN_STEP = margin_step
     try:
         with tempfile.TemporaryDirectory() as tmp:
             argv = ["track", "--task", task, "--seed", str(seed), "--realtime"]
@@ -161,7 +167,7 @@ def one_run(
                 compute_ms = np.array(ep["compute_ms"])
     finally:
         mppi.MPPI.step = step
-        mppi.MARGIN_FLOOR_OVERRUNS = counted
+        mppi.MARGIN_FLOOR_OVERRUNS, mppi.MARGIN_STEP = counted, shipped_step
         if timer is not None:
             timer.cancel()  # not yet started: never; started: waited for
             if timer.is_alive():
@@ -184,6 +190,7 @@ def one_run(
         "seed": seed,
         "sizing": sizing,
         "floor_overruns": floor_overruns,
+        "margin_step": mppi.MARGIN_STEP if margin_step is None else margin_step,
         "flags": " ".join(flags),
         **extra,
         "cycles": m["cycles"],
@@ -206,6 +213,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizing", choices=("slowest", "median"), default="slowest")
     ap.add_argument("--floor-overruns", choices=("skip", "count"), default="skip")
     ap.add_argument(
+        "--margin-step",
+        type=float,
+        default=None,
+        help=f"the margin's step, a share of the budget (default {mppi.MARGIN_STEP})",
+    )
+    ap.add_argument(
         "--hog",
         default=None,
         help="START,SECONDS: load every core from START s into the run for SECONDS",
@@ -218,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     flags = tuple(args.flags.split())
+    if args.margin_step is not None and not 0 < args.margin_step <= 1:
+        ap.error(f"--margin-step takes a share in (0, 1], got {args.margin_step}")
     hog = None
     if args.hog:
         try:
@@ -230,7 +245,14 @@ def main(argv: list[str] | None = None) -> int:
             )
     runs = [
         one_run(
-            task, int(seed), args.duration, args.sizing, flags, args.floor_overruns, hog
+            task,
+            int(seed),
+            args.duration,
+            args.sizing,
+            flags,
+            args.floor_overruns,
+            hog,
+            args.margin_step,
         )
         for seed in args.seeds.split(",")
         for task in args.tasks.split(",")
@@ -243,7 +265,12 @@ def main(argv: list[str] | None = None) -> int:
         stolen = r["cpu_steal_share"]
         how = " ".join(
             x
-            for x in (r["sizing"], f"floor overruns {r['floor_overruns']}", r["flags"])
+            for x in (
+                r["sizing"],
+                f"floor overruns {r['floor_overruns']}",
+                f"margin step {r['margin_step']}",
+                r["flags"],
+            )
             if x
         )
         print(
