@@ -9,7 +9,8 @@ after each terminal evaluation.
         --support-z 4 --samples 10,30 [--seeds 22,23] [--duration 10] [--flags "..."]
 
 prints per K and seed: the median and p10 of the rollouts inside, the share of
-cycles with none or one inside, and the run's RMS and max |yaw rate|.
+cycles with none or one inside, the observation features most often furthest out
+(with ``--json``), and the run's RMS and max |yaw rate|.
 """
 
 from __future__ import annotations
@@ -29,13 +30,16 @@ from gcmpc.cli import main as gcmpc_main
 
 def one_run(value: str, z: float, k: int, seed: int, duration: float, flags) -> dict:
     inside: list[int] = []
+    outside_by: list[np.ndarray] = []  # the feature furthest out, per rollout out
     terminal = value_mpc.ValueMPC._terminal
 
     def counted(self, batch):
         v = terminal(self, batch)
         if self._support is not None:
             zs = self._z[: v.shape[0]]  # |o - mean| / std of this batch
-            inside.append(int((zs.max(axis=1) <= self._support[2]).sum()))
+            out = zs.max(axis=1) > self._support[2]
+            inside.append(int((~out).sum()))
+            outside_by.append(zs[out].argmax(axis=1))
         return v
 
     value_mpc.ValueMPC._terminal = counted
@@ -52,6 +56,9 @@ def one_run(value: str, z: float, k: int, seed: int, duration: float, flags) -> 
         value_mpc.ValueMPC._terminal = terminal
     m = json.loads(out.getvalue())
     n = np.array(inside)
+    by = np.concatenate(outside_by) if outside_by else np.zeros(0, int)
+    features, counts = np.unique(by, return_counts=True)
+    top = np.argsort(counts)[::-1][:3]
     return {
         "samples": k,
         "seed": seed,
@@ -60,6 +67,11 @@ def one_run(value: str, z: float, k: int, seed: int, duration: float, flags) -> 
         "inside_p10": float(np.percentile(n, 10)),
         "share_none_inside": float(np.mean(n == 0)),
         "share_one_inside": float(np.mean(n == 1)),
+        # of the rollouts outside: the observation features most often furthest
+        # out (index into the task's observation, share of those rollouts)
+        "outside_by": {
+            int(features[i]): float(counts[i] / max(by.size, 1)) for i in top
+        },
         "rms_error_m": m["rms_error_m"],
         "max_abs_yaw_rate": m["max_abs_yaw_rate"],
         "fell": m["fell"],
