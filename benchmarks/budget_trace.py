@@ -185,6 +185,13 @@ def one_run(
         t = np.array(wall[:n]) - wall[0]
         at = [x - wall[0] for x in spans]
         extra = {"hog": list(hog), **_windows(t, compute_ms[:n], trace[:n], at)}
+        in_windows = sum(extra[w]["late"] for w in ("before", "during", "after"))
+        if in_windows != m["deadline_misses"]:  # LATE_MS is not this run's rule
+            raise SystemExit(
+                f"the hog's windows count {in_windows} late commands, the run "
+                f"{m['deadline_misses']}: they follow the default latency's rule "
+                f"(late past {LATE_MS} ms); leave --latency out of --flags with --hog"
+            )
     return {
         "task": task,
         "seed": seed,
@@ -248,11 +255,11 @@ def main(argv: list[str] | None = None) -> int:
             task,
             int(seed),
             args.duration,
-            args.sizing,
-            flags,
-            args.floor_overruns,
-            hog,
-            args.margin_step,
+            sizing=args.sizing,
+            flags=flags,
+            floor_overruns=args.floor_overruns,
+            hog=hog,
+            margin_step=args.margin_step,
         )
         for seed in args.seeds.split(",")
         for task in args.tasks.split(",")
