@@ -64,3 +64,44 @@ def test_support_z_needs_a_support():
         ValueMPC(cfg.task("flat"), cfg, value=Constant())
     with pytest.raises(ValueError, match="support_z"):
         ControllerConfig(support_z=-1.0)
+
+
+def test_a_soft_bound_ranks_the_end_states_outside_by_how_far_out_they_are():
+    hard = ControllerConfig(horizon=5, num_samples=6, nthread=0, support_z=1.0)
+    soft = ControllerConfig(
+        horizon=5, num_samples=6, nthread=0, support_z=1.0, support_width=2.0
+    )
+    task = hard.task("flat")
+    state = DiabloPlant(None).mpc_state().copy()
+    plain = ControllerConfig(horizon=5, num_samples=6, nthread=0)
+    with ValueMPC(task, plain, value=Constant()) as probe:
+        probe.act(state, np.zeros((6, 2)))
+        batch = probe.mppi.batch
+        o = task.observation(batch.sensordata[:, -1]).copy()
+    # a support centred on the first end state, one feature's std set so that
+    # the end states lie 0, ..., 5 stds past the bound of 1 std in that feature
+    f = int(np.argmax(np.ptp(o, axis=0)))
+    spread = np.abs(o[:, f] - o[0, f])
+    mean = o[0].copy()
+    std = np.full(task.obs_dim, 1e6)
+    std[f] = spread.max() / 6.0
+    support = {"mean": mean.tolist(), "std": std.tolist()}
+    excess = np.maximum(spread / std[f] - 1.0, 0.0)
+    with ValueMPC(task, soft, value=Constant(), support=support) as mpc:
+        v = mpc._terminal(batch)
+        # each 2 stds past the bound add T / gamma^H to V: the weight over e
+        per_std = soft.temperature / (2.0 * mpc.mppi.terminal_discount)
+        np.testing.assert_allclose(v, np.minimum(1.0 + per_std * excess, mpc.value_max))
+        assert np.all(v[excess == 0] == 1.0)
+        assert np.all(v[excess > 0] > 1.0)
+    with ValueMPC(task, hard, value=Constant(), support=support) as mpc:
+        v = mpc._terminal(batch)
+        assert np.all(v[excess > 0] == mpc.value_max)
+        assert np.all(v[excess == 0] == 1.0)
+
+
+def test_a_soft_bound_needs_the_bound():
+    with pytest.raises(ValueError, match="support_z"):
+        ControllerConfig(support_width=1.0)
+    with pytest.raises(ValueError, match="support_width"):
+        ControllerConfig(support_z=4.0, support_width=-1.0)

@@ -65,6 +65,12 @@ class ValueMPCConfig:
     #: mean over the value's training data gets the largest value instead of V
     #: (0: off, the paper's form; needs a value with ``obs_support``)
     support_z: float = 0.0
+    #: how the bound of ``support_z`` acts: 0 (a hard bound), every end state
+    #: past it gets the largest value; w > 0 (a soft one), each w standard
+    #: deviations past it divide the rollout's MPPI weight by e, at most the
+    #: largest value, so that the rollouts outside still compete, ranked by how
+    #: far out they end (for few rollouts, where the hard bound leaves a handful)
+    support_width: float = 0.0
     #: with an ensemble of values (``ValueMPC(value=[V_1, ..., V_n])``): the
     #: terminal cost is mean + ``ensemble_kappa`` x std over the members, a
     #: penalty on their disagreement (0: their mean)
@@ -105,6 +111,16 @@ class ValueMPCConfig:
         if not self.support_z >= 0:
             raise ValueError(
                 f"controller.support_z must be >= 0 (0: off), got {self.support_z}"
+            )
+        if not self.support_width >= 0:
+            raise ValueError(
+                f"controller.support_width must be >= 0 (0: a hard bound), got "
+                f"{self.support_width}"
+            )
+        if self.support_width > 0 and not self.support_z > 0:
+            raise ValueError(
+                "controller.support_width softens the bound of support_z, which "
+                "is off (0): set support_z > 0 too, or support_width = 0"
             )
         if self.time_budget is not None and not self.time_budget > 0:
             raise ValueError(
@@ -237,6 +253,7 @@ class ValueMPC:
             # a feature constant in training (std 0) may not move at all
             self._support = (mean, 1.0 / np.maximum(std, 1e-9), cfg.support_z)
             self._z = np.empty((K, task.obs_dim))
+            self._excess = np.empty(K)
         #: the largest discounted cost-to-go: c_max / (1 - gamma)
         self.value_max = task.max_stage_cost / max(1.0 - cfg.gamma, 1e-3)
         self.mppi = MPPI(
@@ -280,15 +297,37 @@ class ValueMPC:
         np.clip(v, 0.0, self.value_max, out=v)
         v[self.task.fallen(sd)] = self.value_max
         if self._support is not None:  # unfamiliar end states: the worst
-            mean, inv_std, zmax = self._support
-            z = self._z[: sd.shape[0]]
-            np.subtract(o, mean, out=z)
-            z *= inv_std
-            np.abs(z, out=z)
-            v[z.max(axis=1) > zmax] = self.value_max
+            self._guard(o, sd, v)
         if self.config.value_weight != 1.0:
             v *= self.config.value_weight
         return v
+
+    def _guard(self, o: np.ndarray, sd: np.ndarray, v: np.ndarray) -> None:
+        """Pessimism towards the end states ``o`` outside the value's training
+        support, in place on ``v`` (``support_z``, ``support_width``)."""
+        mean, inv_std, zmax = self._support
+        k = o.shape[0]
+        z = self._z[:k]
+        np.subtract(o, mean, out=z)
+        z *= inv_std
+        np.abs(z, out=z)
+        excess = self._excess[:k]
+        np.max(z, axis=1, out=excess)
+        excess -= zmax
+        width = self.config.support_width
+        if width == 0:  # the hard bound
+            v[excess > 0] = self.value_max
+            return
+        # the soft bound: T / w per std past it in the trajectory cost S (which
+        # takes V discounted by gamma^H and scaled by value_weight), so each w
+        # stds divide the weight exp(-S / T) by e
+        np.maximum(excess, 0.0, out=excess)
+        mppi = self.mppi
+        excess *= mppi.config.temperature / (
+            width * mppi.terminal_discount * max(self.config.value_weight, 1e-12)
+        )
+        v += excess
+        np.minimum(v, self.value_max, out=v)
 
     def reset(self, *, seed: int | None = None) -> None:
         """Nominal back to the task's nominal control; optionally reseed.

@@ -122,6 +122,13 @@ def register(subparsers) -> None:
         "data get the largest value (0: off; controller.support_z)",
     )
     p.add_argument(
+        "--support-width",
+        type=float,
+        default=None,
+        help="with --support-z: a soft bound, each this many stds past it divide "
+        "the rollout's weight by e (0: the hard bound; controller.support_width)",
+    )
+    p.add_argument(
         "--ensemble-kappa",
         type=float,
         default=None,
@@ -277,6 +284,7 @@ def resolve(args: argparse.Namespace):
         ("mpc_ground", "mpc_ground"),
         ("mpc_solver", "mpc_solver"),
         ("support_z", "support_z"),
+        ("support_width", "support_width"),
         ("budget_mode", "budget_mode"),
         ("budget_batches", "budget_batches"),
         ("ensemble_kappa", "ensemble_kappa"),
