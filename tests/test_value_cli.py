@@ -91,6 +91,18 @@ def test_value_command_shows_and_sets(tmp_path, value, make_value, capsys):
     assert main(["value", value]) == 0
     text = capsys.readouterr().out
     assert "run settings: temperature = 20.0 (trained with 10.0)" in text
+    assert "support guard" not in text  # off: not said
+    for settings, said in (
+        (["support_z=4"], "support guard z 4 (hard)"),
+        (["support_z=4", "support_width=1.5"], "support guard z 4 (soft, width 1.5)"),
+    ):
+        sets = [a for kv in settings for a in ("--set", kv)]
+        assert main(["value", value, *sets]) == 0
+        assert said in capsys.readouterr().out
+    assert (
+        main(["value", value, "--unset", "support_z", "--unset", "support_width"]) == 0
+    )
+    capsys.readouterr()
     # a shipped value by name is shown, and changed only through its path or a copy
     assert main(["value", "slope_dr", "--set", "temperature=20"]) == 2
     err = capsys.readouterr().err

@@ -147,9 +147,18 @@ def _text(d: dict[str, Any]) -> str:
     lines.append(
         f"  controller: {c['num_samples']} samples, temperature {c['temperature']:g}, "
         f"noise knots {c['noise_knots']}, terminal alpha {c['terminal_alpha']}, "
-        f"MPC ground {c['mpc_ground']}"
+        f"MPC ground {c['mpc_ground']}" + _support_said(c)
     )
     return "\n".join(lines)
+
+
+def _support_said(c: dict) -> str:
+    """The controller line's words for the support guard, empty where it is off."""
+    if not c.get("support_z"):
+        return ""
+    width = c.get("support_width") or 0
+    bound = f"soft, width {width:g}" if width else "hard"
+    return f", support guard z {c['support_z']:g} ({bound})"
 
 
 def run(args: argparse.Namespace) -> int:
