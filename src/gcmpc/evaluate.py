@@ -120,20 +120,21 @@ def run_point(spec: EvalSpec, point: Point, *, nthread: int | None = 1) -> dict:
     goal = np.asarray(point[: task.goal_space.dim])
     seed = point_seed(spec.seed, point)
     ccfg = replace(spec.controller, seed=seed, nthread=nthread)
-    value = None
+    value = support = None
     if spec.value_path is not None:
-        value = cached_value(
+        value, meta = cached_value(
             spec.value_path,
             expect=task.checkpoint_expect(),
             max_batch=ccfg.num_samples,
-        )[0]
+        )
+        support = meta.get("obs_support")  # for a support guard (support_z)
     scene = task.mpc_scene(goal)
     # the goals as the task's training episodes give them (a constant goal, or
     # e.g. the Diablo's slope along the heading: DiabloTask.goal_planner)
     draw = EpisodeDraw(goal=goal, mpc_scene=scene, plant_scene=scene)
     planner = task.goal_planner(draw)
     plant = task.make_plant(scene, plant_dt=spec.plant_dt)
-    mpc = ValueMPC(task, ccfg, scene=scene, value=value)
+    mpc = ValueMPC(task, ccfg, scene=scene, value=value, support=support)
     sim = SimConfig(
         duration_s=spec.episode_s,
         control_period=ccfg.control_period,

@@ -179,6 +179,13 @@ class TrainConfig:
                 "train.end_state_targets must lie in [0, controller.num_samples = "
                 f"{self.controller.num_samples}], got {self.end_state_targets}"
             )
+        if self.controller.support_z > 0:
+            raise ValueError(
+                "controller.support_z guards a trained value by its training data; "
+                "a training run has none to guard by yet: train with support_z = 0, "
+                "then measure the value with it and store it as a run setting "
+                "(gcmpc value VALUE --set support_z=4)"
+            )
         share("train.resolve_fraction", self.resolve_fraction)
         if not self.episode_s > 0 or not self.eval_episode_s > 0:
             raise ValueError("train.episode_s and train.eval_episode_s must be > 0")
