@@ -148,9 +148,15 @@ def test_value_mpc_on_the_diablo_task_is_the_diablo_mpc_bit_for_bit(kind):
     task = cfg.task(kind)
     assert list(task.obs_names) == list(trained.meta["obs_layout"])
     diablo = DiabloMPC(
-        cfg, terrain=terrain, value=trained.value, goal_dim=trained.goal_dim
+        cfg,
+        terrain=terrain,
+        value=trained.value,
+        goal_dim=trained.goal_dim,
+        support=trained.support,
     )
-    generic = ValueMPC(task, cfg, scene=terrain, value=trained.value)
+    generic = ValueMPC(
+        task, cfg, scene=terrain, value=trained.value, support=trained.support
+    )
     try:
         assert diablo.task == generic.task
         a = _plant_states(DiabloPlant(terrain), diablo, goals, 6)

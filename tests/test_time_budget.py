@@ -29,9 +29,12 @@ def test_a_spent_budget_runs_the_value_on_the_first_batch():
     state = plant.mpc_state()
     goals = np.tile([0.5, 0.0], (base.horizon + 1, 1))
     task = base.task("flat")
-    full = ValueMPC(task, base, value=trained.value)
+    full = ValueMPC(task, base, value=trained.value, support=trained.support)
     cut = ValueMPC(
-        task, replace(base, time_budget=1e-9, budget_batches=4), value=trained.value
+        task,
+        replace(base, time_budget=1e-9, budget_batches=4),
+        value=trained.value,
+        support=trained.support,
     )
     with full, cut:
         _, a = full.act(state, goals)

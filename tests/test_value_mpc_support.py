@@ -105,3 +105,20 @@ def test_a_soft_bound_needs_the_bound():
         ControllerConfig(support_width=1.0)
     with pytest.raises(ValueError, match="support_width"):
         ControllerConfig(support_z=4.0, support_width=-1.0)
+
+
+def test_the_shipped_flat_value_runs_with_its_soft_guard_in_a_grid_evaluation():
+    from gcmpc.diablo.values import shipped_value, spec_from_checkpoint
+    from gcmpc.evaluate import evaluate
+
+    spec = spec_from_checkpoint(shipped_value("flat"), episode_s=0.05)
+    assert (spec.controller.support_z, spec.controller.support_width) == (4.0, 0.25)
+    res = evaluate(spec, spec.task.eval_goals()[:1], workers=1)
+    assert res["n"] == 1 and not res["points"][0]["fell"]
+
+
+def test_a_training_run_refuses_the_support_guard():
+    from gcmpc.train import TrainConfig
+
+    with pytest.raises(ValueError, match="gcmpc value VALUE --set support_z"):
+        TrainConfig(controller=ControllerConfig(support_z=4.0))

@@ -239,9 +239,10 @@ class ValueMPC:
         if value is not None and cfg.support_z > 0:
             if not support:
                 raise ValueError(
-                    "controller.support_z needs the value's training support "
-                    "(obs_support in its checkpoint, written by gcmpc train); this "
-                    "value has none: set support_z = 0 or retrain"
+                    f"controller.support_z = {cfg.support_z:g} needs the value's "
+                    "training support, and none was given: pass support= the "
+                    "checkpoint's obs_support (TrainedValue.support; a checkpoint "
+                    "written by gcmpc train has it), or set support_z = 0"
                 )
             mean = np.asarray(support["mean"], dtype=float)
             std = np.asarray(support["std"], dtype=float)

@@ -77,6 +77,8 @@ class DiabloMPC(ValueMPC):
             :class:`gcmpc.value.NumpyValue`.
         goal_dim: 2 (``[v, w]``, the flat task) or 3 (``[v, w, alpha_deg]``, the
             slope task).
+        support: the value's training support for ``config.support_z``
+            (:attr:`gcmpc.diablo.values.TrainedValue.support`).
     """
 
     def __init__(
@@ -86,11 +88,12 @@ class DiabloMPC(ValueMPC):
         terrain=None,
         value=None,
         goal_dim: int = 2,
+        support: dict | None = None,
     ) -> None:
         cfg = config or ControllerConfig()
         if goal_dim not in (2, 3):
             raise ValueError(f"goal_dim must be 2 or 3, got {goal_dim}")
         task = cfg.task("slope" if goal_dim == 3 else "flat")
-        super().__init__(task, cfg, scene=terrain, value=value)
+        super().__init__(task, cfg, scene=terrain, value=value, support=support)
         self.terrain = terrain
         self.cost_config = cfg.cost
