@@ -122,6 +122,12 @@ def test_onnx_equals_numpy_value(name, tmp_path):
         assert md["c_max"] == pytest.approx(c_max)
         assert md["value_clip"] == pytest.approx([0.0, c_max / (1 - meta["gamma"])])
         assert md["source_checkpoint"] == ck.name
+        # the run settings and the training support travel with the model
+        assert md.get("run_controller") == meta.get("run_controller")
+        assert md.get("obs_support") == meta.get("obs_support")
+        if name == "flat":
+            assert md["run_controller"]["support_z"] == 4.0
+            assert len(md["obs_support"]["mean"]) == obs_dim
         assert side["inputs"] == {
             "obs": ["N", obs_dim],
             "goal": ["N", meta["goal_dim"]],

@@ -24,7 +24,10 @@ value clip ``[0, c_max / (1 - gamma)]`` that :class:`gcmpc.value_mpc.ValueMPC`
 applies is *not* in the graph (the controller also overrides V in fallen states);
 it is stored as metadata, as ``value_clip``, where c_max is known (a ``c_max``
 metadata field, or passed in: ``gcmpc export`` computes the Diablo's from the
-checkpoint's cost weights).
+checkpoint's cost weights). Neither is the support guard: the checkpoint's
+``obs_support`` (the training observations' mean and std) and its run settings
+(``run_controller``: ``support_z``, ``support_width``, the temperature, ...) are
+copied into the metadata where it has them.
 
 Metadata (:func:`onnx_metadata`) goes into the model's ``metadata_props`` (each
 value a JSON text, so ``"flat"`` is stored with its quotes) and into a JSON sidecar
@@ -46,7 +49,7 @@ import numpy as np
 import gcmpc
 from gcmpc.config import atomic_write_bytes, atomic_write_text
 from gcmpc.value.arrays import NetArrays, parse_arrays
-from gcmpc.value.checkpoint import read_checkpoint
+from gcmpc.value.checkpoint import RUN_SETTINGS_KEY, read_checkpoint
 
 #: Format name and version stored in the metadata of an exported model.
 ONNX_FORMAT = "gcmpc-value-onnx"
@@ -74,6 +77,11 @@ COPIED_FIELDS = (
     "episodes_trained",
     "updates",
     "package_version",
+    # what a controller outside gcmpc needs to run the value as gcmpc does: the
+    # training data's mean and std per observation feature (for a support guard,
+    # ``support_z``) and the value's run settings (``gcmpc value``)
+    "obs_support",
+    RUN_SETTINGS_KEY,
 )
 
 INSTALL_HINT = 'pip install "gcmpc[onnx]"'
