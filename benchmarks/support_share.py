@@ -7,6 +7,8 @@ after each terminal evaluation.
 
     python benchmarks/support_share.py --value docs/training/flat-H40-numpy/value.npz \\
         --support-z 4 --samples 10,30 [--seeds 22,23] [--duration 10] [--flags "..."]
+    python benchmarks/support_share.py --task slope \\
+        --value src/gcmpc/diablo/checkpoints/slope_dr.npz
 
 prints per K and seed: the median and p10 of the rollouts inside, the share of
 cycles with none or one inside, the observation features most often furthest out
@@ -28,7 +30,9 @@ import gcmpc.value_mpc as value_mpc
 from gcmpc.cli import main as gcmpc_main
 
 
-def one_run(value: str, z: float, k: int, seed: int, duration: float, flags) -> dict:
+def one_run(
+    task: str, value: str, z: float, k: int, seed: int, duration: float, flags
+) -> dict:
     inside: list[int] = []
     outside_by: list[np.ndarray] = []  # the feature furthest out, per rollout out
     terminal = value_mpc.ValueMPC._terminal
@@ -45,7 +49,7 @@ def one_run(value: str, z: float, k: int, seed: int, duration: float, flags) -> 
     value_mpc.ValueMPC._terminal = counted
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            argv = ["track", "--task", "flat", "--seed", str(seed), "--value", value]
+            argv = ["track", "--task", task, "--seed", str(seed), "--value", value]
             argv += ["--support-z", str(z), "--samples", str(k), "--duration"]
             argv += [str(duration), "--no-video", "--json", "--out", tmp, *flags]
             out = io.StringIO()
@@ -80,6 +84,7 @@ def one_run(value: str, z: float, k: int, seed: int, duration: float, flags) -> 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", default="flat", help="gcmpc track's --task")
     ap.add_argument("--value", required=True)
     ap.add_argument("--support-z", type=float, default=4.0)
     ap.add_argument("--samples", default="10,30")
@@ -91,8 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.support_z > 0:
         ap.error(f"--support-z must be > 0 (the guard on), got {args.support_z}")
     runs = [
-        one_run(args.value, args.support_z, int(k), int(s), args.duration,
-                args.flags.split())
+        one_run(args.task, args.value, args.support_z, int(k), int(s),
+                args.duration, args.flags.split())
         for s in args.seeds.split(",")
         for k in args.samples.split(",")
     ]  # fmt: skip
