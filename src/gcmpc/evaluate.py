@@ -31,7 +31,7 @@ import numpy as np
 
 from gcmpc.loop import SimConfig, outcome, run_episode
 from gcmpc.task import EpisodeDraw, Task
-from gcmpc.value import NumpyValue, load_checkpoint
+from gcmpc.value import NumpyValue, load_checkpoint, training_support
 from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
 
 #: A grid point: the goal first, then anything else the task records
@@ -127,7 +127,7 @@ def run_point(spec: EvalSpec, point: Point, *, nthread: int | None = 1) -> dict:
             expect=task.checkpoint_expect(),
             max_batch=ccfg.num_samples,
         )
-        support = meta.get("obs_support")  # for a support guard (support_z)
+        support = training_support(meta)  # for a support guard (support_z)
     scene = task.mpc_scene(goal)
     # the goals as the task's training episodes give them (a constant goal, or
     # e.g. the Diablo's slope along the heading: DiabloTask.goal_planner)

@@ -263,6 +263,16 @@ class ValueMPC:
             config=cfg.mppi_config(),
             terminal_cost=self._terminal if value is not None else None,
         )
+        #: the soft support bound's V per std past it (None: the hard bound):
+        #: T / w in the trajectory cost S, which takes V discounted by gamma^H and
+        #: scaled by value_weight, so that each w stds divide exp(-S / T) by e
+        self._per_std = None
+        if self._support is not None and cfg.support_width > 0:
+            self._per_std = cfg.temperature / (
+                cfg.support_width
+                * self.mppi.terminal_discount
+                * max(cfg.value_weight, 1e-12)
+            )
         # MPPI rolls out its own copy: that is the model the scene refresh poses
         self.model = self.mppi.model
         self._refresh = task.scene_refresh(self.model, scene)
@@ -298,12 +308,12 @@ class ValueMPC:
         np.clip(v, 0.0, self.value_max, out=v)
         v[self.task.fallen(sd)] = self.value_max
         if self._support is not None:  # unfamiliar end states: the worst
-            self._guard(o, sd, v)
+            self._guard(o, v)
         if self.config.value_weight != 1.0:
             v *= self.config.value_weight
         return v
 
-    def _guard(self, o: np.ndarray, sd: np.ndarray, v: np.ndarray) -> None:
+    def _guard(self, o: np.ndarray, v: np.ndarray) -> None:
         """Pessimism towards the end states ``o`` outside the value's training
         support, in place on ``v`` (``support_z``, ``support_width``)."""
         mean, inv_std, zmax = self._support
@@ -315,18 +325,11 @@ class ValueMPC:
         excess = self._excess[:k]
         np.max(z, axis=1, out=excess)
         excess -= zmax
-        width = self.config.support_width
-        if width == 0:  # the hard bound
+        if self._per_std is None:  # the hard bound
             v[excess > 0] = self.value_max
             return
-        # the soft bound: T / w per std past it in the trajectory cost S (which
-        # takes V discounted by gamma^H and scaled by value_weight), so each w
-        # stds divide the weight exp(-S / T) by e
         np.maximum(excess, 0.0, out=excess)
-        mppi = self.mppi
-        excess *= mppi.config.temperature / (
-            width * mppi.terminal_discount * max(self.config.value_weight, 1e-12)
-        )
+        excess *= self._per_std
         v += excess
         np.minimum(v, self.value_max, out=v)
 

@@ -23,7 +23,7 @@ from typing import Any
 from gcmpc.config import from_dict, merge_tables
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.evaluate import cached_value
-from gcmpc.value import RUN_SETTINGS_KEY, NumpyValue
+from gcmpc.value import RUN_SETTINGS_KEY, NumpyValue, training_support
 
 #: the values shipped in ``gcmpc/diablo/checkpoints/``
 SHIPPED: tuple[str, ...] = ("flat", "slope_dr", "slope_nodr")
@@ -175,7 +175,7 @@ class TrainedValue:
     def support(self) -> dict | None:
         """Mean and std of the observations it was trained on (``obs_support``;
         None for checkpoints written before training kept them)."""
-        return self.meta.get("obs_support")
+        return training_support(self.meta)
 
 
 def load_value(

@@ -35,6 +35,7 @@ from gcmpc.value.checkpoint import (
     CHECKPOINT_VERSION,
     REQUIRED_METADATA,
     RUN_SETTINGS_KEY,
+    SUPPORT_KEY,
     TRAINING_STATE_FORMAT,
     TRAINING_STATE_VERSION,
     checkpoint_metadata,
@@ -43,6 +44,7 @@ from gcmpc.value.checkpoint import (
     read_checkpoint,
     save_checkpoint,
     save_training_state,
+    training_support,
     update_metadata,
     value_digest,
 )
@@ -75,6 +77,7 @@ __all__ = [
     "CHECKPOINT_VERSION",
     "REQUIRED_METADATA",
     "RUN_SETTINGS_KEY",
+    "SUPPORT_KEY",
     "TRAINING_STATE_FORMAT",
     "TRAINING_STATE_VERSION",
     "NumpyValue",
@@ -92,4 +95,5 @@ __all__ = [
     "update_metadata",
     "value_digest",
     "save_training_state",
+    "training_support",
 ]

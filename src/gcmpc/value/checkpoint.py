@@ -131,6 +131,17 @@ def save_checkpoint(
 #: with the value than those of its training run, applied on top of them by the
 #: robot's resolver (the Diablo's: ``gcmpc.diablo.values.trained_controller``)
 RUN_SETTINGS_KEY = "run_controller"
+#: the metadata key of the training observations' mean and std per feature
+#: (``{"mean": [...], "std": [...]}``, written by ``gcmpc train``): the support a
+#: guard (``ValueMPCConfig.support_z``) measures end states against
+SUPPORT_KEY = "obs_support"
+
+
+def training_support(meta: Mapping[str, Any]) -> dict | None:
+    """A checkpoint's training support (:data:`SUPPORT_KEY`), None where it was
+    written before training kept one."""
+    return meta.get(SUPPORT_KEY)
+
 
 #: metadata that describes the stored net and its file format: written by
 #: :func:`save_checkpoint` only, never changed by :func:`update_metadata`

@@ -49,7 +49,7 @@ import numpy as np
 import gcmpc
 from gcmpc.config import atomic_write_bytes, atomic_write_text
 from gcmpc.value.arrays import NetArrays, parse_arrays
-from gcmpc.value.checkpoint import RUN_SETTINGS_KEY, read_checkpoint
+from gcmpc.value.checkpoint import RUN_SETTINGS_KEY, SUPPORT_KEY, read_checkpoint
 
 #: Format name and version stored in the metadata of an exported model.
 ONNX_FORMAT = "gcmpc-value-onnx"
@@ -80,7 +80,7 @@ COPIED_FIELDS = (
     # what a controller outside gcmpc needs to run the value as gcmpc does: the
     # training data's mean and std per observation feature (for a support guard,
     # ``support_z``) and the value's run settings (``gcmpc value``)
-    "obs_support",
+    SUPPORT_KEY,
     RUN_SETTINGS_KEY,
 )
 
