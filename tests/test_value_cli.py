@@ -113,6 +113,13 @@ def test_value_command_shows_and_sets(tmp_path, value, make_value, capsys):
     capsys.readouterr()
     assert main(["value", value, "--out", str(out)]) == 2
     assert "give --set or --unset" in capsys.readouterr().err
+    # a bare word is not TOML: the error says how to quote it, and a quoted one
+    # is stored as the string
+    assert main(["value", value, "--set", "budget_mode=filled"]) == 2
+    assert "a string needs quotes: budget_mode='\"filled\"'" in capsys.readouterr().err
+    assert main(["value", value, "--set", 'budget_mode="filled"']) == 0
+    assert load_value(value).controller.budget_mode == "filled"
+    capsys.readouterr()
     # the training ground besides planes, from the training run's config
     capsys.readouterr()
     assert d["field_share"] == d["flat_share"] == 0.0 and "episodes on" not in text

@@ -177,7 +177,12 @@ def parse_settings(items: list[str]) -> dict:
         try:
             table = tomllib.loads(f"{key.strip()} = {raw.strip()}")
         except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"{item!r}: the value is not TOML ({e})") from None
+            hint = (
+                f"; a string needs quotes: {key.strip()}='\"{raw.strip()}\"'"
+                if raw.strip().isidentifier()
+                else ""
+            )
+            raise ValueError(f"{item!r}: the value is not TOML ({e}){hint}") from None
         merge_tables(out, table)
     return out
 
