@@ -245,9 +245,10 @@ class MPPIConfig:
         budget_batches: batches of the K rollouts under a ``time_budget``
             (>= 1; K is split as evenly as it goes); the first is the least a
             cycle runs.
-        budget_mode: how a ``time_budget`` cuts a cycle. "sized" (measured best,
-            ``docs/realtime.md``): one rollout call per cycle, of as many
-            rollouts as the time left is expected to allow, judged by the slowest
+        budget_mode: how a ``time_budget`` cuts a cycle. "sized" (the default;
+            best on the slope, ``docs/realtime.md``): one rollout call per
+            cycle, of as many rollouts as the time left is expected to allow,
+            judged by the slowest
             rollout per thread of the last :data:`SIZED_WINDOW` calls and the
             previous cycle's cost evaluation; at least the first batch, at most
             K, a whole number per thread where it can; before anything is
@@ -266,7 +267,10 @@ class MPPIConfig:
             round fits; a late cycle then overruns by at most the tail of its
             last small call, not of the whole cycle's rollouts; measured on a
             slow, shared machine where cycles ran near the first batch: the same
-            tracking and late commands as "sized" (``docs/realtime.md``).
+            tracking and late commands as "sized"; on a faster day 6-7 more
+            rollouts a cycle and half the late commands, closer tracking on flat
+            ground and none on the slope (``docs/realtime.md``), so the shipped
+            flat value runs it (a run setting) and the default stays "sized".
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).

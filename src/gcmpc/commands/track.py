@@ -149,10 +149,10 @@ def register(subparsers) -> None:
         choices=BUDGET_MODES,
         default=None,
         help="how a time budget cuts a cycle: one rollout call 'sized' to the time "
-        "left (default), two calls 'refined' (the second sized by the first's "
-        "speed), calls of shrinking size that 'filled' it, or whole 'batches' of "
-        "the rollouts in turn "
-        "(controller.budget_mode)",
+        "left (default, unless the value's run settings say otherwise: the "
+        "shipped flat value runs 'filled'), two calls 'refined' (the second sized "
+        "by the first's speed), calls of shrinking size that 'filled' it, or "
+        "whole 'batches' of the rollouts in turn (controller.budget_mode)",
     )
     p.add_argument(
         "--budget-batches",
