@@ -119,7 +119,6 @@ def test_value_command_shows_and_sets(tmp_path, value, make_value, capsys):
     assert "a string needs quotes: budget_mode='\"filled\"'" in capsys.readouterr().err
     assert main(["value", value, "--set", 'budget_mode="filled"']) == 0
     assert load_value(value).controller.budget_mode == "filled"
-    capsys.readouterr()
     # the training ground besides planes, from the training run's config
     capsys.readouterr()
     assert d["field_share"] == d["flat_share"] == 0.0 and "episodes on" not in text

@@ -248,10 +248,10 @@ class MPPIConfig:
         budget_mode: how a ``time_budget`` cuts a cycle. "sized" (the default;
             best on the slope, ``docs/realtime.md``): one rollout call per
             cycle, of as many rollouts as the time left is expected to allow,
-            judged by the slowest
-            rollout per thread of the last :data:`SIZED_WINDOW` calls and the
-            previous cycle's cost evaluation; at least the first batch, at most
-            K, a whole number per thread where it can; before anything is
+            judged by the slowest rollout per thread of the last
+            :data:`SIZED_WINDOW` calls and the previous cycle's cost
+            evaluation; at least the first batch, at most K, a whole number per
+            thread where it can; before anything is
             measured, as "batches" (so a budget never reached changes nothing).
             "refined": as "sized", in two calls: the first sized to fill
             :data:`REFINE_FIRST_SHARE` of the time left, the second to fill the
@@ -269,8 +269,8 @@ class MPPIConfig:
             slow, shared machine where cycles ran near the first batch: the same
             tracking and late commands as "sized"; on a faster day 6-7 more
             rollouts a cycle and half the late commands, closer tracking on flat
-            ground and none on the slope (``docs/realtime.md``), so the shipped
-            flat value runs it (a run setting) and the default stays "sized".
+            ground and none on the slope (``docs/realtime.md``); a robot's value
+            can choose it as a run setting.
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).

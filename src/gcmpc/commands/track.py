@@ -149,8 +149,8 @@ def register(subparsers) -> None:
         choices=BUDGET_MODES,
         default=None,
         help="how a time budget cuts a cycle: one rollout call 'sized' to the time "
-        "left (default, unless the value's run settings say otherwise: the "
-        "shipped flat value runs 'filled'), two calls 'refined' (the second sized "
+        "left (default, unless the value's run settings choose another: gcmpc "
+        "value), two calls 'refined' (the second sized "
         "by the first's speed), calls of shrinking size that 'filled' it, or "
         "whole 'batches' of the rollouts in turn (controller.budget_mode)",
     )
