@@ -402,6 +402,55 @@ def test_warm_start_shift_and_nominal_sample():
         np.testing.assert_array_equal(mppi.batch.nominal, np.full((6, 1), -0.2))
 
 
+@pytest.mark.parametrize("u_nominal", [None, (0.1,)])
+def test_elites_are_the_last_cycles_best_sequences_shifted(u_nominal):
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    cost = _position_cost(m, 1.0, 0.01)
+    cfg = MPPIConfig(
+        num_samples=8,
+        horizon=6,
+        control_period=0.01,
+        noise_sigma=0.5,
+        nthread=0,
+        elites=3,
+        u_nominal=u_nominal,
+    )
+    x = _state(m, mujoco.MjData(m))
+    with MPPI(m, cost, config=cfg) as mppi:
+        _, info = mppi.step(x)
+        before = mppi.batch.controls.copy()
+        best = np.argsort(info.sample_costs)[:3]
+        mppi.step(x)
+        again = mppi.batch.controls[1:4]  # after the nominal sample
+        np.testing.assert_array_equal(again[:, :-1], before[best, 1:])
+        last = before[best, -1] if u_nominal is None else np.full((3, 1), 0.1)
+        np.testing.assert_array_equal(again[:, -1], last)
+        # their noise is what they are off the nominal, for a control cost term
+        np.testing.assert_allclose(
+            mppi.batch.noise[1:4], again - mppi.batch.nominal, atol=1e-15
+        )
+        assert (mppi.batch.noise[0] == 0).all()  # the nominal stays sample 0
+        mppi.reset()  # forgets them: every sample fresh noise around U
+        mppi.step(x)
+        rows = mppi.batch.controls[1:4, :-1]
+        assert not any(np.array_equal(r, e) for r in rows for e in before[best, 1:])
+
+
+def test_without_elites_the_cycles_are_as_before():
+    m = mujoco.MjModel.from_xml_string(PENDULUM)
+    cost, _ = _pendulum_cost(m)
+    base = dict(num_samples=6, horizon=5, control_period=0.01, noise_sigma=0.3)
+    x = _state(m, mujoco.MjData(m))
+    runs = []
+    for extra in ({}, {"elites": 0}, {"elites": 2}):
+        with MPPI(m, cost, config=MPPIConfig(**base, nthread=0, **extra)) as mppi:
+            runs.append(np.array([mppi.step(x)[0] for _ in range(4)]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    # the first cycle has none to reuse; later ones sample them
+    np.testing.assert_array_equal(runs[0][0], runs[2][0])
+    assert not np.array_equal(runs[0][1:], runs[2][1:])
+
+
 def test_goals_vary_over_horizon_and_full_covariance():
     m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
     lay = state_layout(m)
@@ -497,6 +546,8 @@ def _pendulum_mppi(**overrides) -> MPPI:
         ({"budget_mode": "late"}, r"budget_mode must be one of"),
         ({"budget_miss_rate": 0.0}, r"budget_miss_rate must be a share in \(0, 1\)"),
         ({"budget_miss_rate": 1.0}, r"budget_miss_rate must be a share in \(0, 1\)"),
+        ({"elites": 3}, r"elites must be an integer in \[0, 3\)"),
+        ({"elites": -1}, r"elites must be an integer in \[0, 3\)"),
     ],
 )
 def test_bad_config_is_a_clear_value_error(overrides, match):

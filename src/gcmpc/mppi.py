@@ -274,6 +274,13 @@ class MPPIConfig:
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).
+        elites: 0 (the paper's form): every sample is fresh noise around U. n >= 1:
+            the n lowest-cost sequences of the last cycle, shifted one knot as U
+            is (the last knot repeated, or ``u_nominal``), are sampled again in
+            place of n noise samples (the rows after the nominal sample, so that
+            a time budget's first batch holds them); before the first cycle and
+            after :meth:`MPPI.reset` there are none. Must leave at least one
+            fresh sample: n < K (less the nominal).
         budget_miss_rate: None: a cycle is sized to end at ``time_budget`` as
             judged from the cycles before it, and ends past it when its rollouts
             take longer than theirs. A share in (0, 1): the cycles are sized to
@@ -317,6 +324,7 @@ class MPPIConfig:
     budget_batches: int = 3
     budget_mode: Literal["batches", "sized", "refined", "filled"] = "sized"
     budget_miss_rate: float | None = None
+    elites: int = 0
 
     def validate(self) -> None:
         """Check the fields that do not depend on the model; ValueError if bad."""
@@ -386,6 +394,16 @@ class MPPIConfig:
             raise ValueError(
                 f"MPPIConfig.budget_miss_rate must be a share in (0, 1), e.g. 0.005, "
                 f"or None (no margin), got {r!r}"
+            )
+        n_e, fresh = self.elites, self.num_samples - int(bool(self.include_nominal))
+        if (
+            isinstance(n_e, bool)
+            or not isinstance(n_e, (int, np.integer))
+            or not 0 <= n_e < fresh
+        ):
+            raise ValueError(
+                f"MPPIConfig.elites must be an integer in [0, {fresh}) (at least one "
+                f"fresh sample of the {self.num_samples}), got {n_e!r}"
             )
         nk = self.noise_knots
         if nk is not None and (
@@ -531,6 +549,12 @@ class MPPI:
             self._zk2 = np.empty((K, n, nu), f)
         self._U = np.empty((H, nu), f)
         self._U_prev = np.empty((H, nu), f)
+        # the last cycle's best sequences, shifted (``elites``), and how many hold one
+        n_e = int(cfg.elites)
+        self._e0 = int(bool(cfg.include_nominal))  # their first row in the batch
+        self._elite = np.empty((n_e, H, nu), f)
+        self._elite_order = np.empty(n_e, np.intp)
+        self._n_elite = 0
         self._S = np.empty(K, f)
         self._w = np.empty(K, f)
         self._no_goals = np.zeros((H + 1, 0), f)
@@ -582,6 +606,7 @@ class MPPI:
         else:
             self._U[...] = self._check_sequence(U, "U")
         np.clip(self._U, self.u_min, self.u_max, out=self._U)
+        self._n_elite = 0
         if seed is not None:
             self.rng = np.random.default_rng(seed)
 
@@ -670,6 +695,11 @@ class MPPI:
             np.minimum(controls, self.u_max, out=controls)
             np.maximum(controls, self.u_min, out=controls)
             np.subtract(controls, U, out=noise)
+        n_e = self._n_elite
+        if n_e:  # the last cycle's best, shifted, sampled again
+            rows = slice(self._e0, self._e0 + n_e)
+            controls[rows] = self._elite[:n_e]
+            np.subtract(controls[rows], U, out=noise[rows])
         self._U_prev[...] = U
 
         # Hold each knot for `hold` physics steps; the extra last step only
@@ -743,6 +773,8 @@ class MPPI:
             cost = math.inf
         u0 = U[0].copy()
         plan = U.copy()
+        if self._elite.shape[0]:
+            self._keep_elites(S, finite, controls)
         self._shift()
 
         t_end = time.perf_counter()
@@ -916,6 +948,23 @@ class MPPI:
         if self.config.budget_mode in ("sized", "refined", "filled"):
             self._per_round.append(per_round)
         return per_round
+
+    def _keep_elites(
+        self, S: np.ndarray, finite: np.ndarray, controls: np.ndarray
+    ) -> None:
+        """Keep the ``elites`` lowest-cost of this cycle's finite-cost sequences
+        (rows of ``controls``, costs ``S``), shifted one knot as :meth:`_shift`
+        shifts U, for the next cycle to sample again."""
+        n = min(self._elite.shape[0], int(finite.sum()))
+        if n:
+            order = self._elite_order[:n]
+            order[...] = np.argsort(np.where(finite, S, np.inf), kind="stable")[:n]
+            E = self._elite[:n]
+            E[:, :-1] = controls[order, 1:]
+            E[:, -1] = (
+                controls[order, -1] if self._u_nominal is None else (self._u_nominal)
+            )
+        self._n_elite = n
 
     def _shift(self) -> None:
         """Warm start: drop the applied knot, append u_nominal or repeat the last."""

@@ -58,6 +58,10 @@ class ValueMPCConfig:
     include_nominal: bool = MPPIConfig.include_nominal
     #: None: the paper's white noise per knot; n: n interpolated noise knots
     noise_knots: int | None = MPPIConfig.noise_knots
+    #: the last cycle's lowest-cost sequences sampled again, shifted, in place of
+    #: as many noise samples (0: none, the paper's form;
+    #: :attr:`gcmpc.mppi.MPPIConfig.elites`)
+    elites: int = MPPIConfig.elites
     #: scale of the terminal value (1 = the paper's ``gamma^H V``)
     value_weight: float = 1.0
     #: pessimism towards unfamiliar terminal states: a rollout ending where any
@@ -154,6 +158,7 @@ class ValueMPCConfig:
             nthread=self.nthread,
             include_nominal=self.include_nominal,
             noise_knots=self.noise_knots,
+            elites=self.elites,
             time_budget=self.time_budget,
             budget_batches=self.budget_batches,
             budget_mode=self.budget_mode,

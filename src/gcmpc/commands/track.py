@@ -136,6 +136,13 @@ def register(subparsers) -> None:
         "the members (controller.ensemble_kappa, 1)",
     )
     p.add_argument(
+        "--elites",
+        type=int,
+        default=None,
+        help="sample the last cycle's N lowest-cost sequences again, shifted one "
+        "knot, in place of N noise samples (controller.elites, 0: none)",
+    )
+    p.add_argument(
         "--time-budget-ms",
         type=float,
         default=None,
@@ -288,6 +295,7 @@ def resolve(args: argparse.Namespace):
         ("budget_mode", "budget_mode"),
         ("budget_batches", "budget_batches"),
         ("ensemble_kappa", "ensemble_kappa"),
+        ("elites", "elites"),
     ):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)
