@@ -274,6 +274,10 @@ class MPPIConfig:
             "batches": the batches in turn, and no further batch starts once it
             would end past the budget (judged by the slowest batch of this cycle
             and the previous cycle's cost evaluation).
+        antithetic: False (the paper's form): every sample's noise drawn on its
+            own. True: the noise comes in mirrored pairs, eps and -eps (the rows
+            after the nominal sample, in order; an odd one out is drawn on its
+            own), a variance reduction of the weighted mean for few samples.
         elites: 0 (the paper's form): every sample is fresh noise around U. n >= 1:
             the n lowest-cost sequences of the last cycle, shifted one knot as U
             is (the last knot repeated, or ``u_nominal``), are sampled again in
@@ -324,6 +328,7 @@ class MPPIConfig:
     budget_batches: int = 3
     budget_mode: Literal["batches", "sized", "refined", "filled"] = "sized"
     budget_miss_rate: float | None = None
+    antithetic: bool = False
     elites: int = 0
 
     def validate(self) -> None:
@@ -552,6 +557,10 @@ class MPPI:
         # the last cycle's best sequences, shifted (``elites``), and how many hold one
         n_e = int(cfg.elites)
         self._e0 = int(bool(cfg.include_nominal))  # their first row in the batch
+        # antithetic pairs: rows e0, e0 + 2, ... and their mirrors one row after
+        pairs = (K - self._e0) // 2 if cfg.antithetic else 0
+        self._pair_a = slice(self._e0, self._e0 + 2 * pairs, 2)
+        self._pair_b = slice(self._e0 + 1, self._e0 + 2 * pairs, 2)
         self._elite = np.empty((n_e, H, nu), f)
         self._elite_order = np.empty(n_e, np.intp)
         self._n_elite = 0
@@ -676,6 +685,8 @@ class MPPI:
         if self._interp is not None:
             zk = self._zk
             self.rng.standard_normal(out=zk)
+            if self.config.antithetic:
+                np.negative(zk[self._pair_a], out=zk[self._pair_b])
             if self._sigma_diag is not None:
                 zk *= self._sigma_diag
             else:
@@ -684,6 +695,8 @@ class MPPI:
             np.matmul(self._interp, zk, out=noise)
         else:
             self.rng.standard_normal(out=self._z)
+            if self.config.antithetic:
+                np.negative(self._z[self._pair_a], out=self._z[self._pair_b])
             if self._sigma_diag is not None:
                 noise *= self._sigma_diag
             else:

@@ -58,6 +58,9 @@ class ValueMPCConfig:
     include_nominal: bool = MPPIConfig.include_nominal
     #: None: the paper's white noise per knot; n: n interpolated noise knots
     noise_knots: int | None = MPPIConfig.noise_knots
+    #: noise in mirrored pairs, eps and -eps (False: the paper's form;
+    #: :attr:`gcmpc.mppi.MPPIConfig.antithetic`)
+    antithetic: bool = MPPIConfig.antithetic
     #: the last cycle's lowest-cost sequences sampled again, shifted, in place of
     #: as many noise samples (0: none, the paper's form;
     #: :attr:`gcmpc.mppi.MPPIConfig.elites`)
@@ -158,6 +161,7 @@ class ValueMPCConfig:
             nthread=self.nthread,
             include_nominal=self.include_nominal,
             noise_knots=self.noise_knots,
+            antithetic=self.antithetic,
             elites=self.elites,
             time_budget=self.time_budget,
             budget_batches=self.budget_batches,

@@ -136,6 +136,12 @@ def register(subparsers) -> None:
         "the members (controller.ensemble_kappa, 1)",
     )
     p.add_argument(
+        "--antithetic",
+        action="store_true",
+        default=None,
+        help="draw the noise in mirrored pairs, eps and -eps (controller.antithetic)",
+    )
+    p.add_argument(
         "--elites",
         type=int,
         default=None,
@@ -296,6 +302,7 @@ def resolve(args: argparse.Namespace):
         ("budget_batches", "budget_batches"),
         ("ensemble_kappa", "ensemble_kappa"),
         ("elites", "elites"),
+        ("antithetic", "antithetic"),
     ):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)
