@@ -436,6 +436,35 @@ def test_elites_are_the_last_cycles_best_sequences_shifted(u_nominal):
         assert not any(np.array_equal(r, e) for r in rows for e in before[best, 1:])
 
 
+@pytest.mark.parametrize("noise_knots", [None, 3])
+@pytest.mark.parametrize("include_nominal", [True, False])
+def test_antithetic_noise_comes_in_mirrored_pairs(noise_knots, include_nominal):
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    cfg = MPPIConfig(
+        num_samples=8,
+        horizon=6,
+        control_period=0.01,
+        noise_sigma=0.2,  # small: no sample reaches the bounds |u| <= 1
+        nthread=0,
+        include_nominal=include_nominal,
+        noise_knots=noise_knots,
+        antithetic=True,
+    )
+    x = _state(m, mujoco.MjData(m))
+    with MPPI(m, _position_cost(m, 1.0, 0.01), config=cfg) as mppi:
+        mppi.step(x)
+        eps = mppi.batch.noise
+        a = int(include_nominal)
+        pairs = (8 - a) // 2
+        np.testing.assert_allclose(
+            eps[a + 1 : a + 2 * pairs : 2], -eps[a : a + 2 * pairs : 2], atol=1e-15
+        )
+        assert np.abs(eps[a:]).min(axis=(1, 2)).min() > 0  # none left zero
+        if include_nominal:  # an odd one out: drawn on its own
+            assert (eps[0] == 0).all()
+            assert not np.allclose(eps[-1], -eps[-2])
+
+
 def test_without_elites_the_cycles_are_as_before():
     m = mujoco.MjModel.from_xml_string(PENDULUM)
     cost, _ = _pendulum_cost(m)

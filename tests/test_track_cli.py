@@ -91,6 +91,11 @@ def test_defaults_and_precedence(tmp_path):
     assert cfg.controller.budget_miss_rate == 0.005
     cfg, _ = resolve(_args("--budget-miss-rate", "0"))
     assert cfg.controller.budget_miss_rate is None  # 0: no margin
+    cfg, _ = resolve(_args("--antithetic", "--elites", "2"))
+    mppi = cfg.controller.mppi_config()
+    assert (mppi.antithetic, mppi.elites) == (True, 2)
+    cfg, _ = resolve(_args())
+    assert (cfg.controller.antithetic, cfg.controller.elites) == (False, 0)
     # a flag on top of the value's trained controller
     cfg, _ = resolve(_args(*args, "--temperature", "30"))
     assert cfg.controller.temperature == 30.0 and cfg.controller.horizon == 25
@@ -105,6 +110,7 @@ def test_defaults_and_precedence(tmp_path):
         (["--budget-batches", "0"], "budget_batches must be >= 1"),
         (["--budget-miss-rate", "1"], "--budget-miss-rate must be below 1"),
         (["--temperature", "0"], "temperature (beta) must be > 0"),
+        (["--elites", "30"], "elites must be an integer in [0, 29)"),
     ],
 )
 def test_bad_values_give_one_line_errors(tmp_path, capsys, argv, needle):
