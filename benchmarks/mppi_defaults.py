@@ -9,7 +9,10 @@ lock-step (quality does not depend on the machine's load), for every combination
   nominal control.
 
 and prints the mean cumulative cost (lower is better) and falls per variant, as a
-table and, with ``--json``, as JSON. Systems: the pendulum swing-up of
+table and, with ``--json``, as JSON. ``--antithetic`` runs instead the defaults
+(nominal sample, 3 knots, repeat) with and without mirrored noise pairs
+(``MPPIConfig.antithetic``), ``--samples-scale 0.33`` with a third of each system's
+samples (as few as a real-time budget leaves). Systems: the pendulum swing-up of
 ``examples/pendulum_swingup.py``, the Diablo's flat task (two constant goals, plain
 MPC at H = 60 on the closed-chain plant), and the example's goal-conditioned task
 (``examples/goal_conditioned_value.py``) when it is importable.
@@ -34,11 +37,20 @@ from gcmpc.mppi import MPPI, MPPIConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 VARIANTS = [
-    {"include_nominal": inc, "noise_knots": nk, "warm": warm}
+    {"include_nominal": inc, "noise_knots": nk, "warm": warm, "antithetic": False}
     for inc, nk, warm in itertools.product(
         (False, True), (None, 3), ("repeat", "nominal")
     )
 ]
+#: ``--antithetic``: the defaults, without and with mirrored noise pairs
+ANTITHETIC_VARIANTS = [
+    {"include_nominal": True, "noise_knots": 3, "warm": "repeat", "antithetic": a}
+    for a in (False, True)
+]
+
+
+def _samples(n: int, variant: dict) -> int:
+    return max(2, round(n * variant.get("samples_scale", 1.0)))
 
 
 def _example(name: str):
@@ -59,7 +71,7 @@ def pendulum(variant: dict, seed: int) -> tuple[float, bool]:
     data = mujoco.MjData(model)
     running, terminal = ex.make_costs(model)
     cfg = MPPIConfig(
-        num_samples=32,
+        num_samples=_samples(32, variant),
         horizon=40,
         control_period=0.02,
         noise_sigma=(0.5,),
@@ -68,6 +80,7 @@ def pendulum(variant: dict, seed: int) -> tuple[float, bool]:
         seed=seed,
         include_nominal=variant["include_nominal"],
         noise_knots=variant["noise_knots"],
+        antithetic=variant["antithetic"],
         u_nominal=(0.0,) if variant["warm"] == "nominal" else None,
     )
     state = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
@@ -94,10 +107,11 @@ def diablo(variant: dict, seed: int) -> tuple[float, bool]:
     for goal in ((0.5, 0.5), (0.8, -1.0)):
         cfg = ControllerConfig(
             horizon=60,
-            num_samples=35,
+            num_samples=_samples(35, variant),
             seed=seed,
             include_nominal=variant["include_nominal"],
             noise_knots=variant["noise_knots"],
+            antithetic=variant["antithetic"],
         )
         mpc = DiabloMPC(cfg)
         if variant["warm"] == "nominal":
@@ -131,11 +145,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--systems", default=",".join(SYSTEMS))
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--antithetic",
+        action="store_true",
+        help="the defaults without and with mirrored noise pairs, not the 8 forms",
+    )
+    p.add_argument(
+        "--samples-scale",
+        type=float,
+        default=1.0,
+        help="each system's samples times this (at least 2)",
+    )
     args = p.parse_args(argv)
+    variants = [
+        {**v, "samples_scale": args.samples_scale}
+        for v in (ANTITHETIC_VARIANTS if args.antithetic else VARIANTS)
+    ]
     rows = []
     for name in args.systems.split(","):
         fn = SYSTEMS[name]
-        for v in VARIANTS:
+        for v in variants:
             runs = [fn(v, s) for s in range(args.seeds)]
             if runs[0] is None:
                 break
@@ -153,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"{name:9s} nominal={v['include_nominal']!s:5s} "
                     f"knots={v['noise_knots']!s:4s} warm={v['warm']:7s} "
+                    f"antithetic={v['antithetic']!s:5s} "
                     f"cost {r['mean_cost']:9.1f}  falls {r['falls']}",
                     flush=True,
                 )

@@ -223,9 +223,11 @@ def plain_episode_cost(variant: dict, seed: int) -> tuple[float, bool]:
     ``benchmarks/mppi_defaults.py``: the summed cumulative cost of the grid's
     episodes and whether any fell.
 
-    ``variant``: ``include_nominal`` (bool), ``noise_knots`` (None or an int) and
+    ``variant``: ``include_nominal`` (bool), ``noise_knots`` (None or an int),
     ``warm`` ("repeat": the warm start repeats the last knot, as
-    :class:`ValueMPC` does; "nominal": it appends the task's nominal control).
+    :class:`ValueMPC` does; "nominal": it appends the task's nominal control),
+    and optionally ``antithetic`` (bool, default False) and ``samples_scale``
+    (the controller's samples times this, at least 2; default 1).
     """
     from gcmpc.loop import ConstantGoal, SimConfig, run_episode
     from gcmpc.value_mpc import ValueMPC
@@ -237,6 +239,10 @@ def plain_episode_cost(variant: dict, seed: int) -> tuple[float, bool]:
         seed=seed,
         include_nominal=variant["include_nominal"],
         noise_knots=variant["noise_knots"],
+        antithetic=variant.get("antithetic", False),
+        num_samples=max(
+            2, round(CONTROLLER.num_samples * variant.get("samples_scale", 1.0))
+        ),
     )
     sim = SimConfig(
         duration_s=EPISODE_S, control_period=cfg.control_period, plant_dt=PLANT_DT
