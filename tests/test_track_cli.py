@@ -94,8 +94,11 @@ def test_defaults_and_precedence(tmp_path):
     cfg, _ = resolve(_args("--antithetic", "--elites", "2"))
     mppi = cfg.controller.mppi_config()
     assert (mppi.antithetic, mppi.elites) == (True, 2)
-    cfg, _ = resolve(_args())
+    cfg, _ = resolve(_args("--value", "none"))
     assert (cfg.controller.antithetic, cfg.controller.elites) == (False, 0)
+    # the shipped flat value's run setting, and the flag that turns it off
+    assert resolve(_args())[0].controller.antithetic is True
+    assert resolve(_args("--no-antithetic"))[0].controller.antithetic is False
     # a flag on top of the value's trained controller
     cfg, _ = resolve(_args(*args, "--temperature", "30"))
     assert cfg.controller.temperature == 30.0 and cfg.controller.horizon == 25

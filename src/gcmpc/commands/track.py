@@ -137,9 +137,10 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--antithetic",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
         default=None,
-        help="draw the noise in mirrored pairs, eps and -eps (controller.antithetic)",
+        help="draw the noise in mirrored pairs, eps and -eps (controller.antithetic; "
+        "off unless the value's run settings choose it: gcmpc value)",
     )
     p.add_argument(
         "--elites",

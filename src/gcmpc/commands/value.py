@@ -146,7 +146,9 @@ def _text(d: dict[str, Any]) -> str:
     c = d["controller"]
     lines.append(
         f"  controller: {c['num_samples']} samples, temperature {c['temperature']:g}, "
-        f"noise knots {c['noise_knots']}, terminal alpha {c['terminal_alpha']}, "
+        f"noise knots {c['noise_knots']}"
+        + (" (mirrored pairs)" if c.get("antithetic") else "")
+        + f", terminal alpha {c['terminal_alpha']}, "
         f"MPC ground {c['mpc_ground']}" + _support_said(c)
     )
     return "\n".join(lines)
