@@ -575,8 +575,8 @@ def _pendulum_mppi(**overrides) -> MPPI:
         ({"budget_mode": "late"}, r"budget_mode must be one of"),
         ({"budget_miss_rate": 0.0}, r"budget_miss_rate must be a share in \(0, 1\)"),
         ({"budget_miss_rate": 1.0}, r"budget_miss_rate must be a share in \(0, 1\)"),
-        ({"elites": 3}, r"elites must be an integer in \[0, 3\)"),
-        ({"elites": -1}, r"elites must be an integer in \[0, 3\)"),
+        ({"elites": 3}, r"elites must be 0 or an integer below 3"),
+        ({"elites": -1}, r"elites must be 0 or an integer below 3"),
     ],
 )
 def test_bad_config_is_a_clear_value_error(overrides, match):

@@ -404,11 +404,12 @@ class MPPIConfig:
         if (
             isinstance(n_e, bool)
             or not isinstance(n_e, (int, np.integer))
-            or not 0 <= n_e < fresh
+            or n_e < 0
+            or (n_e > 0 and n_e >= fresh)
         ):
             raise ValueError(
-                f"MPPIConfig.elites must be an integer in [0, {fresh}) (at least one "
-                f"fresh sample of the {self.num_samples}), got {n_e!r}"
+                f"MPPIConfig.elites must be 0 or an integer below {fresh} (at least "
+                f"one fresh sample of the {self.num_samples}), got {n_e!r}"
             )
         nk = self.noise_knots
         if nk is not None and (
