@@ -9,6 +9,11 @@ mpc_model``: neither), and that with the PGS solver. Every variant's rollouts ar
 compared with the first's (``max |diff|``: 0 where the cut changes nothing).
 
     python benchmarks/step_cost.py [--reps 200] [--dt 0.005] [--ground wheels] [--json]
+    python benchmarks/step_cost.py --breakdown [--reps 60]
+
+``--breakdown`` runs instead the MPC's model now with one part of the step switched
+off or changed at a time (no constraints, no contacts, no sensors, Euler, ...):
+where its time goes, with ``max |diff|`` saying how far each changes the rollouts.
 
 Reported: per variant the median call time (ms), us per step per thread, and the
 median over repetitions of its time over the first variant's in the same
@@ -41,6 +46,28 @@ VARIANTS = {
 }
 
 
+#: ``--breakdown``: name -> (disable flags, solver options) on the MPC's model now
+BREAKDOWN = {
+    "MPC model now": (0, {}),
+    "no sensors": (int(_D.mjDSBL_SENSOR), {}),
+    "no joint limits": (int(_D.mjDSBL_LIMIT), {}),
+    "no contacts": (int(_D.mjDSBL_CONTACT), {}),
+    "no constraints at all": (int(_D.mjDSBL_CONSTRAINT), {}),
+    "no solver warm start": (int(_D.mjDSBL_WARMSTART), {}),
+    "Euler integrator": (0, {"integrator": int(mujoco.mjtIntegrator.mjINT_EULER)}),
+    "elliptic cones": (0, {"cone": int(mujoco.mjtCone.mjCONE_ELLIPTIC)}),
+    "CG solver": (0, {"solver": int(mujoco.mjtSolver.mjSOL_CG)}),
+}
+
+
+def build_breakdown(flags: int, opts: dict, dt: float, ground) -> mujoco.MjModel:
+    model = build(False, False, mujoco.mjtSolver.mjSOL_NEWTON, dt, ground)
+    model.opt.disableflags |= flags
+    for k, v in opts.items():
+        setattr(model.opt, k, v)
+    return model
+
+
 def build(visual: bool, islands: bool, solver, dt: float, ground) -> mujoco.MjModel:
     model = surrogate_spec(ground, timestep=dt, visual=visual).compile()
     if islands:
@@ -67,9 +94,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="the MPC's model with one part of the step off or changed at a time",
+    )
     args = ap.parse_args(argv)
     ground = None if args.ground == "flat" else LocalPlanes(args.ground)
-    models = {n: build(*v, args.dt, ground) for n, v in VARIANTS.items()}
+    if args.breakdown:
+        models = {
+            n: build_breakdown(f, o, args.dt, ground) for n, (f, o) in BREAKDOWN.items()
+        }
+    else:
+        models = {n: build(*v, args.dt, ground) for n, v in VARIANTS.items()}
     first = next(iter(models.values()))
     K = args.samples
     nstep = args.knots * int(round(0.01 / args.dt)) + 1
