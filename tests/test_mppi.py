@@ -402,21 +402,20 @@ def test_warm_start_shift_and_nominal_sample():
         np.testing.assert_array_equal(mppi.batch.nominal, np.full((6, 1), -0.2))
 
 
+def _double_integrator_mppi(**overrides):
+    """The double integrator's model, its rest state and an MPPI of 8 samples over
+    6 knots on the calling thread (``overrides`` on top)."""
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    cfg = dict(num_samples=8, horizon=6, control_period=0.01, noise_sigma=0.5)
+    cfg.update(nthread=0, **overrides)
+    mppi = MPPI(m, _position_cost(m, 1.0, 0.01), config=MPPIConfig(**cfg))
+    return m, _state(m, mujoco.MjData(m)), mppi
+
+
 @pytest.mark.parametrize("u_nominal", [None, (0.1,)])
 def test_elites_are_the_last_cycles_best_sequences_shifted(u_nominal):
-    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
-    cost = _position_cost(m, 1.0, 0.01)
-    cfg = MPPIConfig(
-        num_samples=8,
-        horizon=6,
-        control_period=0.01,
-        noise_sigma=0.5,
-        nthread=0,
-        elites=3,
-        u_nominal=u_nominal,
-    )
-    x = _state(m, mujoco.MjData(m))
-    with MPPI(m, cost, config=cfg) as mppi:
+    _, x, mppi = _double_integrator_mppi(elites=3, u_nominal=u_nominal)
+    with mppi:
         _, info = mppi.step(x)
         before = mppi.batch.controls.copy()
         best = np.argsort(info.sample_costs)[:3]
@@ -439,19 +438,13 @@ def test_elites_are_the_last_cycles_best_sequences_shifted(u_nominal):
 @pytest.mark.parametrize("noise_knots", [None, 3])
 @pytest.mark.parametrize("include_nominal", [True, False])
 def test_antithetic_noise_comes_in_mirrored_pairs(noise_knots, include_nominal):
-    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
-    cfg = MPPIConfig(
-        num_samples=8,
-        horizon=6,
-        control_period=0.01,
+    _, x, mppi = _double_integrator_mppi(
         noise_sigma=0.2,  # small: no sample reaches the bounds |u| <= 1
-        nthread=0,
         include_nominal=include_nominal,
         noise_knots=noise_knots,
         antithetic=True,
     )
-    x = _state(m, mujoco.MjData(m))
-    with MPPI(m, _position_cost(m, 1.0, 0.01), config=cfg) as mppi:
+    with mppi:
         mppi.step(x)
         eps = mppi.batch.noise
         a = int(include_nominal)
