@@ -403,18 +403,18 @@ def test_warm_start_shift_and_nominal_sample():
 
 
 def _double_integrator_mppi(**overrides):
-    """The double integrator's model, its rest state and an MPPI of 8 samples over
-    6 knots on the calling thread (``overrides`` on top)."""
+    """The double integrator's rest state and an MPPI of 8 samples over 6 knots on
+    the calling thread (``overrides`` on top)."""
     m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
     cfg = dict(num_samples=8, horizon=6, control_period=0.01, noise_sigma=0.5)
     cfg.update(nthread=0, **overrides)
     mppi = MPPI(m, _position_cost(m, 1.0, 0.01), config=MPPIConfig(**cfg))
-    return m, _state(m, mujoco.MjData(m)), mppi
+    return _state(m, mujoco.MjData(m)), mppi
 
 
 @pytest.mark.parametrize("u_nominal", [None, (0.1,)])
 def test_elites_are_the_last_cycles_best_sequences_shifted(u_nominal):
-    _, x, mppi = _double_integrator_mppi(elites=3, u_nominal=u_nominal)
+    x, mppi = _double_integrator_mppi(elites=3, u_nominal=u_nominal)
     with mppi:
         _, info = mppi.step(x)
         before = mppi.batch.controls.copy()
@@ -438,7 +438,7 @@ def test_elites_are_the_last_cycles_best_sequences_shifted(u_nominal):
 @pytest.mark.parametrize("noise_knots", [None, 3])
 @pytest.mark.parametrize("include_nominal", [True, False])
 def test_antithetic_noise_comes_in_mirrored_pairs(noise_knots, include_nominal):
-    _, x, mppi = _double_integrator_mppi(
+    x, mppi = _double_integrator_mppi(
         noise_sigma=0.2,  # small: no sample reaches the bounds |u| <= 1
         include_nominal=include_nominal,
         noise_knots=noise_knots,
