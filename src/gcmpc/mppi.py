@@ -967,25 +967,24 @@ class MPPI:
         self, S: np.ndarray, finite: np.ndarray, controls: np.ndarray
     ) -> None:
         """Keep the ``elites`` lowest-cost of this cycle's finite-cost sequences
-        (rows of ``controls``, costs ``S``), shifted one knot as :meth:`_shift`
-        shifts U, for the next cycle to sample again."""
+        (rows of ``controls``, costs ``S``), shifted one knot as U is
+        (:meth:`_shift`), for the next cycle to sample again."""
         n = min(self._elite.shape[0], int(finite.sum()))
         if n:
             order = self._elite_order[:n]
             order[...] = np.argsort(np.where(finite, S, np.inf), kind="stable")[:n]
-            E = self._elite[:n]
-            E[:, :-1] = controls[order, 1:]
-            E[:, -1] = (
-                controls[order, -1] if self._u_nominal is None else (self._u_nominal)
-            )
+            np.take(controls, order, axis=0, out=self._elite[:n])
+            self._shift(self._elite[:n])
         self._n_elite = n
 
-    def _shift(self) -> None:
-        """Warm start: drop the applied knot, append u_nominal or repeat the last."""
-        U = self._U
-        U[:-1] = U[1:]  # numpy buffers overlapping slices; the last knot stays
+    def _shift(self, seq: np.ndarray | None = None) -> None:
+        """Warm start: drop the applied knot, append u_nominal or repeat the last;
+        of U, or of ``seq`` (..., H, nu) in place."""
+        seq = self._U if seq is None else seq
+        # numpy buffers overlapping slices; the last knot stays
+        seq[..., :-1, :] = seq[..., 1:, :]
         if self._u_nominal is not None:
-            U[-1] = self._u_nominal
+            seq[..., -1, :] = self._u_nominal
 
     def _check_sequence(self, U: np.ndarray, name: str) -> np.ndarray:
         arr = np.asarray(U, dtype=np.float64)
