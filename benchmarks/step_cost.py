@@ -15,6 +15,11 @@ compared with the first's (``max |diff|``: 0 where the cut changes nothing).
 off or changed at a time (no constraints, no contacts, no sensors, Euler, ...):
 where its time goes, with ``max |diff|`` saying how far each changes the rollouts.
 
+Every variant runs with MuJoCo's stage timers off, as :class:`gcmpc.mppi.MPPI`
+runs its rollouts (:func:`gcmpc.machine.mujoco_timers`), but the one named
+"stage timers on": the same model with the clock the Python bindings set, as
+every rollout ran before.
+
 Reported: per variant the median call time (ms), us per step per thread, and the
 median over repetitions of its time over the first variant's in the same
 repetition.
@@ -34,6 +39,7 @@ from mujoco import rollout
 
 from gcmpc.diablo.ground import LocalPlanes
 from gcmpc.diablo.model import surrogate_spec
+from gcmpc.machine import mujoco_timers
 
 _D = mujoco.mjtDisableBit
 #: name -> (keep visual geoms, island discovery, solver)
@@ -43,12 +49,16 @@ VARIANTS = {
     "no visual geoms": (False, True, mujoco.mjtSolver.mjSOL_NEWTON),
     "MPC model now (neither)": (False, False, mujoco.mjtSolver.mjSOL_NEWTON),
     "now + PGS": (False, False, mujoco.mjtSolver.mjSOL_PGS),
+    "now, stage timers on": (False, False, mujoco.mjtSolver.mjSOL_NEWTON),
 }
+#: the variant that runs with MuJoCo's stage timers on (the others: off)
+TIMED = "now, stage timers on"
 
 
 #: ``--breakdown``: name -> (disable flags, solver options) on the MPC's model now
 BREAKDOWN = {
     "MPC model now": (0, {}),
+    TIMED: (0, {}),
     "no sensors": (int(_D.mjDSBL_SENSOR), {}),
     "no joint limits": (int(_D.mjDSBL_LIMIT), {}),
     "no contacts": (int(_D.mjDSBL_CONTACT), {}),
@@ -130,14 +140,17 @@ def main(argv: list[str] | None = None) -> int:
         }
         ref = None
         for n, m in models.items():  # untimed: warm up, and the answers
+            mujoco_timers(n == TIMED)
             out, _ = pool.rollout([m] * K, datas[n], states, ctrl, chunk_size=1)
             ref = out if ref is None else ref
             diffs[n] = float(np.abs(out - ref).max())
         for _ in range(args.reps):
             for n, m in models.items():
+                mujoco_timers(n == TIMED)
                 t0 = time.perf_counter()
                 pool.rollout([m] * K, datas[n], states, ctrl, chunk_size=1)
                 times[n].append(time.perf_counter() - t0)
+    mujoco_timers(False)
     base = np.array(times[next(iter(models))])
     rows = []
     for n, ts in times.items():

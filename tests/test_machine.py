@@ -5,7 +5,14 @@ import os
 import subprocess
 import sys
 
-from gcmpc.machine import numpy_simd
+import mujoco
+import numpy as np
+import pytest
+
+from gcmpc.diablo.kinematics import nominal_surrogate_ctrl
+from gcmpc.diablo.model import load_surrogate
+from gcmpc.machine import mujoco_timers, numpy_simd
+from gcmpc.mppi import MPPI, MPPIConfig
 
 
 def _describe_in_child(env_extra: dict[str, str]) -> dict:
@@ -49,3 +56,54 @@ def test_the_stolen_share_is_the_steal_ticks_over_all_ticks(tmp_path):
     assert CpuClock(str(tmp_path / "missing")).share() is None
     stat.write_text("intr 1 2 3\n")
     assert CpuClock(str(stat)).share() is None
+
+
+@pytest.fixture
+def timers_back_on():
+    yield
+    mujoco_timers(True)
+
+
+def _stepped(model, n=40):
+    data = mujoco.MjData(model)
+    data.ctrl[:] = nominal_surrogate_ctrl()
+    mujoco.mj_step(model, data, nstep=n)
+    return data
+
+
+def test_mujoco_timers_off_count_no_time_and_leave_the_physics_alone(timers_back_on):
+    model = load_surrogate(visual=False)
+    assert mujoco_timers(True) is not None, "this MuJoCo's mjcb_time was not found"
+    on = _stepped(model)
+    assert mujoco_timers(False) is True
+    off = _stepped(model)
+    assert mujoco_timers() is False
+    step = int(mujoco.mjtTimer.mjTIMER_STEP)
+    assert on.timer[step].duration > 0 and off.timer[step].duration == 0
+    assert on.timer[step].number == off.timer[step].number == 40
+    np.testing.assert_array_equal(on.qpos, off.qpos)
+    np.testing.assert_array_equal(on.qvel, off.qvel)
+    assert mujoco_timers(True) is False and mujoco_timers() is True
+    assert _stepped(model).timer[step].duration > 0
+
+
+def test_building_mppi_turns_the_timers_off(timers_back_on):
+    model = load_surrogate(visual=False)
+    mujoco_timers(True)
+    with MPPI(
+        model,
+        lambda b: np.zeros(b.controls.shape[:2]),
+        config=MPPIConfig(num_samples=2, horizon=2, nthread=0),
+    ):
+        assert mujoco_timers() is False
+
+
+def test_a_clock_of_the_users_own_is_kept(timers_back_on):
+    ticks = iter(range(10**6))
+    mujoco.set_mjcb_time(lambda: float(next(ticks)))
+    try:
+        assert mujoco_timers(False) is True
+        data = _stepped(load_surrogate(visual=False), n=3)
+        assert data.timer[int(mujoco.mjtTimer.mjTIMER_STEP)].duration > 0
+    finally:
+        mujoco.set_mjcb_time(None)  # the bindings' own clock again

@@ -11,13 +11,23 @@ of MPPI can amplify that into another trajectory within a second
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import os
 import platform
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
-__all__ = ["STOLEN_NOTICE", "CpuClock", "cpu_name", "describe", "numpy_simd"]
+__all__ = [
+    "STOLEN_NOTICE",
+    "CpuClock",
+    "cpu_name",
+    "describe",
+    "mujoco_timers",
+    "numpy_simd",
+]
 
 
 def cpu_name() -> str:
@@ -46,6 +56,57 @@ def numpy_simd() -> list[str]:
     return [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
 
 
+@functools.cache
+def _timer_slot() -> tuple[ctypes.c_void_p, int | None] | None:
+    """MuJoCo's global ``mjcb_time`` (the clock its stage timers read) in the
+    library the bindings loaded, and the clock found there the first time: the
+    bindings' own (MuJoCo 4), or None. None where the library or the symbol is
+    not found."""
+    here = Path(mujoco.__file__).parent
+    for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
+        for path in sorted(here.glob(pattern)):
+            try:
+                slot = ctypes.c_void_p.in_dll(ctypes.CDLL(str(path)), "mjcb_time")
+            except (OSError, ValueError):
+                continue
+            return slot, slot.value
+    return None
+
+
+def mujoco_timers(enabled: bool | None = None) -> bool | None:
+    """MuJoCo's per-stage timers (``mjData.timer``), for the whole process.
+
+    MuJoCo times each stage of a step (kinematics, collision, the solver, ...)
+    with the clock in its global ``mjcb_time``; the Python bindings of MuJoCo 4
+    set one at import, so every step reads the clock about 30 times, whether or
+    not anyone reads the timers. Off, the timers count calls but no time, and a
+    step of the Diablo's surrogate costs about 9 % less (``docs/realtime.md``,
+    "MuJoCo's stage timers"); the physics is the same bit for bit.
+    :class:`gcmpc.mppi.MPPI` turns them off when it is built; turn them back on
+    with ``mujoco_timers(True)`` to profile MuJoCo's stages. A clock of the
+    user's own (``mujoco.set_mjcb_time(f)``) is never replaced.
+
+    Args:
+        enabled: False: off; True: the bindings' clock back; None: only report.
+
+    Returns:
+        Whether they were on before the call; None where this MuJoCo's
+        ``mjcb_time`` is not found (nothing is changed then).
+    """
+    found = _timer_slot()
+    if found is None:
+        return None
+    slot, default = found
+    was = slot.value is not None
+    if enabled is None or mujoco.get_mjcb_time() is not None:
+        return was
+    if not enabled:
+        slot.value = None
+    elif default is not None:
+        slot.value = default
+    return was
+
+
 def describe() -> dict:
     """The machine and the numerical stack a result was computed with."""
     return {
@@ -56,6 +117,7 @@ def describe() -> dict:
         "numpy": np.__version__,
         "numpy_simd": numpy_simd(),
         "mujoco": mujoco.__version__,
+        "mujoco_timers": mujoco_timers(),
         "env": {
             k: os.environ[k]
             for k in ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")

@@ -46,6 +46,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from gcmpc.checks import is_positive, one_of
+from gcmpc.machine import mujoco_timers
 
 #: Noise covariance of the paper's Diablo MPPI (wheel speeds, then leg commands).
 DIABLO_SIGMA: tuple[float, ...] = (16.0, 16.0, 1e-5, 1e-5, 1e-5, 1e-5)
@@ -471,6 +472,10 @@ class MPPI:
         terminal_cost: optional ``terminal_cost(batch) -> (K,)``, discounted by
             ``gamma^H``.
 
+    Building one turns MuJoCo's per-stage timers off for the process
+    (:func:`gcmpc.machine.mujoco_timers`): a clock read about 30 times a step
+    that no one here reads, about 9 % of a surrogate step.
+
     Use::
 
         with MPPI(model, cost, config=cfg) as mppi:
@@ -521,6 +526,9 @@ class MPPI:
         self.discount = cfg.gamma ** np.arange(H, dtype=float)
         self.terminal_discount = float(cfg.gamma**H)
 
+        # MuJoCo's stage timers read a clock ~30 times a step for nobody here:
+        # off for the process (gcmpc.machine.mujoco_timers(True) brings them back)
+        mujoco_timers(False)
         # Thread pool and one MjData per thread, persistent across cycles.
         if cfg.nthread is None:
             nthread = os.cpu_count() or 1
