@@ -2,9 +2,10 @@
 cycle under variants, alternated in one sitting (run it on an idle machine).
 
 Variants: the thread pool's chunking (rollouts per task), Python's garbage
-collector off during the timed cycles, and the surrogate's per-step work (solver
-iterations, a fixed number of them with tolerance 0, the PGS solver, pipeline
-stages switched off). Reported per
+collector off during the timed cycles, MuJoCo's stage timers on (as every cycle
+ran before :class:`gcmpc.mppi.MPPI` turned them off), and the surrogate's
+per-step work (solver iterations, a fixed number of them with tolerance 0, the
+PGS solver, pipeline stages switched off). Reported per
 variant and round: p50, p99, p99 / p50 of the full cycle and of bare physics; then
 the median over the rounds.
 
@@ -22,7 +23,9 @@ import sys
 import mujoco
 import numpy as np
 
+import gcmpc.mppi
 from gcmpc.commands.bench import SETTINGS, bench_mppi
+from gcmpc.machine import mujoco_timers
 
 _D = mujoco.mjtDisableBit
 #: name -> (bench_mppi keyword arguments, gc off)
@@ -33,6 +36,9 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
     "chunk-8": ({"chunk_size": 8}, False),
     "chunk-15": ({"chunk_size": 15}, False),
     "gc-off": ({}, True),
+    # MuJoCo's stage timers on: the clock the Python bindings set, read ~30
+    # times a step (handled in main)
+    "timers-on": ({}, False),
     "iter-2": ({"model_opt": {"iterations": 2}}, False),
     "iter-1": ({"model_opt": {"iterations": 1}}, False),
     "iter-3": ({"model_opt": {"iterations": 3}}, False),
@@ -79,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.rounds):
         for name in names:
             kw, gc_off = VARIANTS[name]
+            timed = name == "timers-on"
+            if timed:  # MPPI would turn them off when the bench builds it
+                mujoco_timers(True)
+                gcmpc.mppi.mujoco_timers = lambda enabled=None: True
             if gc_off:
                 gc.collect()
                 gc.disable()
@@ -88,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                 )
             finally:
                 gc.enable()
+                gcmpc.mppi.mujoco_timers = mujoco_timers
+                mujoco_timers(False)
             rows[name].append(r)
     out = {}
     for name, rs in rows.items():
