@@ -108,7 +108,9 @@ def mujoco_timers(enabled: bool | None = None) -> bool | None:
 
 
 def describe() -> dict:
-    """The machine and the numerical stack a result was computed with."""
+    """The machine and the numerical stack a result was computed with
+    (``mujoco_timers``: whether MuJoCo's stage timers are on in this process at
+    the time, :func:`mujoco_timers`)."""
     return {
         "cpu": cpu_name(),
         "cores": os.cpu_count(),
