@@ -84,7 +84,9 @@ def mujoco_timers(enabled: bool | None = None) -> bool | None:
     "MuJoCo's stage timers"); the physics is the same bit for bit.
     :class:`gcmpc.mppi.MPPI` turns them off when it is built; turn them back on
     with ``mujoco_timers(True)`` to profile MuJoCo's stages. A clock of the
-    user's own (``mujoco.set_mjcb_time(f)``) is never replaced.
+    user's own (``mujoco.set_mjcb_time(f)``) is never replaced. Switch them while
+    no other thread is stepping MuJoCo (a step reads the clock's global as it
+    goes); the first MPPI of a process does it before its first rollout.
 
     Args:
         enabled: False: off; True: the bindings' clock back; None: only report.
@@ -100,9 +102,11 @@ def mujoco_timers(enabled: bool | None = None) -> bool | None:
     was = slot.value is not None
     if enabled is None or mujoco.get_mjcb_time() is not None:
         return was
-    if not enabled:
+    # written only when it changes: MuJoCo reads the global unguarded in every
+    # step, so turn the timers off while no other thread is stepping
+    if not enabled and was:
         slot.value = None
-    elif default is not None:
+    elif enabled and not was and default is not None:
         slot.value = default
     return was
 
