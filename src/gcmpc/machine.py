@@ -80,8 +80,9 @@ def mujoco_timers(enabled: bool | None = None) -> bool | None:
     with the clock in its global ``mjcb_time``; the Python bindings of MuJoCo 4
     set one at import, so every step reads the clock about 30 times, whether or
     not anyone reads the timers. Off, the timers count calls but no time, and a
-    step of the Diablo's surrogate costs about 9 % less (``docs/realtime.md``,
-    "MuJoCo's stage timers"); the physics is the same bit for bit.
+    step of the Diablo's surrogate costs about a tenth less (0.894 x,
+    ``docs/realtime.md``, "MuJoCo's stage timers"); the physics is the same bit
+    for bit.
     :class:`gcmpc.mppi.MPPI` turns them off when it is built; turn them back on
     with ``mujoco_timers(True)`` to profile MuJoCo's stages. A clock of the
     user's own (``mujoco.set_mjcb_time(f)``) is never replaced. Switch them while

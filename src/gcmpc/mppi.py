@@ -474,7 +474,7 @@ class MPPI:
 
     Building one turns MuJoCo's per-stage timers off for the process
     (:func:`gcmpc.machine.mujoco_timers`): a clock read about 30 times a step
-    that no one here reads, about 9 % of a surrogate step.
+    that no one here reads, about a tenth of a surrogate step.
 
     Use::
 
