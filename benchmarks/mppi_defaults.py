@@ -134,7 +134,8 @@ def example_task(variant: dict, seed: int) -> tuple[float, bool] | None:
     ex = _example("goal_conditioned_value")
     if ex is None or not hasattr(ex, "plain_episode_cost"):
         return None
-    return ex.plain_episode_cost(variant, seed)
+    n = _samples(ex.CONTROLLER.num_samples, variant)
+    return ex.plain_episode_cost({**variant, "num_samples": n}, seed)
 
 
 SYSTEMS = {"pendulum": pendulum, "diablo": diablo, "example": example_task}

@@ -226,8 +226,8 @@ def plain_episode_cost(variant: dict, seed: int) -> tuple[float, bool]:
     ``variant``: ``include_nominal`` (bool), ``noise_knots`` (None or an int),
     ``warm`` ("repeat": the warm start repeats the last knot, as
     :class:`ValueMPC` does; "nominal": it appends the task's nominal control),
-    and optionally ``antithetic`` (bool, default False) and ``samples_scale``
-    (the controller's samples times this, at least 2; default 1).
+    and optionally ``antithetic`` (bool, default False) and ``num_samples``
+    (default the controller's).
     """
     from gcmpc.loop import ConstantGoal, SimConfig, run_episode
     from gcmpc.value_mpc import ValueMPC
@@ -240,9 +240,7 @@ def plain_episode_cost(variant: dict, seed: int) -> tuple[float, bool]:
         include_nominal=variant["include_nominal"],
         noise_knots=variant["noise_knots"],
         antithetic=variant.get("antithetic", False),
-        num_samples=max(
-            2, round(CONTROLLER.num_samples * variant.get("samples_scale", 1.0))
-        ),
+        num_samples=variant.get("num_samples", CONTROLLER.num_samples),
     )
     sim = SimConfig(
         duration_s=EPISODE_S, control_period=cfg.control_period, plant_dt=PLANT_DT
