@@ -270,15 +270,47 @@ class Clocked:
         return np.c_[t + dt * np.arange(H + 1), np.zeros(H + 1)]
 
 
-def _labelled_run(latency: str, ms: float, delay_ms: float | None = None):
+class Posed:
+    """Goals that carry their time and the x of the pose they start from:
+    g_i = (t + i dt, x)."""
+
+    def goals(self, t, pose, *, H, dt):
+        return np.c_[t + dt * np.arange(H + 1), np.full(H + 1, pose[0])]
+
+
+class Ahead(Labelled):
+    """:class:`Labelled` whose prediction moves the robot 1 m along x."""
+
+    def predict(self, state, u, duration_s):
+        super().predict(state, u, duration_s)
+        ahead = state.copy()
+        ahead[1] += 1.0  # the surrogate state's qpos[0], after its time
+        return ahead
+
+
+def _labelled_run(
+    latency: str,
+    ms: float,
+    delay_ms: float | None = None,
+    *,
+    controller_cls=Labelled,
+    planner=None,
+    goals_from: str = "measured",
+):
     now = [0.0]
     plant = LabelledPlant()
-    controller = Labelled(now, ms)
-    sim = SimConfig(duration_s=0.06, realtime=True, latency=latency, delay_ms=delay_ms)
+    controller = controller_cls(now, ms)
+    sim = SimConfig(
+        duration_s=0.06,
+        realtime=True,
+        latency=latency,
+        delay_ms=delay_ms,
+        goals_from=goals_from,
+    )
     ep = run_episode(
         plant,
         controller,
-        Clocked(),
+        Clocked() if planner is None else planner,
         task=ControllerConfig().task("flat"),
         sim=sim,
         clock=lambda: now[0],
@@ -362,6 +394,36 @@ def test_next_applies_each_command_from_the_next_cycle_planned_from_there():
     assert ep.metrics.cycles == 5 and ep.metrics.deadline_misses == 5
 
 
+@pytest.mark.parametrize("latency", ["next", "predict"])
+def test_a_plan_from_a_predicted_state_gets_the_goals_from_there(latency):
+    x0 = DiabloPlant(None).pose()[0]
+    runs = {
+        g: _labelled_run(latency, 4.0, controller_cls=Ahead, planner=Posed(),
+                         goals_from=g)[1]
+        for g in ("predicted", "measured")
+    }  # fmt: skip
+    for g, ep in runs.items():
+        c = ep.extra["controller"]
+        assert len(c.goals) == 6 and len(c.predicted) == 5
+        # the first plan starts now; the others where the prediction put the
+        # robot ("predicted"), at that time, or from the pose measured now
+        for k, goals in enumerate(c.goals):
+            ahead = k > 0 and g == "predicted"
+            # "next": a period from now either way; "predict": at the latency
+            # (the 4 ms delays) or, from the pose now, at once
+            lead = 0.01 if latency == "next" else (0.004 if ahead else 0.0)
+            np.testing.assert_allclose(
+                goals[:, 0], ep.t[k] + lead + 0.01 * np.arange(6)
+            )
+            moved = 1.0 if ahead else 0.0
+            np.testing.assert_allclose(goals[:, 1], x0 + moved, atol=1e-3)
+        # the log keeps the goal at the pose and time measured now
+        np.testing.assert_allclose(ep.goals[:, 0], ep.t)
+        np.testing.assert_allclose(ep.goals[:, 1], x0, atol=1e-3)
+    with pytest.raises(ValueError, match="sim.goals_from"):
+        SimConfig(goals_from="now")
+
+
 def test_a_fixed_delay_replaces_the_measured_compute_time():
     # the controller's clock says 13 ms a call; the plant sees 4 ms
     fixed, ep = _labelled_run("hold", 13.0, delay_ms=4.0)
@@ -391,3 +453,19 @@ def test_a_real_time_run_without_delay_is_the_lock_step_run():
             )
     np.testing.assert_array_equal(eps[0].pose, eps[1].pose)
     np.testing.assert_array_equal(eps[0].stage_cost, eps[1].stage_cost)
+
+
+def test_the_pose_of_a_state_in_the_mpcs_terms_is_the_plants_there():
+    from gcmpc.diablo.model import load_surrogate
+    from gcmpc.loop import ModelPlant
+
+    plant = DiabloPlant(None)
+    plant.reset((1.0, -2.0, 0.7))
+    assert plant.pose(plant.mpc_state()) == pytest.approx(plant.pose(), abs=1e-12)
+    assert plant.pose() == pytest.approx((1.0, -2.0, 0.7), abs=1e-9)
+    model = load_surrogate(None)
+    mp = ModelPlant(model, pose_qpos=slice(0, 2))
+    state = mp.mpc_state().copy()
+    state[1:3] = (3.0, 4.0)  # qpos[0:2], after the state's time
+    np.testing.assert_array_equal(mp.pose(state), [3.0, 4.0])
+    np.testing.assert_array_equal(mp.pose(), model.key("stand").qpos[0:2])

@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 
 from gcmpc.checks import one_of
+from gcmpc.mppi import state_layout
 
 if TYPE_CHECKING:
     from gcmpc.task import Task
@@ -62,6 +63,8 @@ class Push:
 
 
 LATENCY_MODES = ("hold", "plan", "predict", "next", "async")
+#: where the goals of a plan made from a predicted state start (``sim.goals_from``)
+GOALS_FROM = ("measured", "predicted")
 #: cycles whose delays set the expected latency of ``latency = "predict"``
 LATENCY_WINDOW = 20
 #: the cycle time budget of real-time runs, as a share of the control period,
@@ -116,9 +119,19 @@ class SimConfig:
     #: "next" measured best: it gives the cycle the whole period and tracked the
     #: ramp course as in lock-step, where "hold" lagged (``docs/realtime.md``)
     latency: Literal["hold", "plan", "predict", "next", "async"] = "next"
+    #: where the goals of a plan made from a predicted state ("next", "predict")
+    #: start: "measured" (the default), from the pose measured now, the upper
+    #: layer's own unicycle carrying it to the plan's start; "predicted", from the
+    #: predicted state's pose at its time, as a lock-step cycle there would have
+    #: them. On the slope with every command 9 ms late the two tracked alike over
+    #: 48 seeds (RMS 0.996x per seed, cumulative cost 1.06x for "predicted"), so
+    #: the default stays (``docs/realtime.md``, "Goals from the predicted pose")
+    goals_from: Literal["measured", "predicted"] = "measured"
     #: with ``realtime``: every controller call takes this many milliseconds
-    #: instead of its measured compute time, so that a real-time run is the same
-    #: on any machine (a robot whose cycle always takes this long); None: measured
+    #: instead of its measured compute time, so that a real-time run does not
+    #: depend on the machine's speed or load (a robot whose cycle always takes
+    #: this long; bit for bit on one machine, not across CPUs whose NumPy kernels
+    #: round differently, ``docs/realtime.md``); None: measured
     delay_ms: float | None = None
     #: the Diablo's start (x, y, yaw), which `gcmpc track` passes to the plant
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -128,6 +141,7 @@ class SimConfig:
         if self.duration_s <= 0:
             raise ValueError(f"sim.duration_s must be > 0, got {self.duration_s}")
         one_of("sim.latency", self.latency, LATENCY_MODES)
+        one_of("sim.goals_from", self.goals_from, GOALS_FROM)
         if self.delay_ms is not None:
             if not (math.isfinite(self.delay_ms) and self.delay_ms >= 0):
                 raise ValueError(
@@ -171,7 +185,9 @@ class Plant(Protocol):
 
     def sensors(self, state: np.ndarray | None = None) -> np.ndarray: ...
 
-    def pose(self) -> np.ndarray | tuple[float, ...]: ...
+    def pose(self, state: np.ndarray | None = None) -> np.ndarray | tuple[float, ...]:
+        """The plant's pose now or, given a state in the MPC model's terms (one the
+        controller predicts), that state's."""
 
     def set_command(self, u: np.ndarray) -> None: ...
 
@@ -229,6 +245,7 @@ class ModelPlant(MujocoPlant):
         self._body = model.body(body).id
         self._pose = slice(None) if pose_qpos is None else pose_qpos
         self._state = np.empty(mujoco.mj_stateSize(model, _FULLPHYSICS))
+        self._qpos = state_layout(model)["qpos"]
         self.reset()
 
     def reset(self, start: Any = None) -> None:
@@ -264,8 +281,9 @@ class ModelPlant(MujocoPlant):
         mujoco.mj_forward(self.model, self._view)
         return self._view.sensordata
 
-    def pose(self) -> np.ndarray:
-        return self.data.qpos[self._pose].copy()
+    def pose(self, state: np.ndarray | None = None) -> np.ndarray:
+        qpos = self.data.qpos if state is None else state[self._qpos]
+        return qpos[self._pose].copy()
 
     def set_command(self, u: np.ndarray) -> None:
         self.data.ctrl[:] = u
@@ -464,17 +482,43 @@ def run_episode(
     # a controller that takes the cycle's start counts its time budget from there
     timed = "started" in inspect.signature(controller.act).parameters
 
-    def plan_now(t: float, pose: Any, state: np.ndarray | None = None):
-        """Goals and a command from the plant's state now; the compute time (s)
-        of the whole framework: state conversion, upper layer, controller."""
+    from_predicted = sim.goals_from == "predicted"
+
+    def plan_now(t: float, pose: Any):
+        """The plant's state now, the goals from it, and the clock at the start:
+        the compute time (s) counts the whole framework (state conversion, upper
+        layer, controller)."""
         tic = clock()
-        if state is None:
-            state = plant.mpc_state()
+        state = plant.mpc_state()
+        return state, planner.goals(t, pose, H=H, dt=dt), tic
+
+    def plan_ahead(t: float, pose: Any, prev_plan: np.ndarray | None):
+        """As :func:`plan_now` for a plan that starts later (``latency`` "next" or
+        "predict"): the state it starts from, predicted under the command the plant
+        runs until then where the controller can, its goals (``goals_from``), and
+        the goal now for the log (None where the goals start later: the caller
+        asks the upper layer for it outside the timed work)."""
+        tic = clock()
+        state = plant.mpc_state()
+        lead = 0.0  # s from now to the plan's start
+        if ahead:
+            lead = dt
+        elif prev_plan is not None and delays:
+            lead = int(np.median(delays)) * sim.plant_dt
+        start = state
+        if prev_plan is not None and can_predict and lead > 0:
+            # the command until then: the last plan's knot 0 for a whole period
+            # ("next"), else its knot 1, which follows that period
+            u_run = prev_plan[0] if ahead else prev_plan[min(1, len(prev_plan) - 1)]
+            start = controller.predict(state, u_run, lead)
+        if start is not state and from_predicted:
+            goals = planner.goals(t + lead, plant.pose(start), H=H, dt=dt)
+            return state, start, goals, None, tic
         if ahead:  # the plan starts a period from now: g_1..g_(H+1), g_0 first
             goals = planner.goals(t, pose, H=H + 1, dt=dt)
-        else:
-            goals = planner.goals(t, pose, H=H, dt=dt)
-        return state, goals, tic
+            return state, start, goals[1:], goals[0], tic
+        goals = planner.goals(t, pose, H=H, dt=dt)
+        return state, start, goals, goals[0], tic
 
     def act(state: np.ndarray, goals: np.ndarray, tic: float):
         if timed:
@@ -581,26 +625,20 @@ def run_episode(
             # the plant's clock: a late command delays the cycles after it
             t = (steps // sub) * dt + (steps % sub) * sim.plant_dt
             pose = plant.pose()
-            state, goals, tic = plan_now(t, pose)
+            if ahead or predict:
+                # plan from where the plant will be at the next cycle's start
+                # ("next") or when the command arrives ("predict")
+                state, plan_from, goals, g_now, tic = plan_ahead(t, pose, prev_plan)
+            else:
+                state, goals, tic = plan_now(t, pose)
+                plan_from, g_now = state, goals[0]
             upper = clock()
             sd = plant.sensors(state)  # metrics and the fall test, not timed
-            if record(k, t, pose, sd, goals[0]):
+            if g_now is None:  # the goal now, for the log
+                g_now = planner.goals(t, pose, H=1, dt=dt)[0]
+            if record(k, t, pose, sd, g_now):
                 break
             tic += clock() - upper  # as if the counted work had run just now
-            plan_from = state
-            if ahead:
-                # plan from where the plant will be at the next cycle's start,
-                # on the command it runs until then
-                goals = goals[1:]
-                if prev_plan is not None and can_predict:
-                    # the command of this period: the last plan's knot 0
-                    plan_from = controller.predict(state, prev_plan[0], dt)
-            elif predict and prev_plan is not None and delays:
-                # plan from where the plant will be when the command arrives
-                lead = int(np.median(delays))
-                if lead > 0:
-                    nxt = prev_plan[min(1, len(prev_plan) - 1)]
-                    plan_from = controller.predict(state, nxt, lead * sim.plant_dt)
             u, info = act(plan_from, goals, tic)
             push_at(t, pose)
             if ahead:

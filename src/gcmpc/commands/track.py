@@ -53,7 +53,7 @@ from gcmpc.diablo.scenarios import (
     scenario_value,
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
-from gcmpc.loop import LATENCY_MODES, REALTIME_MISS_RATE, realtime_budget
+from gcmpc.loop import GOALS_FROM, LATENCY_MODES, REALTIME_MISS_RATE, realtime_budget
 from gcmpc.machine import STOLEN_NOTICE, CpuClock
 from gcmpc.machine import describe as describe_machine
 from gcmpc.mppi import BUDGET_MODES, budget_batch_ends
@@ -107,11 +107,20 @@ def register(subparsers) -> None:
         "follows the newest plan in time",
     )
     p.add_argument(
+        "--goals-from",
+        choices=GOALS_FROM,
+        default=None,
+        help="with --latency next or predict: the goals of a plan made from a "
+        "predicted state start from the pose measured now ('measured', default, "
+        "sim.goals_from) or from the predicted state's pose ('predicted')",
+    )
+    p.add_argument(
         "--delay-ms",
         type=float,
         default=None,
         help="a real-time run in which every command takes this many ms instead "
-        "of its measured compute time: the same on any machine (implies "
+        "of its measured compute time: a run that does not depend on the "
+        "machine's speed or load (implies "
         "--realtime; no time budget unless --time-budget-ms; sim.delay_ms)",
     )
     p.add_argument(
@@ -326,6 +335,8 @@ def resolve(args: argparse.Namespace):
         sim["realtime"] = True
     if args.latency is not None:
         sim["latency"] = args.latency
+    if args.goals_from is not None:
+        sim["goals_from"] = args.goals_from
     if args.delay_ms is not None:
         sim["delay_ms"] = nonnegative("--delay-ms", args.delay_ms)
         sim["realtime"] = True

@@ -16,6 +16,7 @@ from gcmpc.diablo import kinematics
 from gcmpc.diablo.cost import SensorLayout
 from gcmpc.diablo.model import load_plant, load_surrogate
 from gcmpc.loop import MujocoPlant
+from gcmpc.mppi import state_layout
 
 
 class DiabloPlant(MujocoPlant):
@@ -39,6 +40,7 @@ class DiabloPlant(MujocoPlant):
         self._state = np.empty(
             mujoco.mj_stateSize(self.view_model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         )
+        self._qpos = state_layout(self.view_model)["qpos"]
         self.reset()
 
     def reset(self, pose: tuple[float, float, float] | None = None) -> None:
@@ -90,8 +92,11 @@ class DiabloPlant(MujocoPlant):
         mujoco.mj_forward(self.view_model, self.view_data)
         return self.view_data.sensordata
 
-    def pose(self) -> tuple[float, float, float]:
-        q = self.data.qpos
+    def pose(self, state: np.ndarray | None = None) -> tuple[float, float, float]:
+        """The base's (x, y, yaw): the plant's now or, given a surrogate state (one
+        the MPC predicts), that state's (the base's coordinates are the same in
+        both models)."""
+        q = self.data.qpos if state is None else state[self._qpos]
         w, x, y, z = q[3:7]
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         return float(q[0]), float(q[1]), yaw
