@@ -435,13 +435,34 @@ def test_the_timing_pass_runs_again_on_another_machine(tmp_path, values, monkeyp
     run = rp.run_item
     monkeypatch.setattr(rp, "run_item", lambda t: timed.append(t) or run(t))
     first = _Counting()
-    rp.reproduce(out, executor=first, **kw)
+    rep = rp.reproduce(out, executor=first, **kw)
     # E3's two trials, then their timing pass (on all cores, in this process)
     assert first.ran == 2 and len(timed) == 4
     assert [t.nthread for t in timed[2:]] == [None, None]
+    # the report says when and on what its compute columns were timed
+    tp = rep["timing_pass"]
+    assert tp["runs"] == 2 and tp["unrecorded"] == 0 and tp["first"] <= tp["last"]
+    assert [m["cpu"] for m in tp["machines"]] == [rp.cpu_name()]
+    assert (
+        f"- timing pass: 2 run(s) timed {tp['first']}"
+        in (out / "report.md").read_text()
+    )
     same = _Counting()
     rp.reproduce(out, executor=same, **kw)
     assert same.ran == 0 and len(timed) == 4  # this machine: all reused
+    # an entry from before the record: the report says so
+    for path in (out / rp.EPISODES_DIR).glob("*.json"):
+        doc = json.loads(path.read_text())
+        if doc.get("timing", {}).pop("timed", None) is not None:
+            path.write_text(json.dumps(doc))
+    rep = rp.reproduce(out, executor=same, **kw)
+    assert len(timed) == 4 and rep["timing_pass"]["unrecorded"] == 2
+    assert "time and speed not recorded (`--retime`" in (out / "report.md").read_text()
+    # --retime: the timing pass again on this machine, its record renewed
+    rep = rp.reproduce(out, executor=same, retime=True, **kw)
+    assert same.ran == 0 and timed[4:] == timed[2:4]
+    assert rep["timing_pass"]["unrecorded"] == 0
+    del timed[4:]
     monkeypatch.setattr(rp, "cpu_name", lambda: "Another CPU")
     other = _Counting()
     rp.reproduce(out, executor=other, **kw)

@@ -60,6 +60,12 @@ def register(subparsers) -> None:
         help="train the E1/E2 values (gcmpc.train) instead of using the shipped ones",
     )
     p.add_argument(
+        "--retime",
+        action="store_true",
+        help="run the timing pass (the compute columns) again even where this "
+        "machine's is cached",
+    )
+    p.add_argument(
         "--only",
         default=None,
         metavar="E,..",
@@ -222,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
                 slope_temperature=args.slope_temperature,
                 e3_model_dt=args.e3_model_dt,
                 compare=args.compare,
+                retime=args.retime,
             )
         except KeyboardInterrupt:
             bar.close()

@@ -795,6 +795,7 @@ def reproduce(
     slope_temperature: float | None = None,
     e3_model_dt: float | None = None,
     compare: str | os.PathLike | None = None,
+    retime: bool = False,
 ) -> dict:
     """Run the experiments and write ``report.md``, ``report.json``,
     ``reproduce.toml`` and the figures into ``out``.
@@ -822,6 +823,9 @@ def reproduce(
         compare: an earlier run's ``report.json`` (or its folder): each section
             then gets a table of its headline numbers with the earlier run's
             beside them (:func:`load_earlier`; checked before anything runs).
+        retime: run the timing pass again even where this machine's is cached
+            (a machine's speed drifts, and one CPU name covers machines of
+            different speeds); the cached compute times are replaced.
 
     Returns:
         The report as a dict (what ``report.json`` holds).
@@ -926,13 +930,14 @@ def reproduce(
     finally:
         if own_executor:
             executor.close()
-    timing = _timing_pass(timing_jobs, cache, tick)
+    timing = _timing_pass(timing_jobs, cache, tick, retime=retime)
 
     report: dict[str, Any] = {
         "config": to_dict(cfg),
         "machine": describe_machine(),
         "sections": {},
         "episodes_reused": len(items) - len(todo),
+        "timing_pass": timing_provenance(timing),
     }
     if earlier is not None:
         report["earlier"] = _earlier_part(earlier, str(compare))
@@ -981,26 +986,86 @@ def timing_key(trial: Any) -> tuple:
 
 
 def _timing_pass(
-    jobs: dict[str, list], cache: EpisodeCache, tick: Callable[[], None]
+    jobs: dict[str, list],
+    cache: EpisodeCache,
+    tick: Callable[[], None],
+    *,
+    retime: bool = False,
 ) -> dict[str, list[dict]]:
     """Run the timing pass one trial at a time in this process, with the rollouts
     on all cores, after every other episode has ended: the compute times the
     report quotes (the lock-step trials run one rollout thread each, side by
     side). Cached like every episode, but keyed by the machine too
     (:func:`timing_key`): a run on another machine times them again, where it
-    reuses the lock-step episodes."""
+    reuses the lock-step episodes; ``retime`` times them again here too. Each run
+    records when and on what it was timed (``timing.timed``)."""
     out: dict[str, list[dict]] = {}
     for name, trials in jobs.items():
         out[name] = []
         for t in trials:
             key = timing_key(t)
-            r = cache.get(key)
+            r = None if retime else cache.get(key)
             if r is None:
                 r = run_item(t)
+                r["timing"]["timed"] = {
+                    "at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                    "machine": describe_machine(),
+                }
                 cache.put(key, r)
             out[name].append(r)
             tick()
     return out
+
+
+def timing_provenance(timing: dict[str, list[dict]]) -> dict:
+    """When and on what the timing pass's runs were timed: ``runs``, the dates
+    (``first``, ``last``), the machines (CPU, NumPy's SIMD kernels, MuJoCo's stage
+    timers) and how many runs predate that record (``unrecorded``)."""
+    stamps = [r["timing"].get("timed") for rs in timing.values() for r in rs]
+    known = [s for s in stamps if s]
+    machines = sorted(
+        {
+            (
+                s["machine"]["cpu"],
+                "/".join(s["machine"].get("numpy_simd", [])) or "baseline",
+                bool(s["machine"].get("mujoco_timers")),
+            )
+            for s in known
+        }
+    )
+    return {
+        "runs": len(stamps),
+        "first": min((s["at"] for s in known), default=None),
+        "last": max((s["at"] for s in known), default=None),
+        "machines": [
+            {"cpu": c, "numpy_simd": simd, "mujoco_timers": timers}
+            for c, simd, timers in machines
+        ],
+        "unrecorded": len(stamps) - len(known),
+    }
+
+
+def _timing_text(tp: dict | None) -> str:
+    """The report's line on its timing pass."""
+    if not tp or not tp.get("runs"):
+        return "none (no timed section)"
+    parts = []
+    if tp["first"]:
+        when = tp["first"]
+        if tp["last"] != tp["first"]:
+            when = f"{tp['first']} to {tp['last']}"
+        where = "; ".join(
+            f"{m['cpu']} (NumPy SIMD {m['numpy_simd']}, MuJoCo's stage timers "
+            f"{'on' if m['mujoco_timers'] else 'off'})"
+            for m in tp["machines"]
+        )
+        parts.append(f"{tp['runs'] - tp['unrecorded']} run(s) timed {when} on {where}")
+    if tp["unrecorded"]:
+        parts.append(
+            f"{tp['unrecorded']} run(s) from an earlier report on a machine of this "
+            "CPU name, time and speed not recorded (`--retime` times them again)"
+        )
+    return "; ".join(parts)
 
 
 # ------------------------------------------------------------------- markdown
@@ -1050,6 +1115,7 @@ def markdown(report: dict) -> str:
             if cfg.get("slope_temperature") is None
             else f"{float(cfg['slope_temperature']):g} (`--slope-temperature`)"
         ),
+        "- timing pass: " + _timing_text(report.get("timing_pass")),
         "- E3's MPC internal step: " + _e3_step_text(cfg),
         "- values' run settings (`gcmpc value`): "
         + (
