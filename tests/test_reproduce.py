@@ -468,3 +468,16 @@ def test_the_timing_pass_runs_again_on_another_machine(tmp_path, values, monkeyp
     rp.reproduce(out, executor=other, **kw)
     # on another machine the trials are reused and only the timing pass runs
     assert other.ran == 0 and timed[4:] == timed[2:4]
+
+
+def test_the_report_says_whether_its_timing_runs_moved_as_their_trials():
+    def methods(*flags):
+        return {
+            "sections": {
+                "e4": {"rows": [{"compute": {"same_motion": f}} for f in flags]}
+            }
+        }
+
+    assert "moves exactly as its trial" in rp._same_motion_text(methods(True, True))
+    text = rp._same_motion_text(methods(True, False, False))
+    assert "for 1 of 3 methods" in text and "timing run's own motion" in text

@@ -1045,6 +1045,30 @@ def timing_provenance(timing: dict[str, list[dict]]) -> dict:
     }
 
 
+def _same_motion(x: Any) -> list[bool]:
+    """Every ``same_motion`` flag in a report (one per timed method)."""
+    if isinstance(x, dict):
+        own = [bool(x["same_motion"])] if "same_motion" in x else []
+        return own + [f for v in x.values() for f in _same_motion(v)]
+    if isinstance(x, list):
+        return [f for v in x for f in _same_motion(v)]
+    return []
+
+
+def _same_motion_text(report: dict) -> str:
+    """Whether the timing runs moved exactly as their trials, said as it is."""
+    flags = _same_motion(report.get("sections", {}))
+    if all(flags):
+        return "the timing pass moves exactly as its trial (`compute.same_motion`)"
+    return (
+        f"the timing pass moved exactly as its trial for {sum(flags)} of "
+        f"{len(flags)} methods (`compute.same_motion`), as when the trials ran on a "
+        "machine whose NumPy rounds differently (other SIMD kernels), which moves a "
+        "run otherwise after a few seconds; the compute columns are then of the "
+        "timing run's own motion"
+    )
+
+
 def _timing_text(tp: dict | None) -> str:
     """The report's line on its timing pass."""
     if not tp or not tp.get("runs"):
@@ -1138,8 +1162,8 @@ def markdown(report: dict) -> str:
         "for the controller; `gcmpc track --realtime` runs the other way). The "
         "quality columns come from the trials, which run one rollout thread each, "
         "side by side; their own compute times are kept in `report.json` "
-        "(`compute.lockstep`), and the timing pass moves exactly as its trial "
-        "(`compute.same_motion`). The paper's are 12-thread C++ on an i9-11900K; "
+        f"(`compute.lockstep`); {_same_motion_text(report)}. The paper's are "
+        "12-thread C++ on an i9-11900K; "
         "compare the methods' ratios, not the absolute times. A quick run (1 "
         "trial, short episodes, few grid points) shows that everything runs, not "
         "the paper's statistics.",
