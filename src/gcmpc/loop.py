@@ -484,26 +484,20 @@ def run_episode(
 
     from_predicted = sim.goals_from == "predicted"
 
-    def plan_now(t: float, pose: Any):
-        """The plant's state now, the goals from it, and the clock at the start:
-        the compute time (s) counts the whole framework (state conversion, upper
-        layer, controller)."""
-        tic = clock()
-        state = plant.mpc_state()
-        return state, planner.goals(t, pose, H=H, dt=dt), tic
-
-    def plan_ahead(t: float, pose: Any, prev_plan: np.ndarray | None):
-        """As :func:`plan_now` for a plan that starts later (``latency`` "next" or
-        "predict"): the state it starts from, predicted under the command the plant
-        runs until then where the controller can, its goals (``goals_from``), and
-        the goal now for the log (None where the goals start later: the caller
-        asks the upper layer for it outside the timed work)."""
+    def plan_cycle(t: float, pose: Any, prev_plan: np.ndarray | None):
+        """What a cycle plans from: the plant's state now, the state the plan
+        starts from (with latency "next" or "predict", where the controller can,
+        the one it predicts under the command the plant runs until then; else the
+        state now), the goals (``goals_from``), the goal now for the log (None
+        where the goals start later: the caller asks the upper layer for it
+        outside the timed work), and the clock at the start: the compute time
+        counts the whole framework (state conversion, upper layer, controller)."""
         tic = clock()
         state = plant.mpc_state()
         lead = 0.0  # s from now to the plan's start
         if ahead:
             lead = dt
-        elif prev_plan is not None and delays:
+        elif predict and prev_plan is not None and delays:
             lead = int(np.median(delays)) * sim.plant_dt
         start = state
         if prev_plan is not None and can_predict and lead > 0:
@@ -592,7 +586,7 @@ def run_episode(
             while steps < end:
                 if pending is None:  # the planner starts its next plan now
                     t_s = steps * sim.plant_dt
-                    x, goals, tic = plan_now(t_s, plant.pose())
+                    x, _, goals, _, tic = plan_cycle(t_s, plant.pose(), None)
                     u, info = act(x, goals, tic)
                     d = max(1, delay_of(delay_ms()))  # a plan takes a step at least
                     misses += d >= sub
@@ -625,13 +619,9 @@ def run_episode(
             # the plant's clock: a late command delays the cycles after it
             t = (steps // sub) * dt + (steps % sub) * sim.plant_dt
             pose = plant.pose()
-            if ahead or predict:
-                # plan from where the plant will be at the next cycle's start
-                # ("next") or when the command arrives ("predict")
-                state, plan_from, goals, g_now, tic = plan_ahead(t, pose, prev_plan)
-            else:
-                state, goals, tic = plan_now(t, pose)
-                plan_from, g_now = state, goals[0]
+            # "next": plan from where the plant will be at the next cycle's
+            # start; "predict": from where it will be when the command arrives
+            state, plan_from, goals, g_now, tic = plan_cycle(t, pose, prev_plan)
             upper = clock()
             sd = plant.sensors(state)  # metrics and the fall test, not timed
             if g_now is None:  # the goal now, for the log

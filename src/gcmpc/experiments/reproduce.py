@@ -1017,6 +1017,11 @@ def _timing_pass(
     return out
 
 
+def _simd_text(machine: dict) -> str:
+    """NumPy's SIMD kernels of a :func:`gcmpc.machine.describe` record."""
+    return "/".join(machine.get("numpy_simd", [])) or "baseline"
+
+
 def timing_provenance(timing: dict[str, list[dict]]) -> dict:
     """When and on what the timing pass's runs were timed: ``runs``, the dates
     (``first``, ``last``), the machines (CPU, NumPy's SIMD kernels, MuJoCo's stage
@@ -1027,7 +1032,7 @@ def timing_provenance(timing: dict[str, list[dict]]) -> dict:
         {
             (
                 s["machine"]["cpu"],
-                "/".join(s["machine"].get("numpy_simd", [])) or "baseline",
+                _simd_text(s["machine"]),
                 bool(s["machine"].get("mujoco_timers")),
             )
             for s in known
@@ -1121,7 +1126,7 @@ def markdown(report: dict) -> str:
         + (f" ({reused} episode(s) reused from `{EPISODES_DIR}/`)" if reused else ""),
         f"- machine: {mach['cpu']}, {mach['cores']} CPUs, {mach['platform']}, "
         f"Python {mach['python']}; NumPy {mach['numpy']} (SIMD "
-        f"{'/'.join(mach['numpy_simd']) or 'baseline'}), MuJoCo {mach['mujoco']}",
+        f"{_simd_text(mach)}), MuJoCo {mach['mujoco']}",
         f"- budget: {b['trials']} trial(s) per method (E3, E4), {b['e5_trials']} per "
         f"push condition (E5); E1/E2 grid: "
         f"{b['grid_points'] or 'full'} point(s) x {b['grid_episode_s']:g} s",
