@@ -24,6 +24,7 @@ import argparse
 import contextlib
 import functools
 import json
+import math
 import shlex
 import subprocess
 import sys
@@ -139,18 +140,30 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def sign_test(lower: int, higher: int) -> float:
+    """The two-sided p of the sign test: the chance, were lower and higher alike
+    likely, of a split at least this uneven (ties left out)."""
+    n = lower + higher
+    if n == 0:
+        return 1.0
+    k = min(lower, higher)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
 def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
     """The markdown table of several blocks of runs pooled: per task and variant,
-    the runs, RMS median (range), the median over seeds of the RMS over the
-    lock-step run's of the same task and seed (variant ``baseline``, where there
-    is one), the late share's median (range), the runs over 1 % late, falls, spins
-    and the mean rollouts."""
+    the runs, RMS median (range), against the run of variant ``baseline`` of the
+    same task and seed where there is one (the median over seeds of the RMS
+    ratio, in how many seeds it is lower and the sign test's two-sided p, the
+    median ratio of the cumulative cost), the late share's median (range), the
+    runs over 1 % late, falls, spins and the mean rollouts."""
     lock = {(r["task"], r["seed"]): r for r in rows if r["variant"] == baseline}
     lines = [
-        "| task | variant | runs | RMS (m): median (range) | RMS / lock-step's "
-        "(median) | late %: median (range) | runs > 1 % late | falls | spins "
-        "| mean rollouts |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"| task | variant | runs | RMS (m): median (range) | RMS / {baseline}'s "
+        "(median; lower in; sign test p) | cost / its (median) | late %: median "
+        "(range) | runs > 1 % late | falls | spins | mean rollouts |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task in dict.fromkeys(r["task"] for r in rows):
         for name in dict.fromkeys(r["variant"] for r in rows):
@@ -159,17 +172,24 @@ def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
                 continue
             rms = np.array([r["rms_error_m"] for r in rs])
             late = np.array([100 * r["deadline_misses"] / calls(r) for r in rs])
-            ratio = [
-                r["rms_error_m"] / lock[(task, r["seed"])]["rms_error_m"]
-                for r in rs
-                if (task, r["seed"]) in lock
+            pairs = [
+                (r, lock[(task, r["seed"])]) for r in rs if (task, r["seed"]) in lock
             ]
+            ratio = [r["rms_error_m"] / b["rms_error_m"] for r, b in pairs]
+            cost = [r["cumulative_cost"] / b["cumulative_cost"] for r, b in pairs]
+            against = "-"
+            if ratio and name != baseline:
+                lower = sum(x < 1.0 for x in ratio)
+                p = sign_test(lower, sum(x > 1.0 for x in ratio))
+                against = f"{np.median(ratio):.3f}; {lower} of {len(ratio)}; {p:.3f}"
+            elif ratio:
+                against = "1"
             spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
             mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
             lines.append(
                 f"| {task} | {name} | {len(rs)} | {np.median(rms):.3f} "
                 f"({rms.min():.3f}-{rms.max():.3f}) | "
-                f"{f'{np.median(ratio):.2f}' if ratio else '-'} | "
+                f"{against} | {f'{np.median(cost):.3f}' if cost else '-'} | "
                 f"{np.median(late):.1f} ({late.min():.1f}-{late.max():.1f}) | "
                 f"{int(np.sum(late > 1.0))} | {sum(bool(r['fell']) for r in rs)} | "
                 f"{spins} | {f'{np.mean(mean):.1f}' if mean else '-'} |"
