@@ -7,6 +7,7 @@ from dataclasses import replace
 import pytest
 
 from gcmpc.cli import main
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.cost import CostConfig, max_stage_cost
 from gcmpc.executor import LocalExecutor
 from gcmpc.experiments import reproduce as rp
@@ -223,6 +224,16 @@ def test_cache_keys_ignore_options_left_at_their_defaults():
     assert describe(Job(40, mode="state")) != old
     assert describe(Job(40, dt=0.02)) == "Job(h=40, dt=0.02)"
     assert describe((Job(1), (0.2, 0.0))) == "(Job(h=1), (0.2, 0.0, ), )"
+
+
+def test_cache_keys_leave_out_what_is_resolved_before_a_run():
+    """The real-time horizon is turned into the horizon before a run starts (by
+    gcmpc track): a lock-step episode carrying it is the same episode."""
+    from gcmpc.experiments.cache import describe
+
+    base = ControllerConfig(horizon=46)
+    assert describe(replace(base, realtime_horizon=35)) == describe(base)
+    assert describe(replace(base, horizon=35)) != describe(base)
 
 
 def test_terminal_alpha_reaches_only_the_slope_value_episodes(tmp_path, values):

@@ -98,3 +98,30 @@ def test_realtime_runs_get_a_budget_unless_told_otherwise(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[controller]\ntime_budget = 0.006\n[sim]\nrealtime = true\n")
     assert controller("--config", str(cfg)).time_budget == pytest.approx(0.006)
+
+
+def test_realtime_runs_plan_over_the_values_realtime_horizon(tmp_path):
+    from gcmpc.diablo.values import set_run_settings
+
+    value = tmp_path / "slope.npz"
+    set_run_settings(shipped_value("slope_dr"), {"realtime_horizon": 20}, out=value)
+
+    def horizon(*argv):
+        args = ["track", "--task", "slope", "--value", str(value), "--no-video"]
+        return resolve(build_parser().parse_args([*args, *argv]))[0].controller.horizon
+
+    trained = horizon()
+    assert trained == load_value(value).meta["horizon"] != 20  # lock-step: its own
+    assert horizon("--realtime") == 20
+    assert horizon("--delay-ms", "9") == 20  # a fixed delay stands for real time
+    assert horizon("--realtime", "--horizon", "30") == 30  # a flag wins
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f"[controller]\nhorizon = {trained}\n")
+    assert horizon("--realtime", "--config", str(cfg)) == trained
+    # a value without the setting plans over its own horizon in real time too
+    flat = ["track", "--task", "flat", "--realtime", "--no-video"]
+    ctrl = resolve(build_parser().parse_args(flat))[0].controller
+    assert ctrl.realtime_horizon is None
+    assert ctrl.horizon == load_value(shipped_value("flat")).meta["horizon"]
+    with pytest.raises(ValueError, match="realtime_horizon"):
+        ControllerConfig(realtime_horizon=0)

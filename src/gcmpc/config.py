@@ -187,6 +187,13 @@ def parse_settings(items: list[str]) -> dict:
     return out
 
 
+#: dataclass field metadata of a setting that no run reads, because it is resolved
+#: into others before the run starts (``ValueMPCConfig.realtime_horizon``, which
+#: ``gcmpc track`` turns into ``horizon``): a run's cache key leaves it out
+#: (:func:`gcmpc.experiments.cache.describe`), since the run is the same without it
+RESOLVED_BEFORE_RUN = "resolved_before_run"
+
+
 def field_default(f: dataclasses.Field) -> Any:
     """A dataclass field's default value (a fresh one from its factory), or
     ``dataclasses.MISSING`` if it has none."""

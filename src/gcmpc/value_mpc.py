@@ -16,13 +16,14 @@ value hold for every task:
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import mujoco
 import numpy as np
 
 from gcmpc.checks import one_of
+from gcmpc.config import RESOLVED_BEFORE_RUN
 from gcmpc.mppi import BUDGET_MODES, MPPI, MPPIConfig, MPPIInfo, RolloutBatch
 from gcmpc.task import Task, check_goals
 from gcmpc.value import NumpyValue
@@ -95,11 +96,23 @@ class ValueMPCConfig:
     #: from the overruns keeps them to it (None: no margin;
     #: :attr:`gcmpc.mppi.MPPIConfig.budget_miss_rate`)
     budget_miss_rate: float | None = MPPIConfig.budget_miss_rate
+    #: the horizon (knots) of a real-time run (``gcmpc track --realtime`` or
+    #: ``--delay-ms``) where ``horizon`` is not set for it: fewer knots leave the
+    #: cycle's time to more rollouts (the slope value's run setting, 35 of its
+    #: 46: ``docs/realtime.md``); None: ``horizon``, also in real time
+    realtime_horizon: int | None = field(
+        default=None, metadata={RESOLVED_BEFORE_RUN: True}
+    )
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
             raise ValueError(
                 f"controller.horizon must be >= 1 step, got {self.horizon}"
+            )
+        if self.realtime_horizon is not None and self.realtime_horizon < 1:
+            raise ValueError(
+                f"controller.realtime_horizon must be >= 1 step, or left out (the "
+                f"horizon in real time too), got {self.realtime_horizon}"
             )
         if self.num_samples < 2:
             raise ValueError(

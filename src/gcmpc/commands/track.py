@@ -11,8 +11,10 @@ in the package (``gcmpc/diablo/checkpoints/flat.npz`` on flat ground, ``slope_dr
 trained with bumpy-ground randomisation, on the slope and the ramps, else
 ``slope_nodr.npz``) if one exists, else plain MPC with
 a horizon long enough not to fall (60 steps, 35 samples). With a value the default
-horizon is the checkpoint's, and every other controller setting is the one it was
-trained with (:func:`gcmpc.diablo.values.trained_controller`) unless set.
+horizon is the checkpoint's (in real time, ``--realtime`` or ``--delay-ms``, its
+``controller.realtime_horizon`` where its run settings have one), and every other
+controller setting is the one it was trained with
+(:func:`gcmpc.diablo.values.trained_controller`) unless set.
 
 Settings resolve as defaults < ``--config FILE.toml`` < flags; the resolved config
 is written next to the results (``config.toml``) with ``metrics.json``, ``track.png``
@@ -77,7 +79,13 @@ def register(subparsers) -> None:
         help="value checkpoint (.npz), several comma-separated (an ensemble), "
         "'none' for plain MPC, or 'auto' (default)",
     )
-    p.add_argument("--horizon", type=int, default=None, help="MPC horizon (steps)")
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=None,
+        help="MPC horizon (steps; default: the value's, or in real time its "
+        "controller.realtime_horizon where it has one, as the slope value does)",
+    )
     p.add_argument("--samples", type=int, default=None, help="MPPI rollouts K")
     p.add_argument(
         "--temperature",
@@ -355,7 +363,12 @@ def resolve(args: argparse.Namespace):
         user = {k: ctrl.get(k, getattr(cfg.controller, k)) for k in set_ctrl}
         controller = trained_controller(trained.meta, **user)
     fixed_delay = sim.get("delay_ms", cfg.sim.delay_ms) is not None
-    if sim.get("realtime", cfg.sim.realtime) and not fixed_delay:
+    realtime = sim.get("realtime", cfg.sim.realtime)
+    if realtime and "horizon" not in set_ctrl and controller.realtime_horizon:
+        # a real-time cycle plans over the horizon its rollouts fit (the value's
+        # run setting), where --horizon or --config does not set one
+        controller = replace(controller, horizon=controller.realtime_horizon)
+    if realtime and not fixed_delay:
         # real time: a cycle stops early rather than deliver a late command, a
         # learned margin before its budget
         if "time_budget" not in set_ctrl:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 import gcmpc
-from gcmpc.config import atomic_write_text, field_default
+from gcmpc.config import RESOLVED_BEFORE_RUN, atomic_write_text, field_default
 from gcmpc.value import value_digest
 
 _ND = "__ndarray__"
@@ -52,7 +52,8 @@ def _decode(x: Any) -> Any:
 
 def describe(x: Any) -> str:
     """A job's description for its key: ``repr``, except that a dataclass field
-    at its default value is left out.
+    at its default value is left out, and so is one that no run reads
+    (:data:`gcmpc.config.RESOLVED_BEFORE_RUN`).
 
     So an option added later, whose default keeps the old behaviour, leaves the
     keys of the jobs that do not use it unchanged (their cached results stay
@@ -63,6 +64,8 @@ def describe(x: Any) -> str:
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         parts = []
         for f in dataclasses.fields(x):
+            if f.metadata.get(RESOLVED_BEFORE_RUN):
+                continue  # the run reads what it was resolved into
             v = getattr(x, f.name)
             d = field_default(f)
             if d is dataclasses.MISSING or not _same(v, d):
