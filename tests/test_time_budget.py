@@ -119,9 +119,10 @@ def test_realtime_runs_plan_over_the_values_realtime_horizon(tmp_path):
     cfg.write_text(f"[controller]\nhorizon = {trained}\n")
     assert horizon("--realtime", "--config", str(cfg)) == trained
     # a value without the setting plans over its own horizon in real time too
-    flat = ["track", "--task", "flat", "--realtime", "--no-video"]
-    ctrl = resolve(build_parser().parse_args(flat))[0].controller
+    nodr = str(shipped_value("slope_nodr"))
+    argv = ["track", "--task", "slope", "--value", nodr, "--realtime", "--no-video"]
+    ctrl = resolve(build_parser().parse_args(argv))[0].controller
     assert ctrl.realtime_horizon is None
-    assert ctrl.horizon == load_value(shipped_value("flat")).meta["horizon"]
+    assert ctrl.horizon == load_value(nodr).meta["horizon"]
     with pytest.raises(ValueError, match="realtime_horizon"):
         ControllerConfig(realtime_horizon=0)
