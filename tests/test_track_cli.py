@@ -229,3 +229,15 @@ def test_the_summary_says_when_the_budget_left_only_its_least_rollouts(
     metrics = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert "floor_cycles" not in metrics and metrics["mean_samples"] == 8.0
     assert "least rollouts" not in printed
+
+
+def test_the_summary_says_when_the_horizon_is_not_the_values_own(
+    tmp_path, capsys, make_value
+):
+    path = make_value(tmp_path / "v.npz", "flat", 12)
+    base = ["track", "--value", path, "--duration", "0.3", "--samples", "8"]
+    assert main([*base, "--no-video", "--out", str(tmp_path / "a")]) == 0
+    assert "(value, H=12, K=8)" in capsys.readouterr().out
+    argv = [*base, "--horizon", "6", "--no-video", "--out", str(tmp_path / "b")]
+    assert main(argv) == 0
+    assert "(value, H=6 of 12 trained, K=8)" in capsys.readouterr().out

@@ -591,9 +591,13 @@ def run(args: argparse.Namespace) -> int:
     )
     if metrics["interrupted"]:
         status += f" (interrupted after {metrics['cycles']} cycles)"
+    horizon = f"H={cfg.controller.horizon}"
+    trained_h = trained.meta.get("horizon") if trained is not None else None
+    if trained_h and int(trained_h) != cfg.controller.horizon:
+        horizon += f" of {int(trained_h)} trained"  # --horizon, realtime_horizon
     print(
         f"track {cfg.task} ({'value' if trained is not None else 'plain MPC'}, "
-        f"H={cfg.controller.horizon}, K={cfg.controller.num_samples}): {status}; "
+        f"{horizon}, K={cfg.controller.num_samples}): {status}; "
         f"tracking error RMS {metrics['rms_error_m']:.3f} m, max "
         f"{metrics['max_error_m']:.3f} m; cumulative cost "
         f"{metrics['cumulative_cost']:.1f}"
