@@ -592,9 +592,9 @@ def run(args: argparse.Namespace) -> int:
     if metrics["interrupted"]:
         status += f" (interrupted after {metrics['cycles']} cycles)"
     horizon = f"H={cfg.controller.horizon}"
-    trained_h = trained.meta.get("horizon") if trained is not None else None
-    if trained_h and int(trained_h) != cfg.controller.horizon:
-        horizon += f" of {int(trained_h)} trained"  # --horizon, realtime_horizon
+    if trained is not None and trained.controller.horizon != cfg.controller.horizon:
+        # --horizon, or the real-time horizon
+        horizon += f" of {trained.controller.horizon} trained"
     print(
         f"track {cfg.task} ({'value' if trained is not None else 'plain MPC'}, "
         f"{horizon}, K={cfg.controller.num_samples}): {status}; "
