@@ -98,8 +98,8 @@ class ValueMPCConfig:
     budget_miss_rate: float | None = MPPIConfig.budget_miss_rate
     #: the horizon (knots) of a real-time run (``gcmpc track --realtime`` or
     #: ``--delay-ms``) where ``horizon`` is not set for it: fewer knots leave the
-    #: cycle's time to more rollouts (a run setting of the shipped slope value:
-    #: ``docs/realtime.md``); None: ``horizon``, also in real time
+    #: cycle's time to more rollouts (a run setting of the shipped flat and slope
+    #: values: ``docs/realtime.md``); None: ``horizon``, also in real time
     realtime_horizon: int | None = field(
         default=None, metadata={RESOLVED_BEFORE_RUN: True}
     )

@@ -84,7 +84,8 @@ def register(subparsers) -> None:
         type=int,
         default=None,
         help="MPC horizon (steps; default: the value's, or in real time its "
-        "controller.realtime_horizon where it has one, as the slope value does)",
+        "controller.realtime_horizon where it has one, as the shipped flat and slope "
+        "values do)",
     )
     p.add_argument("--samples", type=int, default=None, help="MPPI rollouts K")
     p.add_argument(
