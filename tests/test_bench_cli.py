@@ -94,3 +94,21 @@ def test_the_table_prints_settings_with_and_without_a_budget(capsys):
     col = header.index("over_budget_cycles")
     assert rows["SH-5ms"][col] == "-"  # no budget
     assert 0 <= int(rows["SH-5ms-rt"][col]) <= 2
+
+
+def test_fixed_work_times_one_unchanging_batch_beside_the_cycles(capsys):
+    argv = ["bench", "mppi", "--settings", "SH-5ms-field", "--cycles", "3"]
+    argv += ["--warmup", "1", "--nthread", "1", "--no-progress", "--fixed-work"]
+    assert main([*argv, "--json"]) == 0
+    (r,) = json.loads(capsys.readouterr().out)["results"]
+    # the same rollouts every time: the batch's work does not change
+    assert r["fixed_work_same"] is True
+    assert 0 < r["fixed_work_p50_ms"] <= r["fixed_work_p99_ms"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "fixed_work_p99_ms" in out and "the same work repeated" in out
+    # without the flag the fields say it did not run
+    from gcmpc.commands.bench import SETTINGS, bench_mppi
+
+    r = bench_mppi(SETTINGS["SH-5ms"], cycles=1, warmup=0, nthread=1, progress=False)
+    assert (r["fixed_work_p50_ms"], r["fixed_work_same"]) == (None, None)

@@ -25,6 +25,12 @@ cut a cycle short; its ``physics`` is still all K), ``over_budget_cycles``
 tip-overs, and ``upright_p50_ms`` / ``upright_p99_ms``, the step's percentiles
 without the ``tipping_cycles`` (the last 0.3 s before each tip-over, where the
 rollouts make and break contact and the solver works hardest).
+With ``--fixed-work`` every cycle also times one batch that never changes (the
+setting's K rollouts from the first timed cycle's state, under one fixed draw of
+controls, on a thread pool of its own with the same threads and chunking):
+``fixed_work_p50_ms`` / ``fixed_work_p99_ms`` are the machine's own spread for
+the same work, side by side with the cycles' (``fixed_work_same``: every
+repetition gave the same rollouts, so the work was the same).
 The machine's load average is recorded, since other processes share the cores,
 and per setting ``cpu_steal_share``, the share of the CPU time its hypervisor
 gave to other machines meanwhile (``/proc/stat``; None where it does not say).
@@ -154,6 +160,12 @@ def register(subparsers) -> None:
         help="rollouts per thread-pool task (default: MPPIConfig's)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of MPPI and the states")
+    p.add_argument(
+        "--fixed-work",
+        action="store_true",
+        help="also time, every cycle, one batch of rollouts that never changes: "
+        "the machine's own tail for the same work (fixed_work_p50_ms, _p99_ms)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_mppi)
 
@@ -186,11 +198,14 @@ def bench_mppi(
     seed: int = 0,
     progress: bool = True,
     model_opt: dict[str, float] | None = None,
+    fixed_work: bool = False,
 ) -> dict:
     """Time ``cycles`` MPPI cycles of one setting against bare physics.
 
     ``model_opt`` sets attributes of the MPC model's ``opt`` (e.g. ``iterations``,
     ``tolerance``) to time a cheaper surrogate; the controlled copy keeps its own.
+    ``fixed_work`` also times, every timed cycle, a batch that never changes
+    (:class:`_FixedWork`).
 
     Returns:
         A dict of the setting, the timings in ms (see the module docstring), the
@@ -257,6 +272,8 @@ def bench_mppi(
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc=setting.name, unit="cycle", leave=False)
+    fixed_s = np.full(total, np.nan)
+    fixed = None
     clock = CpuClock()
     with MPPI(model, task.running_cost, config=cfg) as mppi:
         # MPPI rolls out its own copy of the model: the one to pose the ground in
@@ -277,6 +294,12 @@ def bench_mppi(
             ess[i] = info.ess
             used[i] = info.samples
             phys_s[i] = mppi.physics_only(state)
+            if fixed_work and i == warmup:
+                fixed = _FixedWork(
+                    task, terrain, setting, state, stand_ctrl, mppi, seed=seed + 2
+                )
+            if fixed is not None:
+                fixed_s[i] = fixed.time()
             simdata.ctrl[:] = u
             mujoco.mj_step(sim, simdata, nstep=hold)
             t_sim += CONTROL_PERIOD
@@ -288,6 +311,8 @@ def bench_mppi(
                 bar.update()
         nthread_used, chunk_used, nstep = mppi.nthread, mppi.chunk_size, mppi.nstep
     steal = clock.share()
+    if fixed is not None:
+        fixed.close()
     if bar is not None:
         bar.close()
 
@@ -297,6 +322,7 @@ def bench_mppi(
     physics = float(np.percentile(phys, 50))
     tipping = tipping_cycles(reset_at, total)[warmup:]
     upright = step[~tipping]
+    fixed_ms = fixed_s[warmup:] * ms
     return {
         "setting": setting.name,
         "num_samples": setting.num_samples,
@@ -336,7 +362,69 @@ def bench_mppi(
             if setting.time_budget_ms is None
             else int(np.sum(step > setting.time_budget_ms))
         ),
+        "fixed_work_p50_ms": None if fixed is None else float(np.median(fixed_ms)),
+        "fixed_work_p99_ms": (
+            None if fixed is None else float(np.percentile(fixed_ms, 99))
+        ),
+        "fixed_work_same": None if fixed is None else fixed.same,
     }
+
+
+class _FixedWork:
+    """One batch of rollouts that never changes, timed again and again: the
+    setting's K rollouts from ``state`` under one draw of controls (the stand's
+    plus noise of the MPC's sigma, held per knot), on the MPC's model with its
+    ground posed once for ``state``, through a thread pool of its own with the
+    MPC's threads and chunking. :meth:`time` runs it once and returns the seconds;
+    :attr:`same` says whether every run gave the first run's rollouts."""
+
+    def __init__(self, task, terrain, setting, state, stand_ctrl, mppi, *, seed):
+        from mujoco import rollout as mj_rollout
+
+        from gcmpc.mppi import DIABLO_SIGMA
+
+        self.model = task.mpc_model(terrain, timestep=setting.model_dt)
+        refresh = task.scene_refresh(self.model, terrain)
+        if refresh is not None:
+            refresh(state)
+        K, H, hold = setting.num_samples, setting.horizon, mppi.hold
+        self.nstep, self.chunk = mppi.nstep, mppi.chunk_size
+        rng = np.random.default_rng(seed)
+        knots = stand_ctrl + rng.normal(
+            0.0, np.sqrt(DIABLO_SIGMA), (K, H, len(stand_ctrl))
+        )
+        ctrl = np.repeat(knots, hold, axis=1)
+        # the terminal state's step runs the last knot's control
+        self.ctrl = np.concatenate([ctrl, ctrl[:, -1:]], axis=1)[:, : self.nstep]
+        self.x0 = np.tile(state, (K, 1))
+        self.models = [self.model] * K
+        self.pool = mj_rollout.Rollout(nthread=mppi.nthread)
+        self.datas = [mujoco.MjData(self.model) for _ in range(max(1, mppi.nthread))]
+        nstate = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self.out = np.empty((K, self.nstep, nstate))
+        self.first: np.ndarray | None = None
+        self.same = True
+
+    def time(self) -> float:
+        t0 = time.perf_counter()
+        self.pool.rollout(
+            self.models,
+            self.datas,
+            self.x0,
+            self.ctrl,
+            nstep=self.nstep,
+            state=self.out,
+            chunk_size=self.chunk,
+        )
+        took = time.perf_counter() - t0
+        if self.first is None:
+            self.first = self.out.copy()
+        else:
+            self.same = self.same and bool(np.array_equal(self.out, self.first))
+        return took
+
+    def close(self) -> None:
+        self.pool.close()
 
 
 def run_mppi(args: argparse.Namespace) -> int:
@@ -358,6 +446,7 @@ def run_mppi(args: argparse.Namespace) -> int:
                 chunk_size=args.chunk_size,
                 seed=args.seed,
                 progress=not args.no_progress,
+                fixed_work=args.fixed_work,
             )
         )
     checks = {}
@@ -403,6 +492,8 @@ def run_mppi(args: argparse.Namespace) -> int:
         ("over_budget_cycles", "{:>18d}"),
         ("cpu_steal_share", "{:>15.3f}"),
     )
+    if args.fixed_work:
+        cols += (("fixed_work_p50_ms", "{:>17.2f}"), ("fixed_work_p99_ms", "{:>17.2f}"))
 
     def cell(f: str, v) -> str:
         return f.format(v) if v is not None else f"{'-':>{len(f.format(0))}}"
@@ -410,6 +501,13 @@ def run_mppi(args: argparse.Namespace) -> int:
     print(" ".join(f"{c:>{len(f.format(0))}}" for c, f in cols))
     for r in results:
         print(" ".join(cell(f, r[c]) for c, f in cols))
+    for r in results if args.fixed_work else ():
+        print(
+            f"{r['setting']}: p99 / p50 {r['p99_ms'] / r['p50_ms']:.2f}; the same "
+            f"work repeated {r['fixed_work_p99_ms'] / r['fixed_work_p50_ms']:.2f} "
+            "(the machine's own)"
+            + ("" if r["fixed_work_same"] else "; its rollouts differed between runs")
+        )
     for name, c in checks.items():
         print(
             f"{name} targets p99 <= {c['p99_ms_target']} ms and overhead ratio <= "
