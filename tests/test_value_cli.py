@@ -92,6 +92,11 @@ def test_value_command_shows_and_sets(tmp_path, value, make_value, capsys):
     text = capsys.readouterr().out
     assert "run settings: temperature = 20.0 (trained with 10.0)" in text
     assert "support guard" not in text  # off: not said
+    assert "in real time" not in text  # no real-time horizon: not said
+    assert main(["value", value, "--set", "realtime_horizon=5"]) == 0
+    assert "horizon 12 knots of 10 ms (5 in real time);" in capsys.readouterr().out
+    assert main(["value", value, "--unset", "realtime_horizon"]) == 0
+    capsys.readouterr()
     for settings, said in (
         (["support_z=4"], "support guard z 4 (hard)"),
         (["support_z=4", "support_width=1.5"], "support guard z 4 (soft, width 1.5)"),

@@ -124,8 +124,13 @@ def _text(d: dict[str, Any]) -> str:
         f"{d['path']} (value sha256 {d['value_sha256'][:12]})",
         f"  task {d['task']}; observation {len(d['obs_layout'])} numbers; goals "
         f"{ranges}",
-        f"  horizon {d['horizon']} knots of {d['control_period'] * ms:g} ms; "
-        f"internal step {d['model_dt'] * ms:g} ms; gamma {d['gamma']}; hidden "
+        f"  horizon {d['horizon']} knots of {d['control_period'] * ms:g} ms"
+        + (
+            f" ({rt} in real time)"
+            if (rt := d["controller"].get("realtime_horizon"))
+            else ""
+        )
+        + f"; internal step {d['model_dt'] * ms:g} ms; gamma {d['gamma']}; hidden "
         f"{d['hidden']}; {d['episodes_trained']} episodes"
         + ("; domain randomisation" if d["domain_randomisation"] else "")
         + "".join(
