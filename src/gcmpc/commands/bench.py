@@ -295,8 +295,9 @@ def bench_mppi(
             used[i] = info.samples
             phys_s[i] = mppi.physics_only(state)
             if fixed_work and i == warmup:
+                # the bench's copy of the MPC model (MPPI rolls out its own)
                 fixed = _FixedWork(
-                    task, terrain, setting, state, stand_ctrl, mppi, seed=seed + 2
+                    task, model, terrain, state, stand_ctrl, mppi, seed=seed + 2
                 )
             if fixed is not None:
                 fixed_s[i] = fixed.time()
@@ -373,21 +374,22 @@ def bench_mppi(
 class _FixedWork:
     """One batch of rollouts that never changes, timed again and again: the
     setting's K rollouts from ``state`` under one draw of controls (the stand's
-    plus noise of the MPC's sigma, held per knot), on the MPC's model with its
-    ground posed once for ``state``, through a thread pool of its own with the
-    MPC's threads and chunking. :meth:`time` runs it once and returns the seconds;
+    plus noise of the MPC's sigma, held per knot), on ``model`` (the MPC's, with
+    its ``model_opt``; not the copy ``mppi`` rolls out) with its ground posed once
+    for ``state``, through a thread pool of its own with ``mppi``'s threads and
+    chunking. :meth:`time` runs it once and returns the seconds;
     :attr:`same` says whether every run gave the first run's rollouts."""
 
-    def __init__(self, task, terrain, setting, state, stand_ctrl, mppi, *, seed):
+    def __init__(self, task, model, terrain, state, stand_ctrl, mppi, *, seed):
         from mujoco import rollout as mj_rollout
 
         from gcmpc.mppi import DIABLO_SIGMA
 
-        self.model = task.mpc_model(terrain, timestep=setting.model_dt)
-        refresh = task.scene_refresh(self.model, terrain)
+        self.model = model
+        refresh = task.scene_refresh(model, terrain)
         if refresh is not None:
             refresh(state)
-        K, H, hold = setting.num_samples, setting.horizon, mppi.hold
+        K, H, hold = mppi.K, mppi.H, mppi.hold
         self.nstep, self.chunk = mppi.nstep, mppi.chunk_size
         rng = np.random.default_rng(seed)
         knots = stand_ctrl + rng.normal(
