@@ -395,9 +395,10 @@ class _FixedWork:
         knots = stand_ctrl + rng.normal(
             0.0, np.sqrt(DIABLO_SIGMA), (K, H, len(stand_ctrl))
         )
-        ctrl = np.repeat(knots, hold, axis=1)
-        # the terminal state's step runs the last knot's control
-        self.ctrl = np.concatenate([ctrl, ctrl[:, -1:]], axis=1)[:, : self.nstep]
+        # each knot held for `hold` steps, as MPPI holds them; the extra last
+        # step (the terminal state's sensors) runs the last knot's control
+        self.ctrl = np.repeat(knots, hold, axis=1)
+        self.ctrl = np.concatenate([self.ctrl, self.ctrl[:, -1:]], axis=1)
         self.x0 = np.tile(state, (K, 1))
         self.models = [self.model] * K
         self.pool = mj_rollout.Rollout(nthread=mppi.nthread)
