@@ -104,11 +104,86 @@ def test_fixed_work_times_one_unchanging_batch_beside_the_cycles(capsys):
     # the same rollouts every time: the batch's work does not change
     assert r["fixed_work_same"] is True
     assert 0 < r["fixed_work_p50_ms"] <= r["fixed_work_p99_ms"]
+    assert r["speed_adjusted_p99_over_p50"] >= 1.0  # a p99 is never under its p50
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "fixed_work_p99_ms" in out and "the same work repeated" in out
+    assert "at the machine's median speed" in out
     # without the flag the fields say it did not run
     from gcmpc.commands.bench import SETTINGS, bench_mppi
 
     r = bench_mppi(SETTINGS["SH-5ms"], cycles=1, warmup=0, nthread=1, progress=False)
     assert (r["fixed_work_p50_ms"], r["fixed_work_same"]) == (None, None)
+    assert r["speed_adjusted_p99_over_p50"] is None
+
+
+def test_the_tail_at_the_machines_median_speed_leaves_out_what_the_machine_did():
+    from gcmpc.commands.bench import _speed_adjusted
+
+    rng = np.random.default_rng(0)
+    speed = rng.lognormal(0.0, 0.2, 500)  # the machine's speed, cycle by cycle
+    work = rng.lognormal(0.0, 0.05, 500)  # the cycles' own work
+    step, fixed = 10.0 * work * speed, 13.0 * speed
+    got = _speed_adjusted(step, fixed)
+    raw = np.percentile(step, 99) / np.median(step)
+    own = np.percentile(work, 99) / np.median(work)
+    # what is left is the work's own spread, not the machine's
+    assert abs(got["speed_adjusted_p99_over_p50"] - own) < 1e-9 < raw - own
+    assert got["fixed_work_corr"] > 0.9
+    # a machine of constant speed changes nothing
+    same = _speed_adjusted(step, np.full(500, 13.0))
+    assert abs(same["speed_adjusted_p99_over_p50"] - raw) < 1e-12
+    assert _speed_adjusted(step, None) == {
+        "speed_adjusted_p99_over_p50": None,
+        "fixed_work_corr": None,
+    }
+
+
+def test_targets_are_checked_per_figure_and_the_field_against_flat_ground():
+    from gcmpc.commands.bench import TARGETS, check_targets, relate_to_flat
+
+    flat = {"setting": "SH-5ms", "terrain": "flat", "p50_ms": 10.0, "p99_ms": 12.0}
+    flat |= {"p99_over_p50": 1.2, "overhead_ratio": 1.05}
+    field = {"setting": "SH-5ms-field", "terrain": "field", "p50_ms": 13.0}
+    relate_to_flat([field])  # without flat ground in the run: nothing to divide by
+    assert field["p50_over_flat"] is None
+    assert "SH-5ms-field" not in check_targets([field])
+    results = [flat, field]
+    relate_to_flat(results)
+    assert field["p50_over_flat"] == 1.3 and flat["p50_over_flat"] is None
+    checks = check_targets(results)
+    bound = TARGETS["SH-5ms-field"]["p50_over_flat"]
+    assert checks["SH-5ms-field"]["p50_over_flat"] == {
+        "value": 1.3,
+        "target": bound,
+        "met": 1.3 <= bound,
+    }
+    assert checks["SH-5ms-field"]["met"] is (1.3 <= bound)
+    sh = checks["SH-5ms"]
+    assert set(sh) == {*TARGETS["SH-5ms"], "met"}
+    assert sh["met"] is all(sh[k]["met"] for k in TARGETS["SH-5ms"])
+    assert sh["p50_ms"]["met"] is (10.0 <= TARGETS["SH-5ms"]["p50_ms"])
+
+
+def test_out_writes_the_report_every_cycle_and_the_figure(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["bench", "mppi", "--settings", "SH-5ms,SH-5ms-field", "--cycles", "4"]
+    argv += ["--warmup", "1", "--nthread", "1", "--no-progress", "--fixed-work"]
+    assert main([*argv, "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    doc = json.loads((out / "bench.json").read_text())
+    assert doc["complete"] is True and doc["args"]["cycles"] == 4
+    assert [r["setting"] for r in doc["results"]] == ["SH-5ms", "SH-5ms-field"]
+    field = doc["results"][1]
+    assert field["p50_over_flat"] == field["p50_ms"] / doc["results"][0]["p50_ms"]
+    cycles = np.load(out / "cycles.npz")
+    for name, r in zip(("SH-5ms", "SH-5ms-field"), doc["results"], strict=True):
+        step = cycles[f"{name}/step_ms"]
+        assert step.shape == (4,) and cycles[f"{name}/fixed_work_ms"].shape == (4,)
+        assert np.percentile(step, 50) == r["p50_ms"]
+        assert (cycles[f"{name}/samples"] == 30).all()
+    assert (out / "cycle_times.png").stat().st_size > 0
+    capsys.readouterr()
+    (tmp_path / "file").write_text("")
+    assert main([*argv, "--out", str(tmp_path / "file")]) == 2
+    assert "is a file; give a folder" in capsys.readouterr().err

@@ -141,3 +141,88 @@ def save_figure(fig, path: str | os.PathLike, *, dpi: int = 110) -> Path:
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
     return path
+
+
+def bench_figure(
+    results: list[dict], traces: dict[str, dict], *, tail_target: float | None = None
+):
+    """``gcmpc bench mppi --out``'s figure: per setting (one row each), its timed
+    cycles in order and their distribution.
+
+    Left: each cycle's ``MPPI.step`` time, its bare physics and, where timed,
+    the unchanging batch beside it (``--fixed-work``), with the step's p50 and
+    p99 and ``tail_target`` x its p50 (None: no such line); the cycles before
+    a tip-over of the bench's copy shaded. Right: the share of cycles at or
+    under each time (empirical CDF).
+
+    Args:
+        results: the bench's per-setting result dicts (``p50_ms``, ``p99_ms``, ...).
+        traces: setting -> its per-cycle arrays (``step_ms``, ``physics_ms``,
+            ``tipping``, optionally ``fixed_work_ms``).
+
+    Returns:
+        The matplotlib Figure.
+    """
+    rows = [r for r in results if r["setting"] in traces]
+    fig, axes = plt.subplots(
+        len(rows),
+        2,
+        figsize=(14, 3.2 * len(rows)),
+        squeeze=False,
+        constrained_layout=True,
+        gridspec_kw={"width_ratios": (2.2, 1)},
+    )
+    series = (
+        ("step_ms", "MPPI.step", "C0"),
+        ("physics_ms", "bare physics", "C2"),
+        ("fixed_work_ms", "the same work each cycle", "C1"),
+    )
+    for (ax, cdf), r in zip(axes, rows, strict=True):
+        tr = traces[r["setting"]]
+        n = np.arange(len(tr["step_ms"]))
+        tipping = np.asarray(tr["tipping"], bool)
+        if tipping.any():
+            ax.fill_between(
+                n,
+                0,
+                1,
+                where=tipping,
+                transform=ax.get_xaxis_transform(),
+                color="0.85",
+                step="mid",
+                label="before a tip-over",
+            )
+        for key, label, color in series:
+            if key not in tr:
+                continue
+            x = np.asarray(tr[key])
+            ax.plot(n, x, color=color, lw=0.6, label=label)
+            q = np.sort(x)
+            cdf.plot(q, (np.arange(len(q)) + 1) / len(q), color=color, label=label)
+        p50, p99 = r["p50_ms"], r["p99_ms"]
+        for a in (ax, cdf):
+            line = a.axhline if a is ax else a.axvline
+            line(p50, color="k", lw=0.8, ls=":", label=f"p50 {p50:.2f} ms")
+            line(p99, color="k", lw=0.8, ls="--", label=f"p99 {p99:.2f} ms")
+            if tail_target is not None:
+                line(
+                    tail_target * p50,
+                    color="r",
+                    lw=0.8,
+                    ls="--",
+                    label=f"{tail_target} x p50",
+                )
+            a.grid(alpha=0.3)
+        ax.set_xlabel("timed cycle")
+        ax.set_ylabel("ms")
+        ax.set_ylim(bottom=0)
+        ax.set_title(
+            f"{r['setting']}: p50 {p50:.2f} ms, p99 {p99:.2f} ms "
+            f"({p99 / p50:.2f} x p50), {r['mj_steps_per_cycle']} steps a cycle"
+        )
+        ax.legend(loc="upper right", fontsize=7, ncol=3)
+        cdf.set_xlabel("ms")
+        cdf.set_ylabel("share of cycles")
+        cdf.set_ylim(0, 1)
+        cdf.set_xlim(left=0)
+    return fig

@@ -30,7 +30,10 @@ setting's K rollouts from the first timed cycle's state, under one fixed draw of
 controls, on a thread pool of its own with the same threads and chunking):
 ``fixed_work_p50_ms`` / ``fixed_work_p99_ms`` are the machine's own spread for
 the same work, side by side with the cycles' (``fixed_work_same``: every
-repetition gave the same rollouts, so the work was the same).
+repetition gave the same rollouts, so the work was the same), and
+``speed_adjusted_p99_over_p50`` the cycles' tail with the machine's speed taken
+out (each cycle's time over the unchanging batch's relative time beside it;
+``fixed_work_corr``, how closely the two move together).
 The machine's load average is recorded, since other processes share the cores,
 and per setting ``cpu_steal_share``, the share of the CPU time its hypervisor
 gave to other machines meanwhile (``/proc/stat``; None where it does not say).
@@ -39,22 +42,38 @@ gave to other machines meanwhile (``/proc/stat``; None where it does not say).
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from gcmpc.config import atomic_write_bytes, atomic_write_text
 from gcmpc.loop import REALTIME_MISS_RATE, realtime_budget
 from gcmpc.machine import CpuClock
 from gcmpc.machine import describe as describe_machine
 
-#: p99 and overhead-ratio targets, by setting.
+#: The bench's targets, by setting: an upper bound per reported figure. SH-5ms:
+#: p99 within the paper's largest E3 compute time (7.7 ms, on 12 threads), the
+#: cycle's median within 1.15 x its bare physics', and the real-time goals
+#: of ``docs/realtime.md`` ("Where it stands"): a tail within 1.3 x the median and
+#: a median of 8 ms; on the sloped field a median within 1.25 x flat ground's
+#: (``p50_over_flat``, which needs SH-5ms in the same run).
 TARGETS: dict[str, dict[str, float]] = {
-    "SH-5ms": {"p99_ms": 7.7, "overhead_ratio": 1.15},
+    "SH-5ms": {
+        "p99_ms": 7.7,
+        "overhead_ratio": 1.15,
+        "p99_over_p50": 1.3,
+        "p50_ms": 8.0,
+    },
+    "SH-5ms-field": {"p50_over_flat": 1.25},
 }
+#: the setting whose median the field settings' ``p50_over_flat`` divides by
+FLAT_SETTING = "SH-5ms"
 CONTROL_PERIOD = 0.01
 
 
@@ -166,6 +185,17 @@ def register(subparsers) -> None:
         help="also time, every cycle, one batch of rollouts that never changes: "
         "the machine's own tail for the same work (fixed_work_p50_ms, _p99_ms)",
     )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also write DIR/bench.json (the --json report, rewritten as each "
+        "setting finishes), DIR/cycles.npz (every timed cycle's figures, keys "
+        "SETTING/step_ms, .../physics_ms, ...) and DIR/cycle_times.png (the "
+        "cycles in time and their distribution, beside the bare physics and the "
+        "fixed work)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_mppi)
 
@@ -199,13 +229,17 @@ def bench_mppi(
     progress: bool = True,
     model_opt: dict[str, float] | None = None,
     fixed_work: bool = False,
+    per_cycle: bool = False,
 ) -> dict:
     """Time ``cycles`` MPPI cycles of one setting against bare physics.
 
     ``model_opt`` sets attributes of the MPC model's ``opt`` (e.g. ``iterations``,
     ``tolerance``) to time a cheaper surrogate; the controlled copy keeps its own.
     ``fixed_work`` also times, every timed cycle, a batch that never changes
-    (:class:`_FixedWork`).
+    (:class:`_FixedWork`). ``per_cycle`` adds ``"per_cycle"``: the timed cycles'
+    own figures as arrays (``step_ms``, ``physics_ms``, ``rollout_ms``,
+    ``samples``, ``tipping`` and, with ``fixed_work``, ``fixed_work_ms``), for
+    ``--out``'s files.
 
     Returns:
         A dict of the setting, the timings in ms (see the module docstring), the
@@ -324,7 +358,7 @@ def bench_mppi(
     tipping = tipping_cycles(reset_at, total)[warmup:]
     upright = step[~tipping]
     fixed_ms = fixed_s[warmup:] * ms
-    return {
+    result = {
         "setting": setting.name,
         "num_samples": setting.num_samples,
         "horizon": setting.horizon,
@@ -339,6 +373,7 @@ def bench_mppi(
         "cycles": cycles,
         "p50_ms": p50,
         "p99_ms": float(np.percentile(step, 99)),
+        "p99_over_p50": float(np.percentile(step, 99)) / p50,
         "max_ms": float(step.max()),
         "mean_ms": float(step.mean()),
         "physics_ms": physics,
@@ -368,6 +403,36 @@ def bench_mppi(
             None if fixed is None else float(np.percentile(fixed_ms, 99))
         ),
         "fixed_work_same": None if fixed is None else fixed.same,
+        **_speed_adjusted(step, fixed_ms if fixed is not None else None),
+    }
+    if per_cycle:
+        result["per_cycle"] = {
+            "step_ms": step,
+            "physics_ms": phys,
+            "rollout_ms": roll,
+            "samples": used[warmup:].astype(np.int64),
+            "tipping": tipping,
+            **({} if fixed is None else {"fixed_work_ms": fixed_ms}),
+        }
+    return result
+
+
+def _speed_adjusted(step: np.ndarray, fixed: np.ndarray | None) -> dict:
+    """The cycles' tail with the machine's speed taken out, from ``--fixed-work``:
+    each cycle's step time divided by its unchanging batch's time over that
+    batch's median (the machine's speed at that moment, measured right after
+    the cycle on the same threads), so that what is left varies with the work
+    alone; ``fixed_work_corr``, the correlation of the two per cycle (near 1:
+    the cycles slow down when the machine does). None without the batch."""
+    if fixed is None:
+        return {"speed_adjusted_p99_over_p50": None, "fixed_work_corr": None}
+    adjusted = step * (np.median(fixed) / fixed)
+    corr = float(np.corrcoef(step, fixed)[0, 1]) if len(step) > 1 else None
+    return {
+        "speed_adjusted_p99_over_p50": float(
+            np.percentile(adjusted, 99) / np.median(adjusted)
+        ),
+        "fixed_work_corr": corr,
     }
 
 
@@ -430,6 +495,53 @@ class _FixedWork:
         self.pool.close()
 
 
+def relate_to_flat(results: list[dict]) -> None:
+    """Set ``p50_over_flat`` on every result: its median over the median of
+    :data:`FLAT_SETTING` in the same run, for the sloped field's settings (None
+    for the others, and where that setting did not run)."""
+    flat = next((r for r in results if r["setting"] == FLAT_SETTING), None)
+    for r in results:
+        field = r["terrain"] == "field" and flat is not None
+        r["p50_over_flat"] = r["p50_ms"] / flat["p50_ms"] if field else None
+
+
+def check_targets(results: list[dict]) -> dict[str, dict]:
+    """Each setting's :data:`TARGETS` against its figures: per figure its
+    ``value``, its ``target`` (an upper bound) and whether it is ``met``, and
+    ``met`` for them all; a figure the run did not give (``p50_over_flat``
+    without :data:`FLAT_SETTING`) is left out."""
+    checks = {}
+    for r in results:
+        rows = {
+            key: {"value": r[key], "target": bound, "met": r[key] <= bound}
+            for key, bound in TARGETS.get(r["setting"], {}).items()
+            if r.get(key) is not None
+        }
+        if rows:
+            checks[r["setting"]] = {**rows, "met": all(v["met"] for v in rows.values())}
+    return checks
+
+
+def write_outputs(out: Path, report: dict, traces: dict[str, dict]) -> None:
+    """``--out``: the report as ``bench.json``, the per-cycle figures of
+    ``traces`` (setting -> name -> array) as ``cycles.npz`` and, once the run is
+    complete, their figure as ``cycle_times.png``; each file written
+    atomically."""
+    atomic_write_text(out / "bench.json", json.dumps(report, indent=2) + "\n")
+    buf = io.BytesIO()
+    np.savez(
+        buf,
+        **{f"{s}/{k}": v for s, arrays in traces.items() for k, v in arrays.items()},
+    )
+    atomic_write_bytes(out / "cycles.npz", buf.getvalue())
+    if report["complete"]:
+        from gcmpc.plots import bench_figure, save_figure
+
+        tail = TARGETS[FLAT_SETTING]["p99_over_p50"]
+        fig = bench_figure(report["results"], traces, tail_target=tail)
+        save_figure(fig, out / "cycle_times.png")
+
+
 def run_mppi(args: argparse.Namespace) -> int:
     names = [s.strip() for s in args.settings.split(",") if s.strip()]
     unknown = [n for n in names if n not in SETTINGS]
@@ -437,41 +549,55 @@ def run_mppi(args: argparse.Namespace) -> int:
         raise ValueError(
             f"unknown bench setting(s) {unknown}; choose from {', '.join(SETTINGS)}"
         )
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise ValueError(f"--out {args.out} is a file; give a folder for the results")
     load_start = os.getloadavg()
-    results = []
-    for name in names:
-        results.append(
-            bench_mppi(
-                SETTINGS[name],
-                cycles=args.cycles,
-                warmup=args.warmup,
-                nthread=args.nthread,
-                chunk_size=args.chunk_size,
-                seed=args.seed,
-                progress=not args.no_progress,
-                fixed_work=args.fixed_work,
-            )
-        )
-    checks = {}
-    for r in results:
-        target = TARGETS.get(r["setting"])
-        if target:
-            checks[r["setting"]] = {
-                **{f"{k}_target": v for k, v in target.items()},
-                "met": all(r[k] <= v for k, v in target.items()),
-            }
     report = {
         "bench": "mppi",
-        "machine": {
-            **describe_machine(),
-            "loadavg_start": list(load_start),
-            "loadavg_end": list(os.getloadavg()),
+        "args": {
+            "settings": names,
+            "cycles": args.cycles,
+            "warmup": args.warmup,
+            "nthread": args.nthread,
+            "chunk_size": args.chunk_size,
+            "seed": args.seed,
+            "fixed_work": args.fixed_work,
         },
-        "nthread": results[0]["nthread"],
-        "cores": os.cpu_count(),
-        "results": results,
-        "targets": checks,
+        "complete": False,
     }
+    results: list[dict] = []
+    traces: dict[str, dict] = {}
+    for i, name in enumerate(names):
+        r = bench_mppi(
+            SETTINGS[name],
+            cycles=args.cycles,
+            warmup=args.warmup,
+            nthread=args.nthread,
+            chunk_size=args.chunk_size,
+            seed=args.seed,
+            progress=not args.no_progress,
+            fixed_work=args.fixed_work,
+            per_cycle=args.out is not None,
+        )
+        if args.out is not None:
+            traces[name] = r.pop("per_cycle")
+        results.append(r)
+        relate_to_flat(results)
+        report.update(
+            machine={
+                **describe_machine(),
+                "loadavg_start": list(load_start),
+                "loadavg_end": list(os.getloadavg()),
+            },
+            nthread=results[0]["nthread"],
+            cores=os.cpu_count(),
+            results=results,
+            targets=check_targets(results),
+            complete=i == len(names) - 1,
+        )
+        if args.out is not None:
+            write_outputs(args.out, report, traces)
+    checks = report["targets"]
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -486,6 +612,8 @@ def run_mppi(args: argparse.Namespace) -> int:
         ("p50_ms", "{:>7.2f}"),
         ("p99_ms", "{:>7.2f}"),
         ("max_ms", "{:>7.2f}"),
+        ("p99_over_p50", "{:>12.2f}"),
+        ("p50_over_flat", "{:>13.2f}"),
         ("physics_ms", "{:>10.2f}"),
         ("overhead_ratio", "{:>14.3f}"),
         ("python_ms", "{:>9.3f}"),
@@ -508,12 +636,26 @@ def run_mppi(args: argparse.Namespace) -> int:
         print(
             f"{r['setting']}: p99 / p50 {r['p99_ms'] / r['p50_ms']:.2f}; the same "
             f"work repeated {r['fixed_work_p99_ms'] / r['fixed_work_p50_ms']:.2f} "
-            "(the machine's own)"
+            f"(the machine's own); at the machine's median speed "
+            f"{r['speed_adjusted_p99_over_p50']:.2f} (each cycle over the same "
+            "work's speed beside it"
+            + (
+                f", correlated {r['fixed_work_corr']:.2f})"
+                if r["fixed_work_corr"] is not None
+                else ")"
+            )
             + ("" if r["fixed_work_same"] else "; its rollouts differed between runs")
         )
     for name, c in checks.items():
         print(
-            f"{name} targets p99 <= {c['p99_ms_target']} ms and overhead ratio <= "
-            f"{c['overhead_ratio_target']}: {'met' if c['met'] else 'NOT met'}"
+            f"{name} targets: "
+            + "; ".join(
+                f"{key} {v['value']:.2f} <= {v['target']}: "
+                + ("met" if v["met"] else "NOT met")
+                for key, v in c.items()
+                if key != "met"
+            )
         )
+    if args.out is not None:
+        print(f"wrote {args.out}/bench.json, cycles.npz, cycle_times.png")
     return 0
