@@ -7,10 +7,14 @@ ran before :class:`gcmpc.mppi.MPPI` turned them off), and the surrogate's
 per-step work (solver iterations, a fixed number of them with tolerance 0, the
 PGS solver, pipeline stages switched off). Reported per
 variant and round: p50, p99, p99 / p50 of the full cycle and of bare physics; then
-the median over the rounds.
+the median over the rounds. ``--fixed-work`` also times the bench's unchanging
+batch beside every cycle and reports the cycle's tail at the machine's median
+speed (``speed_adjusted_p99_over_p50``: what the cycle's own work leaves, steadier
+from round to round than the raw tail); ``--rotate`` starts each round one
+variant later and seeds round r with r (the states differ between rounds).
 
     python benchmarks/tail.py [--rounds 3] [--cycles 600] [--variants a,b,...]
-        [--json]
+        [--fixed-work] [--rotate] [--json]
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
     "tol-1e-3": ({"model_opt": {"tolerance": 1e-3}}, False),
     "ls-3": ({"model_opt": {"ls_iterations": 3}}, False),
     "ls-1": ({"model_opt": {"ls_iterations": 1}}, False),
+    # the line search's own tolerance (MuJoCo's default 0.01)
+    "lstol-0.1": ({"model_opt": {"ls_tolerance": 0.1}}, False),
     "fixed-4": ({"model_opt": {"tolerance": 0.0}}, False),
     "pgs": ({"model_opt": {"solver": 0}}, False),
     # pipeline stages the surrogate may not need: joint limits (the servos keep
@@ -75,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--cycles", type=int, default=600)
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--fixed-work", action="store_true")
+    ap.add_argument("--rotate", action="store_true")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     names = [v for v in args.variants.split(",") if v]
@@ -82,8 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         raise SystemExit(f"unknown variant(s) {bad}; choose from {', '.join(VARIANTS)}")
     rows: dict[str, list[dict]] = {n: [] for n in names}
-    for _ in range(args.rounds):
-        for name in names:
+    for rnd in range(args.rounds):
+        shift = rnd % len(names) if args.rotate else 0
+        for name in names[shift:] + names[:shift]:
             kw, gc_off = VARIANTS[name]
             timed = name == "timers-on"
             if timed:  # MPPI would turn them off when the bench builds it
@@ -94,7 +103,12 @@ def main(argv: list[str] | None = None) -> int:
                 gc.disable()
             try:
                 r = bench_mppi(
-                    SETTINGS[args.setting], cycles=args.cycles, progress=False, **kw
+                    SETTINGS[args.setting],
+                    cycles=args.cycles,
+                    progress=False,
+                    fixed_work=args.fixed_work,
+                    seed=rnd if args.rotate else 0,
+                    **kw,
                 )
             finally:
                 gc.enable()
@@ -108,6 +122,11 @@ def main(argv: list[str] | None = None) -> int:
             for k in ("p50_ms", "p99_ms", "physics_ms", "physics_p99_ms", "mean_ess")
         }
         med["tail_ratio"] = med["p99_ms"] / med["p50_ms"]
+        adjusted = [r["speed_adjusted_p99_over_p50"] for r in rs]
+        med["rounds_speed_adjusted"] = adjusted
+        med["speed_adjusted_p99_over_p50"] = (
+            float(np.median(adjusted)) if args.fixed_work else None
+        )
         med["physics_tail_ratio"] = med["physics_p99_ms"] / med["physics_ms"]
         med["rounds_p50_ms"] = [r["p50_ms"] for r in rs]
         med["rounds_p99_ms"] = [r["p99_ms"] for r in rs]
@@ -124,12 +143,20 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "variant | chunk | p50 ms | p99 ms | p99/p50 | physics p50 | physics p99/p50 "
         "| mean ESS | resets"
+        + (" | at median speed (rounds)" if args.fixed_work else "")
     )
     for name, m in out.items():
         print(
             f"{name} | {m['chunk_size']} | {m['p50_ms']:.2f} | {m['p99_ms']:.2f} | "
             f"{m['tail_ratio']:.2f} | {m['physics_ms']:.2f} | "
             f"{m['physics_tail_ratio']:.2f} | {m['mean_ess']:.2f} | {m['resets']}"
+            + (
+                f" | {m['speed_adjusted_p99_over_p50']:.2f} ("
+                + " / ".join(f"{a:.2f}" for a in m["rounds_speed_adjusted"])
+                + ")"
+                if args.fixed_work
+                else ""
+            )
         )
     return 0
 
