@@ -187,3 +187,30 @@ def test_out_writes_the_report_every_cycle_and_the_figure(tmp_path, capsys):
     (tmp_path / "file").write_text("")
     assert main([*argv, "--out", str(tmp_path / "file")]) == 2
     assert "is a file; give a folder" in capsys.readouterr().err
+
+
+def test_out_keeps_the_settings_done_when_a_run_is_interrupted(
+    tmp_path, monkeypatch, capsys
+):
+    import gcmpc.commands.bench as bench
+
+    real = bench.bench_mppi
+    calls = []
+
+    def interrupted_second(setting, **kw):
+        calls.append(setting.name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(setting, **kw)
+
+    monkeypatch.setattr(bench, "bench_mppi", interrupted_second)
+    out = tmp_path / "bench"
+    argv = ["bench", "mppi", "--settings", "SH-5ms,SH-5ms-field", "--cycles", "2"]
+    argv += ["--warmup", "0", "--nthread", "1", "--no-progress", "--out", str(out)]
+    assert main(argv) == 130  # the command line's exit status for an interrupt
+    assert "kept the 1 finished setting(s)" in capsys.readouterr().err
+    doc = json.loads((out / "bench.json").read_text())
+    assert doc["complete"] is False
+    assert [r["setting"] for r in doc["results"]] == ["SH-5ms"]
+    assert list(np.load(out / "cycles.npz"))[0].startswith("SH-5ms/")
+    assert not (out / "cycle_times.png").exists()  # drawn once the run is complete

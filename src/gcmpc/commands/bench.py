@@ -45,6 +45,7 @@ import argparse
 import io
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -567,36 +568,45 @@ def run_mppi(args: argparse.Namespace) -> int:
     }
     results: list[dict] = []
     traces: dict[str, dict] = {}
-    for i, name in enumerate(names):
-        r = bench_mppi(
-            SETTINGS[name],
-            cycles=args.cycles,
-            warmup=args.warmup,
-            nthread=args.nthread,
-            chunk_size=args.chunk_size,
-            seed=args.seed,
-            progress=not args.no_progress,
-            fixed_work=args.fixed_work,
-            per_cycle=args.out is not None,
-        )
-        if args.out is not None:
-            traces[name] = r.pop("per_cycle")
-        results.append(r)
-        relate_to_flat(results)
-        report.update(
-            machine={
-                **describe_machine(),
-                "loadavg_start": list(load_start),
-                "loadavg_end": list(os.getloadavg()),
-            },
-            nthread=results[0]["nthread"],
-            cores=os.cpu_count(),
-            results=results,
-            targets=check_targets(results),
-            complete=i == len(names) - 1,
-        )
-        if args.out is not None:
-            write_outputs(args.out, report, traces)
+    try:
+        for i, name in enumerate(names):
+            r = bench_mppi(
+                SETTINGS[name],
+                cycles=args.cycles,
+                warmup=args.warmup,
+                nthread=args.nthread,
+                chunk_size=args.chunk_size,
+                seed=args.seed,
+                progress=not args.no_progress,
+                fixed_work=args.fixed_work,
+                per_cycle=args.out is not None,
+            )
+            if args.out is not None:
+                traces[name] = r.pop("per_cycle")
+            results.append(r)
+            relate_to_flat(results)
+            report.update(
+                machine={
+                    **describe_machine(),
+                    "loadavg_start": list(load_start),
+                    "loadavg_end": list(os.getloadavg()),
+                },
+                nthread=results[0]["nthread"],
+                cores=os.cpu_count(),
+                results=results,
+                targets=check_targets(results),
+                complete=i == len(names) - 1,
+            )
+            if args.out is not None:
+                write_outputs(args.out, report, traces)
+    except KeyboardInterrupt:
+        if args.out is not None and results:
+            print(
+                f"kept the {len(results)} finished setting(s) in {args.out}/bench.json "
+                "and cycles.npz",
+                file=sys.stderr,
+            )
+        raise
     checks = report["targets"]
     if args.json:
         print(json.dumps(report, indent=2))
