@@ -60,6 +60,12 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
     # the joints inside their ranges), island discovery, the midphase
     "no-limit": ({"model_opt": {"disableflags": int(_D.mjDSBL_LIMIT)}}, False),
     "no-island": ({"model_opt": {"disableflags": int(_D.mjDSBL_ISLAND)}}, False),
+    # no warm start of the constraint solver (from the smooth acceleration
+    # every step instead of the last step's); island discovery stays off
+    "no-warmstart": (
+        {"model_opt": {"disableflags": int(_D.mjDSBL_WARMSTART | _D.mjDSBL_ISLAND)}},
+        False,
+    ),
     # the surrogate's island discovery back on (it is off in surrogate.xml)
     "islands": ({"model_opt": {"disableflags": 0}}, False),
     "lean": (

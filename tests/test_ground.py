@@ -147,3 +147,26 @@ def test_the_mpc_solver_is_the_controllers():
     assert newton.opt.solver == int(mujoco.mjtSolver.mjSOL_NEWTON)
     with pytest.raises(ValueError, match="mpc_solver"):
         ControllerConfig(mpc_solver="cg")
+
+
+def test_the_mpc_warm_start_is_the_controllers_and_changes_no_motion():
+    flag = int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
+    cold = ControllerConfig(mpc_warmstart=False).task("flat")
+    model = cold.mpc_model(FIELD, timestep=0.01)
+    warm = ControllerConfig().task("flat").mpc_model(FIELD, timestep=0.01)
+    assert model.opt.disableflags & flag and not warm.opt.disableflags & flag
+    # the surrogate's own flags (island discovery off) stay as they are
+    assert model.opt.disableflags & ~flag == warm.opt.disableflags
+    # Newton solves each step to its tolerance from either start: 0.4 s of steps
+    # under changing commands from the stand end where they end with it
+    rng = np.random.default_rng(0)
+    ctrl = warm.key_ctrl[0] + rng.normal(0.0, 0.05, (40, warm.nu))
+    qpos = []
+    for m in (warm, model):
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+        for u in ctrl:
+            d.ctrl[:] = u
+            mujoco.mj_step(m, d)
+        qpos.append(d.qpos.copy())
+    assert np.abs(qpos[0] - qpos[1]).max() < 1e-9

@@ -214,6 +214,13 @@ def register(subparsers) -> None:
         default=None,
         help="the surrogate's constraint solver (default: controller.mpc_solver)",
     )
+    p.add_argument(
+        "--mpc-warmstart",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the surrogate's solver starts each step from the last step's "
+        "accelerations (default: controller.mpc_warmstart)",
+    )
     p.add_argument("--radius", type=float, default=None, help="lemniscate r (m)")
     p.add_argument("--period", type=float, default=None, help="lemniscate T (s)")
     p.add_argument("--speed", type=float, default=None, help="ramps speed (m/s)")
@@ -315,6 +322,7 @@ def resolve(args: argparse.Namespace):
         ("nthread", "nthread"),
         ("mpc_ground", "mpc_ground"),
         ("mpc_solver", "mpc_solver"),
+        ("mpc_warmstart", "mpc_warmstart"),
         ("support_z", "support_z"),
         ("support_width", "support_width"),
         ("budget_mode", "budget_mode"),

@@ -53,6 +53,10 @@ class ControllerConfig(ValueMPCConfig):
     #: the surrogate's constraint solver: "newton" (surrogate.xml's) or "pgs"
     #: (cheaper per step, the same open-loop error: docs/realtime.md)
     mpc_solver: Literal["newton", "pgs"] = "newton"
+    #: whether the surrogate's constraint solver starts each step from the last
+    #: step's accelerations (MuJoCo's warm start, as surrogate.xml has it) or
+    #: from the unconstrained ones (docs/realtime.md, "The solver's warm start")
+    mpc_warmstart: bool = True
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:

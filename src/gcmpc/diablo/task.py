@@ -162,6 +162,8 @@ class DiabloTask(Task):
             :mod:`gcmpc.diablo.ground`.
         mpc_solver: the surrogate's constraint solver, "newton" (surrogate.xml's)
             or "pgs" (:data:`gcmpc.diablo.model.SURROGATE_SOLVERS`).
+        mpc_warmstart: whether that solver starts each step from the last step's
+            accelerations (MuJoCo's warm start) or from the unconstrained ones.
     """
 
     kind: Literal["flat", "slope"] = "flat"
@@ -174,6 +176,7 @@ class DiabloTask(Task):
     slope_goal: Literal["plane", "heading"] = "plane"
     mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = DEFAULT_MPC_GROUND
     mpc_solver: Literal["newton", "pgs"] = "newton"
+    mpc_warmstart: bool = True
     spin_kick: float = 0.0
     spin_kick_every_s: float = 3.0
     flat_share: float = 0.0
@@ -228,6 +231,7 @@ class DiabloTask(Task):
             obs_yaw=controller.obs_yaw,
             mpc_ground=controller.mpc_ground,
             mpc_solver=controller.mpc_solver,
+            mpc_warmstart=controller.mpc_warmstart,
             **kwargs,
         )
 
@@ -261,6 +265,8 @@ class DiabloTask(Task):
         )
         model = load_surrogate(ground, timestep=timestep, visual=False)
         model.opt.solver = SURROGATE_SOLVERS[self.mpc_solver]
+        if not self.mpc_warmstart:
+            model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
         return model
 
     def scene_refresh(self, model: mujoco.MjModel, scene: Any):
