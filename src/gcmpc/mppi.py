@@ -158,6 +158,14 @@ def noise_cost(noise: np.ndarray, precision: np.ndarray) -> np.ndarray:
     return np.einsum("khi,ij,khj->kh", noise, precision, noise, optimize=True)
 
 
+def default_chunk_size(num_samples: int, nthread: int) -> int:
+    """Rollouts per thread-pool task where ``MPPIConfig.chunk_size`` is None: a
+    few tasks per thread (8), so that a thread held up by dearer rollouts or by
+    the machine leaves the rest to the others (``docs/realtime.md``, "The tail of
+    the cycle")."""
+    return max(1, num_samples // (8 * max(1, nthread)))
+
+
 def budget_batch_ends(num_samples: int, budget_batches: int) -> list[int]:
     """The end rows of the batches a time budget splits the K rollouts into
     (:attr:`MPPIConfig.budget_batches`, as evenly as K allows); the first is the
@@ -541,7 +549,7 @@ class MPPI:
         self.chunk_size = (
             int(cfg.chunk_size)
             if cfg.chunk_size is not None
-            else max(1, K // (8 * max(1, nthread)))
+            else default_chunk_size(K, nthread)
         )
 
         # Preallocated buffers, reused every cycle.
