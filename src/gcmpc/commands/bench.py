@@ -60,7 +60,7 @@ from gcmpc.machine import describe as describe_machine
 
 #: The bench's targets, by setting: an upper bound per reported figure. SH-5ms:
 #: p99 within the paper's largest E3 compute time (7.7 ms, on 12 threads), the
-#: cycle's median within 1.15 x its bare physics', and the real-time goals
+#: cycle's median within 1.15 x its bare physics' median, and the real-time goals
 #: of ``docs/realtime.md`` ("Where it stands"): a tail within 1.3 x the median and
 #: a median of 8 ms; on the sloped field a median within 1.25 x flat ground's
 #: (``p50_over_flat``, which needs SH-5ms in the same run).
