@@ -29,6 +29,7 @@ import numpy as np
 
 import gcmpc.mppi
 from gcmpc.commands.bench import SETTINGS, bench_mppi
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.machine import mujoco_timers
 
 _D = mujoco.mjtDisableBit
@@ -61,9 +62,17 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
     "no-limit": ({"model_opt": {"disableflags": int(_D.mjDSBL_LIMIT)}}, False),
     "no-island": ({"model_opt": {"disableflags": int(_D.mjDSBL_ISLAND)}}, False),
     # no warm start of the constraint solver (from the smooth acceleration
-    # every step instead of the last step's); island discovery stays off
+    # every step instead of the last step's), the surrogate's other flags kept:
+    # what controller.mpc_warmstart = false sets
     "no-warmstart": (
-        {"model_opt": {"disableflags": int(_D.mjDSBL_WARMSTART | _D.mjDSBL_ISLAND)}},
+        {
+            "model_opt": {
+                "disableflags": ControllerConfig(mpc_warmstart=False)
+                .task("flat")
+                .mpc_model(None, timestep=0.005)
+                .opt.disableflags
+            }
+        },
         False,
     ),
     # the surrogate's island discovery back on (it is off in surrogate.xml)
@@ -128,11 +137,10 @@ def main(argv: list[str] | None = None) -> int:
             for k in ("p50_ms", "p99_ms", "physics_ms", "physics_p99_ms", "mean_ess")
         }
         med["tail_ratio"] = med["p99_ms"] / med["p50_ms"]
-        adjusted = [r["speed_adjusted_p99_over_p50"] for r in rs]
-        med["rounds_speed_adjusted"] = adjusted
-        med["speed_adjusted_p99_over_p50"] = (
-            float(np.median(adjusted)) if args.fixed_work else None
-        )
+        if args.fixed_work:
+            adjusted = [r["speed_adjusted_p99_over_p50"] for r in rs]
+            med["rounds_speed_adjusted"] = adjusted
+            med["speed_adjusted_p99_over_p50"] = float(np.median(adjusted))
         med["physics_tail_ratio"] = med["physics_p99_ms"] / med["physics_ms"]
         med["rounds_p50_ms"] = [r["p50_ms"] for r in rs]
         med["rounds_p99_ms"] = [r["p99_ms"] for r in rs]

@@ -30,7 +30,7 @@ from mujoco import rollout as mj_rollout
 sys.path.insert(0, str(Path(__file__).parent))
 from prediction_error import record  # noqa: E402
 
-from gcmpc.mppi import default_chunk_size  # noqa: E402
+from gcmpc.mppi import default_chunk_size, held_controls  # noqa: E402
 
 
 def one_task(task: str, duration: float, every: int, reps: int, seed: int) -> dict:
@@ -54,8 +54,7 @@ def one_task(task: str, duration: float, every: int, reps: int, seed: int) -> di
     with mj_rollout.Rollout(nthread=nthread) as pool:
         for _ps, state, plan in snaps:
             knots = plan + rng.normal(0.0, 1.0, (K, *plan.shape)) * sigma
-            ctrl = np.repeat(knots, hold, axis=1)
-            ctrl = np.concatenate([ctrl, ctrl[:, -1:]], axis=1)
+            ctrl = held_controls(knots, hold)
             x0 = np.tile(state, (K, 1))
             out = np.empty((K, ctrl.shape[1], state.size))
             took: dict[bool, list[float]] = {True: [], False: []}

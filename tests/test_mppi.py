@@ -977,3 +977,26 @@ def test_overruns_of_the_first_batch_alone_leave_the_margin(mode, monkeypatch):
         for _ in range(3):
             mppi.step(x, started=time.perf_counter() - 10.0)
         assert mppi.budget_margin == pytest.approx(3 * MARGIN_STEP * (1 - rate))
+
+
+def test_held_controls_are_the_controls_the_cycle_rolls_out():
+    from gcmpc.mppi import held_controls
+
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    d = mujoco.MjData(m)
+    cfg = MPPIConfig(
+        num_samples=8,
+        horizon=5,
+        control_period=0.05,
+        noise_sigma=0.5,
+        seed=1,
+        nthread=1,
+    )
+    with MPPI(m, _position_cost(m, 1.0, 0.01), config=cfg) as mppi:
+        state = np.empty(mujoco.mj_stateSize(m, FULL))
+        mujoco.mj_getState(m, d, state, FULL)
+        mppi.step(state)
+        assert mppi.hold > 1  # knots held for several physics steps
+        np.testing.assert_array_equal(
+            held_controls(mppi._controls, mppi.hold), mppi._ctrl
+        )

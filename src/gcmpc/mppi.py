@@ -1039,6 +1039,17 @@ def _interpolation_matrix(H: int, n: int) -> np.ndarray:
     return W
 
 
+def held_controls(knots: np.ndarray, hold: int) -> np.ndarray:
+    """(K, H * hold + 1, nu) physics-step controls of (K, H, nu) knots, as
+    :meth:`MPPI.step` fills its control buffer for ``Rollout.rollout``: each knot
+    held for ``hold`` steps, and the extra last step (which only produces the
+    sensors of x_H) on the last knot's control. For batches outside the control
+    cycle (benchmarks); the cycle fills its preallocated buffer in place."""
+    knots = np.asarray(knots, dtype=np.float64)
+    held = np.repeat(knots, hold, axis=1)
+    return np.concatenate([held, knots[:, -1:]], axis=1)
+
+
 def _knot_hold(control_period: float, model_dt: float) -> int:
     ratio = float(control_period) / float(model_dt)
     hold = round(ratio)

@@ -355,6 +355,7 @@ def bench_mppi(
     ms = 1e3
     step, phys, roll = step_s[warmup:] * ms, phys_s[warmup:] * ms, roll_s[warmup:] * ms
     p50 = float(np.percentile(step, 50))
+    p99 = float(np.percentile(step, 99))
     physics = float(np.percentile(phys, 50))
     tipping = tipping_cycles(reset_at, total)[warmup:]
     upright = step[~tipping]
@@ -373,8 +374,8 @@ def bench_mppi(
         "chunk_size": chunk_used,
         "cycles": cycles,
         "p50_ms": p50,
-        "p99_ms": float(np.percentile(step, 99)),
-        "p99_over_p50": float(np.percentile(step, 99)) / p50,
+        "p99_ms": p99,
+        "p99_over_p50": p99 / p50,
         "max_ms": float(step.max()),
         "mean_ms": float(step.mean()),
         "physics_ms": physics,
@@ -449,7 +450,7 @@ class _FixedWork:
     def __init__(self, task, model, terrain, state, stand_ctrl, mppi, *, seed):
         from mujoco import rollout as mj_rollout
 
-        from gcmpc.mppi import DIABLO_SIGMA
+        from gcmpc.mppi import DIABLO_SIGMA, held_controls
 
         self.model = model
         refresh = task.scene_refresh(model, terrain)
@@ -461,10 +462,7 @@ class _FixedWork:
         knots = stand_ctrl + rng.normal(
             0.0, np.sqrt(DIABLO_SIGMA), (K, H, len(stand_ctrl))
         )
-        # each knot held for `hold` steps, as MPPI holds them; the extra last
-        # step (the terminal state's sensors) runs the last knot's control
-        self.ctrl = np.repeat(knots, hold, axis=1)
-        self.ctrl = np.concatenate([self.ctrl, self.ctrl[:, -1:]], axis=1)
+        self.ctrl = held_controls(knots, hold)
         self.x0 = np.tile(state, (K, 1))
         self.models = [self.model] * K
         self.pool = mj_rollout.Rollout(nthread=mppi.nthread)
@@ -644,7 +642,7 @@ def run_mppi(args: argparse.Namespace) -> int:
         print(" ".join(cell(f, r[c]) for c, f in cols))
     for r in results if args.fixed_work else ():
         print(
-            f"{r['setting']}: p99 / p50 {r['p99_ms'] / r['p50_ms']:.2f}; the same "
+            f"{r['setting']}: p99 / p50 {r['p99_over_p50']:.2f}; the same "
             f"work repeated {r['fixed_work_p99_ms'] / r['fixed_work_p50_ms']:.2f} "
             f"(the machine's own); at the machine's median speed "
             f"{r['speed_adjusted_p99_over_p50']:.2f} (each cycle over the same "
