@@ -19,6 +19,7 @@ from gcmpc.mppi import (
     MPPIConfig,
     RolloutBatch,
     budget_batch_ends,
+    held_controls,
     noise_cost,
     sensor_slice,
     state_layout,
@@ -980,22 +981,10 @@ def test_overruns_of_the_first_batch_alone_leave_the_margin(mode, monkeypatch):
 
 
 def test_held_controls_are_the_controls_the_cycle_rolls_out():
-    from gcmpc.mppi import held_controls
-
     m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
-    d = mujoco.MjData(m)
-    cfg = MPPIConfig(
-        num_samples=8,
-        horizon=5,
-        control_period=0.05,
-        noise_sigma=0.5,
-        seed=1,
-        nthread=1,
-    )
+    cfg = MPPIConfig(num_samples=8, horizon=5, control_period=0.05, noise_sigma=0.5)
     with MPPI(m, _position_cost(m, 1.0, 0.01), config=cfg) as mppi:
-        state = np.empty(mujoco.mj_stateSize(m, FULL))
-        mujoco.mj_getState(m, d, state, FULL)
-        mppi.step(state)
+        mppi.step(_state(m, mujoco.MjData(m)))
         assert mppi.hold > 1  # knots held for several physics steps
         np.testing.assert_array_equal(
             held_controls(mppi._controls, mppi.hold), mppi._ctrl
