@@ -105,16 +105,18 @@ def test_fixed_work_times_one_unchanging_batch_beside_the_cycles(capsys):
     assert r["fixed_work_same"] is True
     assert 0 < r["fixed_work_p50_ms"] <= r["fixed_work_p99_ms"]
     assert r["speed_adjusted_p99_over_p50"] >= 1.0  # a p99 is never under its p50
+    assert r["fixed_work_adjusted_p99_over_p50"] >= 1.0
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "fixed_work_p99_ms" in out and "the same work repeated" in out
-    assert "at the machine's median speed" in out
+    assert "at the machine's median speed" in out and "the machine's jitter" in out
     # without the flag the fields say it did not run
     from gcmpc.commands.bench import SETTINGS, bench_mppi
 
     r = bench_mppi(SETTINGS["SH-5ms"], cycles=1, warmup=0, nthread=1, progress=False)
     assert (r["fixed_work_p50_ms"], r["fixed_work_same"]) == (None, None)
     assert r["speed_adjusted_p99_over_p50"] is None
+    assert r["fixed_work_adjusted_p99_over_p50"] is None
 
 
 def test_the_tail_at_the_machines_median_speed_leaves_out_what_the_machine_did():
@@ -136,7 +138,31 @@ def test_the_tail_at_the_machines_median_speed_leaves_out_what_the_machine_did()
     assert _speed_adjusted(step, None) == {
         "speed_adjusted_p99_over_p50": None,
         "fixed_work_corr": None,
+        "fixed_work_adjusted_p99_over_p50": None,
     }
+
+
+def test_the_same_work_run_again_measures_the_machines_jitter_alone():
+    from gcmpc.commands.bench import _speed_adjusted
+
+    rng = np.random.default_rng(1)
+    speed = rng.lognormal(0.0, 0.2, 2000)  # the machine's stretches of speed
+    jitter = rng.lognormal(0.0, 0.08, (3, 2000))  # its jitter, call by call
+    work = rng.lognormal(0.0, 0.05, 2000)  # the cycles' own work
+    step = 10.0 * work * speed * jitter[0]
+    fixed, again = 13.0 * speed * jitter[1], 13.0 * speed * jitter[2]
+    got = _speed_adjusted(step, fixed, again)
+    # the unchanging batch so adjusted keeps the jitter of two calls, not the speed
+    ratio = jitter[2] / jitter[1]
+    floor = np.percentile(ratio, 99) / np.median(ratio)
+    assert abs(got["fixed_work_adjusted_p99_over_p50"] - floor) < 1e-9
+    # the cycles carry their own work on top of that floor
+    assert got["speed_adjusted_p99_over_p50"] > got["fixed_work_adjusted_p99_over_p50"]
+    # run again unchanged, nothing is left: its second run over its first is 1
+    same = _speed_adjusted(step, fixed, fixed)["fixed_work_adjusted_p99_over_p50"]
+    assert abs(same - 1.0) < 1e-12
+    # without the second run the floor is not reported
+    assert _speed_adjusted(step, fixed)["fixed_work_adjusted_p99_over_p50"] is None
 
 
 def test_targets_are_checked_per_figure_and_the_field_against_flat_ground():
@@ -180,6 +206,7 @@ def test_out_writes_the_report_every_cycle_and_the_figure(tmp_path, capsys):
     for name, r in zip(("SH-5ms", "SH-5ms-field"), doc["results"], strict=True):
         step = cycles[f"{name}/step_ms"]
         assert step.shape == (4,) and cycles[f"{name}/fixed_work_ms"].shape == (4,)
+        assert cycles[f"{name}/fixed_work_again_ms"].shape == (4,)
         assert np.percentile(step, 50) == r["p50_ms"]
         assert (cycles[f"{name}/samples"] == 30).all()
     assert (out / "cycle_times.png").stat().st_size > 0

@@ -33,7 +33,10 @@ the same work, side by side with the cycles' (``fixed_work_same``: every
 repetition gave the same rollouts, so the work was the same), and
 ``speed_adjusted_p99_over_p50`` the cycles' tail with the machine's speed taken
 out (each cycle's time over the unchanging batch's relative time beside it;
-``fixed_work_corr``, how closely the two move together).
+``fixed_work_corr``, how closely the two move together). The batch runs twice
+each cycle, and ``fixed_work_adjusted_p99_over_p50`` is its second run so
+adjusted by its first: what the machine's jitter alone leaves of the same work at
+its median speed, the floor to read ``speed_adjusted_p99_over_p50`` against.
 The machine's load average is recorded, since other processes share the cores,
 and per setting ``cpu_steal_share``, the share of the CPU time its hypervisor
 gave to other machines meanwhile (``/proc/stat``; None where it does not say).
@@ -239,7 +242,8 @@ def bench_mppi(
     ``fixed_work`` also times, every timed cycle, a batch that never changes
     (:class:`_FixedWork`). ``per_cycle`` adds ``"per_cycle"``: the timed cycles'
     own figures as arrays (``step_ms``, ``physics_ms``, ``rollout_ms``,
-    ``samples``, ``tipping`` and, with ``fixed_work``, ``fixed_work_ms``), for
+    ``samples``, ``tipping`` and, with ``fixed_work``, ``fixed_work_ms`` and
+    ``fixed_work_again_ms``, the batch's two runs), for
     ``--out``'s files.
 
     Returns:
@@ -308,6 +312,7 @@ def bench_mppi(
 
         bar = tqdm(total=total, desc=setting.name, unit="cycle", leave=False)
     fixed_s = np.full(total, np.nan)
+    again_s = np.full(total, np.nan)
     fixed = None
     clock = CpuClock()
     with MPPI(model, task.running_cost, config=cfg) as mppi:
@@ -336,6 +341,7 @@ def bench_mppi(
                 )
             if fixed is not None:
                 fixed_s[i] = fixed.time()
+                again_s[i] = fixed.time()
             simdata.ctrl[:] = u
             mujoco.mj_step(sim, simdata, nstep=hold)
             t_sim += CONTROL_PERIOD
@@ -360,6 +366,7 @@ def bench_mppi(
     tipping = tipping_cycles(reset_at, total)[warmup:]
     upright = step[~tipping]
     fixed_ms = fixed_s[warmup:] * ms
+    again_ms = again_s[warmup:] * ms
     result = {
         "setting": setting.name,
         "num_samples": setting.num_samples,
@@ -405,7 +412,11 @@ def bench_mppi(
             None if fixed is None else float(np.percentile(fixed_ms, 99))
         ),
         "fixed_work_same": None if fixed is None else fixed.same,
-        **_speed_adjusted(step, fixed_ms if fixed is not None else None),
+        **(
+            _speed_adjusted(step, None)
+            if fixed is None
+            else _speed_adjusted(step, fixed_ms, again_ms)
+        ),
     }
     if per_cycle:
         result["per_cycle"] = {
@@ -414,27 +425,43 @@ def bench_mppi(
             "rollout_ms": roll,
             "samples": used[warmup:].astype(np.int64),
             "tipping": tipping,
-            **({} if fixed is None else {"fixed_work_ms": fixed_ms}),
+            **(
+                {}
+                if fixed is None
+                else {"fixed_work_ms": fixed_ms, "fixed_work_again_ms": again_ms}
+            ),
         }
     return result
 
 
-def _speed_adjusted(step: np.ndarray, fixed: np.ndarray | None) -> dict:
+def _speed_adjusted(
+    step: np.ndarray, fixed: np.ndarray | None, again: np.ndarray | None = None
+) -> dict:
     """The cycles' tail with the machine's speed taken out, from ``--fixed-work``:
     each cycle's step time divided by its unchanging batch's time over that
     batch's median (the machine's speed at that moment, measured right after
     the cycle on the same threads), so that what is left varies with the work
-    alone; ``fixed_work_corr``, the correlation of the two per cycle (near 1:
-    the cycles slow down when the machine does). None without the batch."""
+    and with the machine's jitter from one call to the next; ``fixed_work_corr``,
+    the correlation of the two per cycle (near 1: the cycles slow down when the
+    machine does). ``again``, the same batch run once more right after: so
+    adjusted, its p99 / p50 (``fixed_work_adjusted_p99_over_p50``) is the
+    jitter alone, work that never changes. None without the batch."""
     if fixed is None:
-        return {"speed_adjusted_p99_over_p50": None, "fixed_work_corr": None}
-    adjusted = step * (np.median(fixed) / fixed)
+        return {
+            "speed_adjusted_p99_over_p50": None,
+            "fixed_work_corr": None,
+            "fixed_work_adjusted_p99_over_p50": None,
+        }
+
+    def tail(x: np.ndarray) -> float:
+        adjusted = x * (np.median(fixed) / fixed)
+        return float(np.percentile(adjusted, 99) / np.median(adjusted))
+
     corr = float(np.corrcoef(step, fixed)[0, 1]) if len(step) > 1 else None
     return {
-        "speed_adjusted_p99_over_p50": float(
-            np.percentile(adjusted, 99) / np.median(adjusted)
-        ),
+        "speed_adjusted_p99_over_p50": tail(step),
         "fixed_work_corr": corr,
+        "fixed_work_adjusted_p99_over_p50": None if again is None else tail(again),
     }
 
 
@@ -651,6 +678,12 @@ def run_mppi(args: argparse.Namespace) -> int:
                 f", correlated {r['fixed_work_corr']:.2f})"
                 if r["fixed_work_corr"] is not None
                 else ")"
+            )
+            + (
+                f", the same work so adjusted "
+                f"{r['fixed_work_adjusted_p99_over_p50']:.2f} (the machine's jitter)"
+                if r["fixed_work_adjusted_p99_over_p50"] is not None
+                else ""
             )
             + ("" if r["fixed_work_same"] else "; its rollouts differed between runs")
         )
