@@ -9,8 +9,10 @@ PGS solver, pipeline stages switched off). Reported per
 variant and round: p50, p99, p99 / p50 of the full cycle and of bare physics; then
 the median over the rounds. ``--fixed-work`` also times the bench's unchanging
 batch beside every cycle and reports the cycle's tail at the machine's median
-speed (``speed_adjusted_p99_over_p50``: what the cycle's own work leaves, steadier
-from round to round than the raw tail); ``--rotate`` starts each round one
+speed (``speed_adjusted_p99_over_p50``, steadier from round to round than the raw
+tail) beside the same adjustment of the batch's second run
+(``fixed_work_adjusted_p99_over_p50``: the machine's jitter alone, the floor of
+the first); ``--rotate`` starts each round one
 variant later and seeds round r with r (the states differ between rounds).
 
     python benchmarks/tail.py [--rounds 3] [--cycles 600] [--variants a,b,...]
@@ -141,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
             adjusted = [r["speed_adjusted_p99_over_p50"] for r in rs]
             med["rounds_speed_adjusted"] = adjusted
             med["speed_adjusted_p99_over_p50"] = float(np.median(adjusted))
+            floor = [r["fixed_work_adjusted_p99_over_p50"] for r in rs]
+            med["rounds_fixed_work_adjusted"] = floor
+            med["fixed_work_adjusted_p99_over_p50"] = float(np.median(floor))
         med["physics_tail_ratio"] = med["physics_p99_ms"] / med["physics_ms"]
         med["rounds_p50_ms"] = [r["p50_ms"] for r in rs]
         med["rounds_p99_ms"] = [r["p99_ms"] for r in rs]
@@ -157,7 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "variant | chunk | p50 ms | p99 ms | p99/p50 | physics p50 | physics p99/p50 "
         "| mean ESS | resets"
-        + (" | at median speed (rounds)" if args.fixed_work else "")
+        + (
+            " | at median speed (rounds) | the same work so adjusted"
+            if args.fixed_work
+            else ""
+        )
     )
     for name, m in out.items():
         print(
@@ -167,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             + (
                 f" | {m['speed_adjusted_p99_over_p50']:.2f} ("
                 + " / ".join(f"{a:.2f}" for a in m["rounds_speed_adjusted"])
-                + ")"
+                + f") | {m['fixed_work_adjusted_p99_over_p50']:.2f}"
                 if args.fixed_work
                 else ""
             )

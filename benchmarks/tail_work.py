@@ -6,6 +6,12 @@ loop (run it on an idle machine), and per cycle:
   rollouts from the same state) timed ``--repeats`` times, the fastest of them: what
   the cycle costs without the machine's own jitter; ``jitter`` is the first timing
   over the fastest;
+- with ``--fixed-work``: ``gcmpc bench mppi --fixed-work``'s batch that never
+  changes, timed twice after each of those repeats (runs ``a`` and ``b``), the
+  fastest of each kept; ``work_at_median_speed`` is the work over run ``a``'s
+  relative speed (the machine's stretches of speed taken out as well as its
+  jitter: the cycle's own work alone) and ``fixed_work_at_median_speed`` run ``b``
+  so adjusted (work that never changes: what the method leaves of the machine);
 - with ``--solver``: the surrogate's solver iterations and constraint rows summed
   over every step of every rollout of the cycle, replayed one step at a time in
   Python after the timings (deterministic; slow, so off by default).
@@ -14,7 +20,11 @@ Reported: p50, p99 and p99 / p50 of each, the correlation of ``step`` and of the
 solver counts with ``work``, and how clustered the slow cycles are (the chance
 that the cycle after a slow one, above the 95th percentile, is slow too).
 
-    python benchmarks/tail_work.py [--cycles 500] [--repeats 3] [--solver] [--json]
+``--variant`` sets the MPC model's solver as ``benchmarks/tail.py``'s variant of
+that name does (its ``model_opt``), the controlled copy left as it is.
+
+    python benchmarks/tail_work.py [--cycles 500] [--repeats 3] [--fixed-work]
+        [--variant NAME] [--solver] [--json]
 """
 
 from __future__ import annotations
@@ -27,7 +37,7 @@ import time
 import mujoco
 import numpy as np
 
-from gcmpc.commands.bench import CONTROL_PERIOD, SETTINGS, _goal_sequence
+from gcmpc.commands.bench import CONTROL_PERIOD, SETTINGS, _FixedWork, _goal_sequence
 from gcmpc.diablo import load_surrogate
 from gcmpc.diablo.task import DiabloTask
 from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig
@@ -50,7 +60,14 @@ def solver_counts(model, data, state: np.ndarray, ctrl: np.ndarray) -> tuple[int
     return iters, rows
 
 
-def run(cycles: int, repeats: int, solver: bool, setting: str = "SH-5ms") -> dict:
+def run(
+    cycles: int,
+    repeats: int,
+    solver: bool,
+    setting: str = "SH-5ms",
+    fixed_work: bool = False,
+    model_opt: dict | None = None,
+) -> dict:
     s = SETTINGS[setting]
     sim = load_surrogate(None, timestep=s.model_dt)
     simdata = mujoco.MjData(sim)
@@ -66,6 +83,8 @@ def run(cycles: int, repeats: int, solver: bool, setting: str = "SH-5ms") -> dic
     )
     task = DiabloTask(sigma=DIABLO_SIGMA, temperature=cfg.temperature)
     model = task.mpc_model(None, timestep=s.model_dt)
+    for name, value in (model_opt or {}).items():
+        setattr(model.opt, name, value)
     rng = np.random.default_rng(1)
     stand = sim.key_ctrl[key].copy()
 
@@ -78,6 +97,8 @@ def run(cycles: int, repeats: int, solver: bool, setting: str = "SH-5ms") -> dic
     total = WARMUP + cycles
     step = np.empty(total)
     phys = np.empty((total, repeats))
+    fixed_ab = np.full((total, 2, repeats), np.nan)
+    fixed = None
     states, ctrls = [], []
     falls = 0
     with MPPI(model, task.running_cost, config=cfg) as mppi:
@@ -89,8 +110,13 @@ def run(cycles: int, repeats: int, solver: bool, setting: str = "SH-5ms") -> dic
             t0 = time.perf_counter()
             u, _ = mppi.step(state, _goal_sequence(t_sim, s.horizon))
             step[i] = time.perf_counter() - t0
+            if fixed_work and i == WARMUP:
+                fixed = _FixedWork(task, model, None, state, stand, mppi, seed=2)
             for r in range(repeats):
                 phys[i, r] = mppi.physics_only(state)
+                if fixed is not None:
+                    fixed_ab[i, 0, r] = fixed.time()
+                    fixed_ab[i, 1, r] = fixed.time()
             if solver and i >= WARMUP:
                 states.append(state.copy())
                 ctrls.append(mppi._ctrl.copy())
@@ -101,6 +127,8 @@ def run(cycles: int, repeats: int, solver: bool, setting: str = "SH-5ms") -> dic
                 falls += 1
                 reset()
                 mppi.reset(np.tile(stand, (s.horizon, 1)))
+        if fixed is not None:
+            fixed.close()
     ms = 1e3
     step, phys = step[WARMUP:] * ms, phys[WARMUP:] * ms
     work = phys.min(axis=1)
@@ -123,6 +151,14 @@ def run(cycles: int, repeats: int, solver: bool, setting: str = "SH-5ms") -> dic
             (slow[1:] & slow[:-1]).sum() / max(1, slow[:-1].sum())
         ),
     }
+    if fixed is not None:
+        a, b = (fixed_ab[WARMUP:, j].min(axis=1) * ms for j in (0, 1))
+        speed = a / np.median(a)
+        out["fixed_work_same"] = fixed.same
+        out["fixed_work_ms"] = pct(a)
+        out["work_at_median_speed"] = pct(work / speed)
+        out["fixed_work_at_median_speed"] = pct(b / speed)
+        out["corr_work_fixed_work"] = float(np.corrcoef(work, a)[0, 1])
     if solver:
         rd = mujoco.MjData(model)
         counts = np.array(
@@ -139,12 +175,30 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cycles", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--fixed-work", action="store_true")
+    ap.add_argument("--variant", default="default")
     ap.add_argument("--solver", action="store_true")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.cycles < 2 or args.repeats < 1:
         raise SystemExit("need --cycles >= 2 and --repeats >= 1")
-    r = run(args.cycles, args.repeats, args.solver)
+    from tail import VARIANTS  # benchmarks/tail.py, beside this file
+
+    choices = ["default"] + [n for n, (k, _) in VARIANTS.items() if "model_opt" in k]
+    if args.variant not in choices:
+        names = choices
+        raise SystemExit(
+            f"--variant {args.variant!r}: not a solver variant of benchmarks/tail.py; "
+            f"choose from {', '.join(names)}"
+        )
+    r = run(
+        args.cycles,
+        args.repeats,
+        args.solver,
+        fixed_work=args.fixed_work,
+        model_opt=VARIANTS[args.variant][0].get("model_opt"),
+    )
+    r["variant"] = args.variant
     if args.json:
         print(json.dumps(r, indent=2))
         return 0
@@ -153,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
         "step_ms",
         "work_ms",
         "jitter",
+        "fixed_work_ms",
+        "work_at_median_speed",
+        "fixed_work_at_median_speed",
         "solver_iterations",
         "constraint_rows",
     ):
@@ -163,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"p99/p50 {p['p99_over_p50']:.3f}"
             )
     print(f"  corr(step, work) {r['corr_step_work']:.3f}")
+    if "corr_work_fixed_work" in r:
+        print(f"  corr(work, fixed work) {r['corr_work_fixed_work']:.3f}")
     print(f"  P(slow | previous slow) {r['slow_after_slow']:.2f}")
     if "corr_work_iterations" in r:
         print(
