@@ -35,6 +35,21 @@ from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.machine import mujoco_timers
 
 _D = mujoco.mjtDisableBit
+
+
+def _flags(*, warmstart: bool | None = None) -> int:
+    """The MPC model's disable flags as the controller sets them (its default
+    warm start, or ``warmstart``): what the flag variants below add to or take
+    from."""
+    cfg = (
+        ControllerConfig()
+        if warmstart is None
+        else ControllerConfig(mpc_warmstart=warmstart)
+    )
+    return int(cfg.task("flat").mpc_model(None, timestep=0.005).opt.disableflags)
+
+
+_FLAGS = _flags()
 #: name -> (bench_mppi keyword arguments, gc off)
 VARIANTS: dict[str, tuple[dict, bool]] = {
     "default": ({}, False),
@@ -61,30 +76,22 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
     "pgs": ({"model_opt": {"solver": 0}}, False),
     # pipeline stages the surrogate may not need: joint limits (the servos keep
     # the joints inside their ranges), island discovery, the midphase
-    "no-limit": ({"model_opt": {"disableflags": int(_D.mjDSBL_LIMIT)}}, False),
-    "no-island": ({"model_opt": {"disableflags": int(_D.mjDSBL_ISLAND)}}, False),
-    # no warm start of the constraint solver (from the smooth acceleration
-    # every step instead of the last step's), the surrogate's other flags kept:
-    # what controller.mpc_warmstart = false sets
-    "no-warmstart": (
-        {
-            "model_opt": {
-                "disableflags": ControllerConfig(mpc_warmstart=False)
-                .task("flat")
-                .mpc_model(None, timestep=0.005)
-                .opt.disableflags
-            }
-        },
-        False,
-    ),
+    "no-limit": ({"model_opt": {"disableflags": _FLAGS | _D.mjDSBL_LIMIT}}, False),
+    "no-island": ({"model_opt": {"disableflags": _FLAGS | _D.mjDSBL_ISLAND}}, False),
+    # the constraint solver from the smooth acceleration every step (the
+    # default, controller.mpc_warmstart = false) or from the last step's (MuJoCo's
+    # warm start), the surrogate's other flags kept
+    "no-warmstart": ({"model_opt": {"disableflags": _flags(warmstart=False)}}, False),
+    "warmstart": ({"model_opt": {"disableflags": _flags(warmstart=True)}}, False),
     # the surrogate's island discovery back on (it is off in surrogate.xml)
-    "islands": ({"model_opt": {"disableflags": 0}}, False),
+    "islands": ({"model_opt": {"disableflags": _FLAGS & ~_D.mjDSBL_ISLAND}}, False),
     "lean": (
         {
             "model_opt": {
-                "disableflags": int(
-                    _D.mjDSBL_LIMIT | _D.mjDSBL_ISLAND | _D.mjDSBL_MIDPHASE
-                )
+                "disableflags": _FLAGS
+                | _D.mjDSBL_LIMIT
+                | _D.mjDSBL_ISLAND
+                | _D.mjDSBL_MIDPHASE
             }
         },
         False,

@@ -8,6 +8,7 @@ import pytest
 
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.ground import COARSE_CELL, GroundRefresh, is_local, plane_names
+from gcmpc.diablo.model import load_surrogate
 from gcmpc.diablo.plant import DiabloPlant
 from gcmpc.diablo.task import DiabloTask
 from gcmpc.diablo.terrain import Bumpy, Flat, RampCourse, Slope, SlopedField
@@ -153,8 +154,13 @@ def test_the_mpc_warm_start_is_the_controllers_and_changes_no_motion():
     flag = int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
     cold = ControllerConfig(mpc_warmstart=False).task("flat")
     model = cold.mpc_model(FIELD, timestep=0.01)
-    warm = ControllerConfig().task("flat").mpc_model(FIELD, timestep=0.01)
+    warm = ControllerConfig(mpc_warmstart=True).task("flat")
+    warm = warm.mpc_model(FIELD, timestep=0.01)
     assert model.opt.disableflags & flag and not warm.opt.disableflags & flag
+    # the default, and the drawn surrogate keeps MuJoCo's warm start
+    default = ControllerConfig().task("flat").mpc_model(FIELD, timestep=0.01)
+    assert default.opt.disableflags == model.opt.disableflags
+    assert not load_surrogate(None, timestep=0.01).opt.disableflags & flag
     # the surrogate's own flags (island discovery off) stay as they are
     assert model.opt.disableflags & ~flag == warm.opt.disableflags
     # Newton solves each step to its tolerance from either start: 0.4 s of steps

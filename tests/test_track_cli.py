@@ -99,9 +99,9 @@ def test_defaults_and_precedence(tmp_path):
     # the shipped flat value's run setting, and the flag that turns it off
     assert resolve(_args())[0].controller.antithetic is True
     assert resolve(_args("--no-antithetic"))[0].controller.antithetic is False
-    assert resolve(_args())[0].controller.mpc_warmstart is True
-    cfg, _ = resolve(_args("--no-mpc-warmstart"))
-    assert cfg.controller.mpc_warmstart is False
+    assert resolve(_args())[0].controller.mpc_warmstart is False
+    cfg, _ = resolve(_args("--mpc-warmstart"))
+    assert cfg.controller.mpc_warmstart is True
     # a flag on top of the value's trained controller
     cfg, _ = resolve(_args(*args, "--temperature", "30"))
     assert cfg.controller.temperature == 30.0 and cfg.controller.horizon == 25

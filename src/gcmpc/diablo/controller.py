@@ -10,6 +10,7 @@ from typing import Literal
 
 from gcmpc.diablo.cost import CostConfig
 from gcmpc.diablo.ground import DEFAULT_MPC_GROUND
+from gcmpc.diablo.model import DEFAULT_MPC_WARMSTART
 from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA, DiabloTask
 from gcmpc.mppi import DIABLO_SIGMA
 from gcmpc.value_mpc import ValueMPC, ValueMPCConfig
@@ -55,8 +56,9 @@ class ControllerConfig(ValueMPCConfig):
     mpc_solver: Literal["newton", "pgs"] = "newton"
     #: whether the surrogate's constraint solver starts each step from the last
     #: step's accelerations (MuJoCo's warm start, as surrogate.xml has it) or
-    #: from the unconstrained ones (docs/realtime.md, "The solver's warm start")
-    mpc_warmstart: bool = True
+    #: from the unconstrained ones, the default (docs/realtime.md, "The solver's
+    #: warm start")
+    mpc_warmstart: bool = DEFAULT_MPC_WARMSTART
     cost: CostConfig = field(default_factory=CostConfig)
 
     def __post_init__(self) -> None:

@@ -42,7 +42,7 @@ from gcmpc.diablo.ground import (
     mpc_terrain,
 )
 from gcmpc.diablo.kinematics import nominal_surrogate_ctrl
-from gcmpc.diablo.model import SURROGATE_SOLVERS, load_surrogate
+from gcmpc.diablo.model import DEFAULT_MPC_WARMSTART, SURROGATE_SOLVERS, load_surrogate
 from gcmpc.mppi import DIABLO_SIGMA, RolloutBatch, noise_cost
 from gcmpc.task import EpisodeDraw, GoalSpace, Task, episode_rng, int_seed
 
@@ -163,7 +163,8 @@ class DiabloTask(Task):
         mpc_solver: the surrogate's constraint solver, "newton" (surrogate.xml's)
             or "pgs" (:data:`gcmpc.diablo.model.SURROGATE_SOLVERS`).
         mpc_warmstart: whether that solver starts each step from the last step's
-            accelerations (MuJoCo's warm start) or from the unconstrained ones.
+            accelerations (MuJoCo's warm start) or from the unconstrained ones
+            (:data:`gcmpc.diablo.model.DEFAULT_MPC_WARMSTART`).
     """
 
     kind: Literal["flat", "slope"] = "flat"
@@ -176,7 +177,7 @@ class DiabloTask(Task):
     slope_goal: Literal["plane", "heading"] = "plane"
     mpc_ground: Literal["exact", "coarse", "plane", "wheels"] = DEFAULT_MPC_GROUND
     mpc_solver: Literal["newton", "pgs"] = "newton"
-    mpc_warmstart: bool = True
+    mpc_warmstart: bool = DEFAULT_MPC_WARMSTART
     spin_kick: float = 0.0
     spin_kick_every_s: float = 3.0
     flat_share: float = 0.0
