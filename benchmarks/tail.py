@@ -84,7 +84,10 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
     "no-warmstart": ({"model_opt": {"disableflags": _flags(warmstart=False)}}, False),
     "warmstart": ({"model_opt": {"disableflags": _flags(warmstart=True)}}, False),
     # the surrogate's island discovery back on (it is off in surrogate.xml)
-    "islands": ({"model_opt": {"disableflags": _FLAGS & ~_D.mjDSBL_ISLAND}}, False),
+    "islands": (
+        {"model_opt": {"disableflags": _FLAGS & ~int(_D.mjDSBL_ISLAND)}},
+        False,
+    ),
     "lean": (
         {
             "model_opt": {
