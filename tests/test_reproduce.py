@@ -492,3 +492,49 @@ def test_the_report_says_whether_its_timing_runs_moved_as_their_trials():
     assert "moves exactly as its trial" in rp._same_motion_text(methods(True, True))
     text = rp._same_motion_text(methods(True, False, False))
     assert "for 1 of 3 methods" in text and "timing run's own motion" in text
+
+
+def test_mpc_warmstart_reaches_every_episode_plain_mpc_and_flat_included(
+    tmp_path, values
+):
+    """``--mpc-warmstart`` is a solver setting, not a value's: every method of
+    every section gets it (the task with it), the cache keys change with it, and
+    the report and its config say which solve ran."""
+    from gcmpc.diablo.model import DEFAULT_MPC_WARMSTART
+    from gcmpc.experiments import e4
+    from gcmpc.experiments.cache import EpisodeCache
+
+    warm = {"mpc_warmstart": not DEFAULT_MPC_WARMSTART}
+    sec = rp._grid_section("e2", values["slope_dr"], TINY, seed=0, run_dir=None)
+    specs = [
+        rp._with_controller(s, warm, slope_only=False) for s in sec.context["specs"]
+    ]
+    assert len(specs) > 1 and any(s.value_path is None for s in specs)
+    assert {s.controller.mpc_warmstart for s in specs} == {not DEFAULT_MPC_WARMSTART}
+    assert {s.task.mpc_warmstart for s in specs} == {not DEFAULT_MPC_WARMSTART}
+    # a slope-only change leaves the plain-MPC baselines as they were
+    only = [rp._with_slope_controller(s, warm) for s in sec.context["specs"]]
+    assert [s.controller.mpc_warmstart for s in only] == [
+        s.value_path is not None for s in sec.context["specs"]
+    ]
+    trials = e4.plan(values, trials=1, short=True)[0]
+    after = [rp._with_controller(t, warm, slope_only=False) for t in trials]
+    assert {t.controller.mpc_warmstart for t in trials} == {DEFAULT_MPC_WARMSTART}
+    assert {t.controller.mpc_warmstart for t in after} == {not DEFAULT_MPC_WARMSTART}
+    cache = EpisodeCache(tmp_path / "c")
+    assert all(cache.key(a) != cache.key(b) for a, b in zip(after, trials, strict=True))
+    # how a report says it (one from before the setting was recorded ran warm)
+    assert "before 0.2.0" in rp._warmstart_text({})
+    assert "`--mpc-warmstart`" in rp._warmstart_text({"mpc_warmstart": True})
+    assert "cold" in rp._warmstart_text({"mpc_warmstart": False})
+    doc = rp.reproduce(
+        tmp_path / "out",
+        values=values,
+        sections=("e1",),
+        budget=TINY,
+        mpc_warmstart=True,
+        executor=LocalExecutor(1),
+    )
+    assert doc["config"]["mpc_warmstart"] is True
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "constraint solve: from the last step's accelerations" in report

@@ -153,6 +153,14 @@ def register(subparsers) -> None:
         "shipped values were trained at 0.01; docs/slope_values.md)",
     )
     p.add_argument(
+        "--mpc-warmstart",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="every episode's MPC surrogate starts each step's solve from the last "
+        "step's accelerations, MuJoCo's warm start, as the report's tables ran "
+        "before package 0.2.0 (default: controller.mpc_warmstart, a cold start)",
+    )
+    p.add_argument(
         "--compare",
         type=Path,
         default=None,
@@ -227,6 +235,7 @@ def run(args: argparse.Namespace) -> int:
                 terminal_alpha=args.terminal_alpha,
                 slope_temperature=args.slope_temperature,
                 e3_model_dt=args.e3_model_dt,
+                mpc_warmstart=args.mpc_warmstart,
                 compare=args.compare,
                 retime=args.retime,
             )

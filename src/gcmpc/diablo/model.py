@@ -64,9 +64,9 @@ SURROGATE_SOLVERS: dict[str, int] = {
 #: whether the MPC's surrogate starts each step's constraint solve from the last
 #: step's accelerations (MuJoCo's warm start, which surrogate.xml keeps for the
 #: drawn copy): off, since from the unconstrained accelerations the MPC's batch
-#: costs 0.88 x on the states of real runs and its work varies less from cycle
-#: to cycle, for the same motion to the solver's tolerance and the same closed
-#: loop (docs/realtime.md, "The solver's warm start")
+#: costs 0.88 x on the states of real runs, in 0.77 x the solver iterations, and
+#: its work varies less from cycle to cycle, for the same motion to the solver's
+#: tolerance and the same closed loop (docs/realtime.md, "The solver's warm start")
 DEFAULT_MPC_WARMSTART = False
 
 

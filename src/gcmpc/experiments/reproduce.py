@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from gcmpc.config import dotted
+from gcmpc.diablo.model import DEFAULT_MPC_WARMSTART
 from gcmpc.diablo.scenarios import VALUE_TASK
 from gcmpc.diablo.task import DEFAULT_TERMINAL_ALPHA
 from gcmpc.diablo.values import SHIPPED, run_settings, shipped_value
@@ -141,6 +142,9 @@ class ReproduceConfig:
     slope_temperature: float | None = None
     #: E3's MPC internal step (s; by default the paper's)
     e3_model_dt: float = E3_MODEL_DT
+    #: every episode's MPC surrogate: MuJoCo's solver warm start or a cold start
+    #: each step (ControllerConfig.mpc_warmstart)
+    mpc_warmstart: bool = DEFAULT_MPC_WARMSTART
     #: the first 12 hex digits of each value's SHA-256 (without run settings)
     value_digests: dict[str, str] = field(default_factory=dict)
     #: each value's run settings (``gcmpc value --set``), for those that have some
@@ -364,19 +368,26 @@ def _with_slope_controller(item: Any, changes: dict[str, Any]) -> Any:
     ``item``: a :class:`Trial`, an :class:`EvalSpec` (a grid's method) or a grid
     episode ``(EvalSpec, point)``.
     """
+    return _with_controller(item, changes, slope_only=True)
+
+
+def _with_controller(item: Any, changes: dict[str, Any], *, slope_only: bool) -> Any:
+    """``item`` (as :func:`_with_slope_controller`'s) with the controller fields
+    ``changes``: if it runs a slope value, or with ``slope_only=False`` whatever
+    it runs (plain MPC and the flat value too: ``mpc_warmstart``)."""
     from gcmpc.evaluate import EvalSpec
 
     if isinstance(item, tuple):
-        return (_with_slope_controller(item[0], changes), *item[1:])
+        return (_with_controller(item[0], changes, slope_only=slope_only), *item[1:])
     if isinstance(item, EvalSpec):
         kind = item.task.name
-        if item.value_path is None or kind == "flat":
+        if slope_only and (item.value_path is None or kind == "flat"):
             return item
         ccfg = replace(item.controller, **changes)
         # the task follows the controller
         task = ccfg.task(kind, slope_goal=item.task.slope_goal)
         return replace(item, controller=ccfg, task=task)
-    if item.value_path is None or VALUE_TASK[item.task] == "flat":
+    if slope_only and (item.value_path is None or VALUE_TASK[item.task] == "flat"):
         return item
     return replace(item, controller=replace(item.controller, **changes))
 
@@ -731,6 +742,17 @@ def _e3_step_text(cfg: dict) -> str:
     return f"{dt * 1e3:g} ms (`--e3-model-dt`)"
 
 
+def _warmstart_text(cfg: dict) -> str:
+    """How a report's MPC surrogate started each step's solve (a report from
+    before the setting was recorded ran MuJoCo's warm start, the default before
+    package 0.2.0)."""
+    if cfg.get("mpc_warmstart", True):
+        return "from the last step's accelerations (MuJoCo's warm start" + (
+            ", `--mpc-warmstart`)" if "mpc_warmstart" in cfg else ", before 0.2.0)"
+        )
+    return "cold each step (the default since package 0.2.0)"
+
+
 def _run_settings_text(table: dict[str, dict]) -> str:
     """Each value's run settings as ``name: field = value, ...; ...`` ("" if none)."""
     return "; ".join(
@@ -794,6 +816,7 @@ def reproduce(
     terminal_alpha: str | None = None,
     slope_temperature: float | None = None,
     e3_model_dt: float | None = None,
+    mpc_warmstart: bool | None = None,
     compare: str | os.PathLike | None = None,
     retime: bool = False,
 ) -> dict:
@@ -820,6 +843,11 @@ def reproduce(
             controller's, 10; ``docs/slope_values.md``).
         e3_model_dt: E3's MPC internal step (s; None: the paper's 5 ms,
             :data:`gcmpc.experiments.e3.MODEL_DT`).
+        mpc_warmstart: for every episode, whether the MPC surrogate's solver
+            starts each step from the last step's accelerations (MuJoCo's warm
+            start, as the report's tables ran before package 0.2.0;
+            ``ControllerConfig.mpc_warmstart``; None: the controller's default,
+            :data:`gcmpc.diablo.model.DEFAULT_MPC_WARMSTART`).
         compare: an earlier run's ``report.json`` (or its folder): each section
             then gets a table of its headline numbers with the earlier run's
             beside them (:func:`load_earlier`; checked before anything runs).
@@ -867,6 +895,9 @@ def reproduce(
         terminal_alpha=terminal_alpha or DEFAULT_TERMINAL_ALPHA,
         slope_temperature=changes.get("temperature"),
         e3_model_dt=e3_model_dt or E3_MODEL_DT,
+        mpc_warmstart=(
+            DEFAULT_MPC_WARMSTART if mpc_warmstart is None else bool(mpc_warmstart)
+        ),
         value_digests=value_digests(vals),
         run_settings=values_run_settings(vals),
         compare=str(compare or ""),
@@ -894,6 +925,17 @@ def reproduce(
             if "specs" in sec.context:
                 sec.context["specs"] = [
                     _with_slope_controller(sp, changes) for sp in sec.context["specs"]
+                ]
+    if mpc_warmstart is not None:
+        every = {"mpc_warmstart": bool(mpc_warmstart)}
+        for sec in secs.values():
+            sec.items = [
+                _with_controller(it, every, slope_only=False) for it in sec.items
+            ]
+            if "specs" in sec.context:
+                sec.context["specs"] = [
+                    _with_controller(sp, every, slope_only=False)
+                    for sp in sec.context["specs"]
                 ]
     # one map over every episode of every section not already in the cache
     items = [it for s in secs.values() for it in s.items]
@@ -1146,6 +1188,7 @@ def markdown(report: dict) -> str:
         ),
         "- timing pass: " + _timing_text(report.get("timing_pass")),
         "- E3's MPC internal step: " + _e3_step_text(cfg),
+        "- the MPC surrogate's constraint solve: " + _warmstart_text(cfg),
         "- values' run settings (`gcmpc value`): "
         + (
             _run_settings_text(cfg.get("run_settings", {}))
