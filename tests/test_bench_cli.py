@@ -241,3 +241,30 @@ def test_out_keeps_the_settings_done_when_a_run_is_interrupted(
     assert [r["setting"] for r in doc["results"]] == ["SH-5ms"]
     assert list(np.load(out / "cycles.npz"))[0].startswith("SH-5ms/")
     assert not (out / "cycle_times.png").exists()  # drawn once the run is complete
+
+
+def test_interleaved_settings_take_turns_and_run_what_they_run_alone(capsys):
+    """``--interleave``: the settings take turns of N cycles, each with its own
+    controller and copy throughout, so each runs the same cycles as alone (its
+    ESS, tip-overs, rollouts; only the times differ)."""
+    from gcmpc.commands.bench import SETTINGS, bench_interleaved, bench_mppi
+
+    kw = dict(cycles=5, warmup=1, nthread=1, progress=False, per_cycle=True)
+    names = ["SH-5ms", "SH-5ms-field"]
+    alone = [bench_mppi(SETTINGS[n], **kw) for n in names]
+    turns = bench_interleaved([SETTINGS[n] for n in names], block=2, **kw)
+    for a, t in zip(alone, turns, strict=True):
+        assert t["setting"] == a["setting"] and t["cycles"] == 5
+        assert (t["mean_ess"], t["resets"]) == (a["mean_ess"], a["resets"])
+        assert np.array_equal(t["per_cycle"]["samples"], a["per_cycle"]["samples"])
+    argv = ["bench", "mppi", "--settings", ",".join(names), "--cycles", "3"]
+    argv += ["--warmup", "0", "--nthread", "1", "--no-progress", "--json"]
+    assert main([*argv, "--interleave", "2"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["args"]["interleave"] == 2 and doc["complete"] is True
+    flat, field = doc["results"]
+    assert field["p50_over_flat"] == field["p50_ms"] / flat["p50_ms"]
+    assert main([*argv, "--interleave", "0"]) == 2
+    assert (
+        "--interleave 0: give the cycles each setting runs" in capsys.readouterr().err
+    )

@@ -37,9 +37,13 @@ out (each cycle's time over the unchanging batch's relative time beside it;
 each cycle, and ``fixed_work_adjusted_p99_over_p50`` is its second run so
 adjusted by its first: what the machine's jitter alone leaves of the same work at
 its median speed, the floor to read ``speed_adjusted_p99_over_p50`` against.
-The machine's load average is recorded, since other processes share the cores,
-and per setting ``cpu_steal_share``, the share of the CPU time its hypervisor
-gave to other machines meanwhile (``/proc/stat``; None where it does not say).
+The settings run one after another, or with ``--interleave N`` by turns of N
+cycles each, so that the machine's changes of speed over the run fall on all of
+them alike (what ``p50_over_flat``, a ratio of two settings, needs on a machine
+whose speed drifts within minutes). The machine's load average is recorded,
+since other processes share the cores, and per setting ``cpu_steal_share``, the
+share of the CPU time its hypervisor gave to other machines meanwhile
+(``/proc/stat``; None where it does not say).
 """
 
 from __future__ import annotations
@@ -190,6 +194,15 @@ def register(subparsers) -> None:
         "the machine's own tail for the same work (fixed_work_p50_ms, _p99_ms)",
     )
     p.add_argument(
+        "--interleave",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the settings take turns, N cycles each, rather than one after "
+        "another: the machine's changes of speed fall on them alike, as "
+        "p50_over_flat needs (--out's files then written once, at the end)",
+    )
+    p.add_argument(
         "--out",
         type=Path,
         default=None,
@@ -250,188 +263,304 @@ def bench_mppi(
         A dict of the setting, the timings in ms (see the module docstring), the
         number of tip-over resets of the controlled copy, and the mean ESS.
     """
-    from gcmpc.diablo import load_surrogate
-    from gcmpc.diablo.controller import ControllerConfig
-    from gcmpc.diablo.task import DiabloTask
-    from gcmpc.diablo.terrain import SlopedField
-    from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig
-
-    if cycles < 1 or warmup < 0:
-        raise ValueError("need --cycles >= 1 and --warmup >= 0")
-    terrain = SlopedField() if setting.terrain == "field" else None
-    ground = setting.ground or ControllerConfig().mpc_ground
-    sim = load_surrogate(terrain, timestep=setting.model_dt)
-    simdata = mujoco.MjData(sim)
-    key = sim.key("stand").id
-    cfg = MPPIConfig(
-        num_samples=setting.num_samples,
-        horizon=setting.horizon,
-        control_period=CONTROL_PERIOD,
-        noise_sigma=DIABLO_SIGMA,
-        seed=seed,
+    run = _SettingRun(
+        setting,
+        cycles=cycles,
+        warmup=warmup,
         nthread=nthread,
         chunk_size=chunk_size,
-        # the paper's SH MPPI (white noise, no nominal sample), as every earlier
-        # run of this bench timed it
-        include_nominal=False,
-        noise_knots=None,
-        time_budget=(
-            None if setting.time_budget_ms is None else setting.time_budget_ms / 1e3
-        ),
-        budget_mode=setting.budget_mode or MPPIConfig.budget_mode,
-        budget_miss_rate=setting.budget_miss_rate,
+        seed=seed,
+        progress=progress,
+        model_opt=model_opt,
+        fixed_work=fixed_work,
     )
-    task = DiabloTask(
-        sigma=DIABLO_SIGMA, temperature=cfg.temperature, mpc_ground=ground
-    )
-    model = task.mpc_model(terrain, timestep=setting.model_dt)
-    for name, value in (model_opt or {}).items():
-        setattr(model.opt, name, value)
-    rng = np.random.default_rng(seed + 1)
-    stand_ctrl = sim.key_ctrl[key].copy()
-    # on the field the stand is lifted by the highest ground under the wheels
-    lift = 0.0 if terrain is None else float(terrain.height(0.0, [-0.246, 0.246]).max())
+    try:
+        while not run.done:
+            run.cycle()
+    finally:
+        run.close()
+    return run.result(per_cycle=per_cycle)
 
-    def reset_sim() -> None:
-        mujoco.mj_resetDataKeyframe(sim, simdata, key)
-        simdata.qpos[2] += lift
-        simdata.qvel[:] += rng.normal(0.0, 0.1, sim.nv)
+
+def bench_interleaved(
+    settings: list[BenchSetting], *, block: int, cycles: int = 1000, **kw
+) -> list[dict]:
+    """:func:`bench_mppi` for several settings taking turns, ``block`` cycles of
+    each in turn (warm-up cycles included), so that the machine's changes of
+    speed during the run fall on all of them alike; each keeps its own
+    controller, copy and thread pool throughout. ``kw``: :func:`bench_mppi`'s."""
+    if block < 1:
+        raise ValueError(
+            f"--interleave {block}: give the cycles each setting runs in its turn, "
+            "at least 1"
+        )
+    per_cycle = kw.pop("per_cycle", False)
+    runs: list[_SettingRun] = []
+    try:
+        for setting in settings:
+            runs.append(_SettingRun(setting, cycles=cycles, **kw))
+        while not all(r.done for r in runs):
+            for r in runs:
+                for _ in range(block):
+                    if r.done:
+                        break
+                    r.cycle()
+    finally:
+        for r in runs:
+            r.close()
+    return [r.result(per_cycle=per_cycle) for r in runs]
+
+
+class _SettingRun:
+    """One setting's bench loop (:func:`bench_mppi`), a cycle at a time: MPPI on
+    the setting's MPC model controlling a copy of the surrogate, each cycle timed
+    against its bare physics (and, with ``fixed_work``, the unchanging batch
+    twice). :meth:`cycle` runs the next cycle, :attr:`done` says when all have
+    run, :meth:`close` frees the thread pools, :meth:`result` reports."""
+
+    def __init__(
+        self,
+        setting: BenchSetting,
+        *,
+        cycles: int = 1000,
+        warmup: int = 20,
+        nthread: int | None = None,
+        chunk_size: int | None = None,
+        seed: int = 0,
+        progress: bool = True,
+        model_opt: dict[str, float] | None = None,
+        fixed_work: bool = False,
+    ):
+        from gcmpc.diablo import load_surrogate
+        from gcmpc.diablo.controller import ControllerConfig
+        from gcmpc.diablo.task import DiabloTask
+        from gcmpc.diablo.terrain import SlopedField
+        from gcmpc.mppi import DIABLO_SIGMA, MPPI, MPPIConfig
+
+        if cycles < 1 or warmup < 0:
+            raise ValueError("need --cycles >= 1 and --warmup >= 0")
+        self.setting, self.cycles, self.warmup = setting, cycles, warmup
+        self.seed, self.fixed_work = seed, fixed_work
+        terrain = SlopedField() if setting.terrain == "field" else None
+        self.terrain = terrain
+        self.ground = setting.ground or ControllerConfig().mpc_ground
+        self.sim = load_surrogate(terrain, timestep=setting.model_dt)
+        self.simdata = mujoco.MjData(self.sim)
+        self.key = self.sim.key("stand").id
+        self.cfg = cfg = MPPIConfig(
+            num_samples=setting.num_samples,
+            horizon=setting.horizon,
+            control_period=CONTROL_PERIOD,
+            noise_sigma=DIABLO_SIGMA,
+            seed=seed,
+            nthread=nthread,
+            chunk_size=chunk_size,
+            # the paper's SH MPPI (white noise, no nominal sample), as every
+            # earlier run of this bench timed it
+            include_nominal=False,
+            noise_knots=None,
+            time_budget=(
+                None if setting.time_budget_ms is None else setting.time_budget_ms / 1e3
+            ),
+            budget_mode=setting.budget_mode or MPPIConfig.budget_mode,
+            budget_miss_rate=setting.budget_miss_rate,
+        )
+        self.task = task = DiabloTask(
+            sigma=DIABLO_SIGMA, temperature=cfg.temperature, mpc_ground=self.ground
+        )
+        self.model = task.mpc_model(terrain, timestep=setting.model_dt)
+        for name, value in (model_opt or {}).items():
+            setattr(self.model.opt, name, value)
+        self.rng = np.random.default_rng(seed + 1)
+        self.stand_ctrl = self.sim.key_ctrl[self.key].copy()
+        # on the field the stand is lifted by the highest ground under the wheels
+        self.lift = (
+            0.0
+            if terrain is None
+            else float(terrain.height(0.0, [-0.246, 0.246]).max())
+        )
+        full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.state = np.empty(mujoco.mj_stateSize(self.sim, full))
+        total = self.total = warmup + cycles
+        self.step_s = np.empty(total)
+        self.phys_s = np.empty(total)
+        self.roll_s = np.empty(total)
+        self.ess = np.empty(total)
+        self.used = np.empty(total)
+        self.fixed_s = np.full(total, np.nan)
+        self.again_s = np.full(total, np.nan)
+        self.reset_at: list[int] = []  # the cycles after which the copy tipped over
+        self.fixed: _FixedWork | None = None
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=setting.name, unit="cycle", leave=False)
+        self.clock = CpuClock()
+        self.mppi = MPPI(self.model, task.running_cost, config=cfg)
+        # MPPI rolls out its own copy of the model: the one to pose the ground in
+        self.refresh = task.scene_refresh(self.mppi.model, terrain)
+        self.hold = self.mppi.hold
+        self.nthread_used = self.mppi.nthread
+        self.chunk_used = self.mppi.chunk_size
+        self.nstep = self.mppi.nstep
+        self.mppi.reset(np.tile(self.stand_ctrl, (setting.horizon, 1)))
+        self._reset_sim()
+        self.t_sim = 0.0
+        self.i = 0
+        self.steal: float | None = None
+        self.closed = False
+
+    def _reset_sim(self) -> None:
+        sim, simdata = self.sim, self.simdata
+        mujoco.mj_resetDataKeyframe(sim, simdata, self.key)
+        simdata.qpos[2] += self.lift
+        simdata.qvel[:] += self.rng.normal(0.0, 0.1, sim.nv)
         mujoco.mj_forward(sim, simdata)
 
-    state = np.empty(mujoco.mj_stateSize(sim, mujoco.mjtState.mjSTATE_FULLPHYSICS))
-    total = warmup + cycles
-    step_s = np.empty(total)
-    phys_s = np.empty(total)
-    roll_s = np.empty(total)
-    ess = np.empty(total)
-    used = np.empty(total)
-    reset_at: list[int] = []  # the cycles after which the copy had tipped over
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    @property
+    def done(self) -> bool:
+        return self.i >= self.total
 
-        bar = tqdm(total=total, desc=setting.name, unit="cycle", leave=False)
-    fixed_s = np.full(total, np.nan)
-    again_s = np.full(total, np.nan)
-    fixed = None
-    clock = CpuClock()
-    with MPPI(model, task.running_cost, config=cfg) as mppi:
-        # MPPI rolls out its own copy of the model: the one to pose the ground in
-        refresh = task.scene_refresh(mppi.model, terrain)
-        hold = mppi.hold
-        mppi.reset(np.tile(stand_ctrl, (setting.horizon, 1)))
-        reset_sim()
-        t_sim = 0.0
-        for i in range(total):
-            mujoco.mj_getState(sim, simdata, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-            goals = _goal_sequence(t_sim, setting.horizon)
-            t0 = time.perf_counter()
-            if refresh is not None:  # the MPC's ground under this state
-                refresh(state)
-            u, info = mppi.step(state, goals)
-            step_s[i] = time.perf_counter() - t0
-            roll_s[i] = info.rollout_time
-            ess[i] = info.ess
-            used[i] = info.samples
-            phys_s[i] = mppi.physics_only(state)
-            if fixed_work and i == warmup:
-                # the bench's copy of the MPC model (MPPI rolls out its own)
-                fixed = _FixedWork(
-                    task, model, terrain, state, stand_ctrl, mppi, seed=seed + 2
-                )
-            if fixed is not None:
-                fixed_s[i] = fixed.time()
-                again_s[i] = fixed.time()
-            simdata.ctrl[:] = u
-            mujoco.mj_step(sim, simdata, nstep=hold)
-            t_sim += CONTROL_PERIOD
-            if not np.isfinite(simdata.qpos).all() or task.fallen(simdata.sensordata):
-                reset_at.append(i)
-                reset_sim()
-                mppi.reset(np.tile(stand_ctrl, (setting.horizon, 1)))
-            if bar is not None:
-                bar.update()
-        nthread_used, chunk_used, nstep = mppi.nthread, mppi.chunk_size, mppi.nstep
-    steal = clock.share()
-    if fixed is not None:
-        fixed.close()
-    if bar is not None:
-        bar.close()
+    def cycle(self) -> None:
+        i, sim, simdata, state, mppi = (
+            self.i,
+            self.sim,
+            self.simdata,
+            self.state,
+            self.mppi,
+        )
+        mujoco.mj_getState(sim, simdata, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        goals = _goal_sequence(self.t_sim, self.setting.horizon)
+        t0 = time.perf_counter()
+        if self.refresh is not None:  # the MPC's ground under this state
+            self.refresh(state)
+        u, info = mppi.step(state, goals)
+        self.step_s[i] = time.perf_counter() - t0
+        self.roll_s[i] = info.rollout_time
+        self.ess[i] = info.ess
+        self.used[i] = info.samples
+        self.phys_s[i] = mppi.physics_only(state)
+        if self.fixed_work and i == self.warmup:
+            # the bench's copy of the MPC model (MPPI rolls out its own)
+            self.fixed = _FixedWork(
+                self.task,
+                self.model,
+                self.terrain,
+                state,
+                self.stand_ctrl,
+                mppi,
+                seed=self.seed + 2,
+            )
+        if self.fixed is not None:
+            self.fixed_s[i] = self.fixed.time()
+            self.again_s[i] = self.fixed.time()
+        simdata.ctrl[:] = u
+        mujoco.mj_step(sim, simdata, nstep=self.hold)
+        self.t_sim += CONTROL_PERIOD
+        if not np.isfinite(simdata.qpos).all() or self.task.fallen(simdata.sensordata):
+            self.reset_at.append(i)
+            self._reset_sim()
+            mppi.reset(np.tile(self.stand_ctrl, (self.setting.horizon, 1)))
+        if self.bar is not None:
+            self.bar.update()
+        self.i += 1
 
-    ms = 1e3
-    step, phys, roll = step_s[warmup:] * ms, phys_s[warmup:] * ms, roll_s[warmup:] * ms
-    p50 = float(np.percentile(step, 50))
-    p99 = float(np.percentile(step, 99))
-    physics = float(np.percentile(phys, 50))
-    tipping = tipping_cycles(reset_at, total)[warmup:]
-    upright = step[~tipping]
-    fixed_ms = fixed_s[warmup:] * ms
-    again_ms = again_s[warmup:] * ms
-    result = {
-        "setting": setting.name,
-        "num_samples": setting.num_samples,
-        "horizon": setting.horizon,
-        "horizon_s": setting.horizon * CONTROL_PERIOD,
-        "model_dt": setting.model_dt,
-        "terrain": setting.terrain,
-        "mpc_ground": ground if terrain is not None else "exact",
-        "hold": hold,
-        "mj_steps_per_cycle": setting.num_samples * nstep,
-        "nthread": nthread_used,
-        "chunk_size": chunk_used,
-        "cycles": cycles,
-        "p50_ms": p50,
-        "p99_ms": p99,
-        "p99_over_p50": p99 / p50,
-        "max_ms": float(step.max()),
-        "mean_ms": float(step.mean()),
-        "physics_ms": physics,
-        "physics_p99_ms": float(np.percentile(phys, 99)),
-        "overhead_ratio": p50 / physics,
-        "rollout_in_step_ms": float(np.percentile(roll, 50)),
-        "python_ms": float(np.percentile(step - roll, 50)),
-        "python_p99_ms": float(np.percentile(step - roll, 99)),
-        "cpu_steal_share": steal,
-        "resets": len(reset_at),
-        "tipping_cycles": int(tipping.sum()),
-        "upright_p50_ms": float(np.percentile(upright, 50)) if upright.size else None,
-        "upright_p99_ms": float(np.percentile(upright, 99)) if upright.size else None,
-        "mean_ess": float(ess[warmup:].mean()),
-        "time_budget_ms": setting.time_budget_ms,
-        "budget_mode": cfg.budget_mode,
-        "mean_samples": float(used[warmup:].mean()),
-        "cut_cycles": int(np.sum(used[warmup:] < setting.num_samples)),
-        "budget_miss_rate": cfg.budget_miss_rate,
-        "over_budget_cycles": (
-            None
-            if setting.time_budget_ms is None
-            else int(np.sum(step > setting.time_budget_ms))
-        ),
-        "fixed_work_p50_ms": None if fixed is None else float(np.median(fixed_ms)),
-        "fixed_work_p99_ms": (
-            None if fixed is None else float(np.percentile(fixed_ms, 99))
-        ),
-        "fixed_work_same": None if fixed is None else fixed.same,
-        **(
-            _speed_adjusted(step, None)
-            if fixed is None
-            else _speed_adjusted(step, fixed_ms, again_ms)
-        ),
-    }
-    if per_cycle:
-        result["per_cycle"] = {
-            "step_ms": step,
-            "physics_ms": phys,
-            "rollout_ms": roll,
-            "samples": used[warmup:].astype(np.int64),
-            "tipping": tipping,
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.mppi.close()
+        self.steal = self.clock.share()
+        if self.fixed is not None:
+            self.fixed.close()
+        if self.bar is not None:
+            self.bar.close()
+
+    def result(self, *, per_cycle: bool = False) -> dict:
+        setting, warmup, cycles, cfg = self.setting, self.warmup, self.cycles, self.cfg
+        fixed = self.fixed
+        ms = 1e3
+        step = self.step_s[warmup:] * ms
+        phys = self.phys_s[warmup:] * ms
+        roll = self.roll_s[warmup:] * ms
+        used = self.used[warmup:]
+        p50 = float(np.percentile(step, 50))
+        p99 = float(np.percentile(step, 99))
+        physics = float(np.percentile(phys, 50))
+        tipping = tipping_cycles(self.reset_at, self.total)[warmup:]
+        upright = step[~tipping]
+        fixed_ms = self.fixed_s[warmup:] * ms
+        again_ms = self.again_s[warmup:] * ms
+        result = {
+            "setting": setting.name,
+            "num_samples": setting.num_samples,
+            "horizon": setting.horizon,
+            "horizon_s": setting.horizon * CONTROL_PERIOD,
+            "model_dt": setting.model_dt,
+            "terrain": setting.terrain,
+            "mpc_ground": self.ground if self.terrain is not None else "exact",
+            "hold": self.hold,
+            "mj_steps_per_cycle": setting.num_samples * self.nstep,
+            "nthread": self.nthread_used,
+            "chunk_size": self.chunk_used,
+            "cycles": cycles,
+            "p50_ms": p50,
+            "p99_ms": p99,
+            "p99_over_p50": p99 / p50,
+            "max_ms": float(step.max()),
+            "mean_ms": float(step.mean()),
+            "physics_ms": physics,
+            "physics_p99_ms": float(np.percentile(phys, 99)),
+            "overhead_ratio": p50 / physics,
+            "rollout_in_step_ms": float(np.percentile(roll, 50)),
+            "python_ms": float(np.percentile(step - roll, 50)),
+            "python_p99_ms": float(np.percentile(step - roll, 99)),
+            "cpu_steal_share": self.steal,
+            "resets": len(self.reset_at),
+            "tipping_cycles": int(tipping.sum()),
+            "upright_p50_ms": float(np.percentile(upright, 50))
+            if upright.size
+            else None,
+            "upright_p99_ms": float(np.percentile(upright, 99))
+            if upright.size
+            else None,
+            "mean_ess": float(self.ess[warmup:].mean()),
+            "time_budget_ms": setting.time_budget_ms,
+            "budget_mode": cfg.budget_mode,
+            "mean_samples": float(used.mean()),
+            "cut_cycles": int(np.sum(used < setting.num_samples)),
+            "budget_miss_rate": cfg.budget_miss_rate,
+            "over_budget_cycles": (
+                None
+                if setting.time_budget_ms is None
+                else int(np.sum(step > setting.time_budget_ms))
+            ),
+            "fixed_work_p50_ms": None if fixed is None else float(np.median(fixed_ms)),
+            "fixed_work_p99_ms": (
+                None if fixed is None else float(np.percentile(fixed_ms, 99))
+            ),
+            "fixed_work_same": None if fixed is None else fixed.same,
             **(
-                {}
+                _speed_adjusted(step, None)
                 if fixed is None
-                else {"fixed_work_ms": fixed_ms, "fixed_work_again_ms": again_ms}
+                else _speed_adjusted(step, fixed_ms, again_ms)
             ),
         }
-    return result
+        if per_cycle:
+            result["per_cycle"] = {
+                "step_ms": step,
+                "physics_ms": phys,
+                "rollout_ms": roll,
+                "samples": used.astype(np.int64),
+                "tipping": tipping,
+                **(
+                    {}
+                    if fixed is None
+                    else {"fixed_work_ms": fixed_ms, "fixed_work_again_ms": again_ms}
+                ),
+            }
+        return result
 
 
 def _speed_adjusted(
@@ -588,27 +717,37 @@ def run_mppi(args: argparse.Namespace) -> int:
             "chunk_size": args.chunk_size,
             "seed": args.seed,
             "fixed_work": args.fixed_work,
+            "interleave": args.interleave,
         },
         "complete": False,
     }
+    kw = dict(
+        cycles=args.cycles,
+        warmup=args.warmup,
+        nthread=args.nthread,
+        chunk_size=args.chunk_size,
+        seed=args.seed,
+        progress=not args.no_progress,
+        fixed_work=args.fixed_work,
+        per_cycle=args.out is not None,
+    )
+    # one setting after another, each reported as it finishes; or all at once
+    batches = [[name] for name in names] if args.interleave is None else [list(names)]
     results: list[dict] = []
     traces: dict[str, dict] = {}
     try:
-        for i, name in enumerate(names):
-            r = bench_mppi(
-                SETTINGS[name],
-                cycles=args.cycles,
-                warmup=args.warmup,
-                nthread=args.nthread,
-                chunk_size=args.chunk_size,
-                seed=args.seed,
-                progress=not args.no_progress,
-                fixed_work=args.fixed_work,
-                per_cycle=args.out is not None,
+        for i, batch in enumerate(batches):
+            done = (
+                [bench_mppi(SETTINGS[batch[0]], **kw)]
+                if args.interleave is None
+                else bench_interleaved(
+                    [SETTINGS[n] for n in batch], block=args.interleave, **kw
+                )
             )
-            if args.out is not None:
-                traces[name] = r.pop("per_cycle")
-            results.append(r)
+            for name, r in zip(batch, done, strict=True):
+                if args.out is not None:
+                    traces[name] = r.pop("per_cycle")
+                results.append(r)
             relate_to_flat(results)
             report.update(
                 machine={
@@ -620,7 +759,7 @@ def run_mppi(args: argparse.Namespace) -> int:
                 cores=os.cpu_count(),
                 results=results,
                 targets=check_targets(results),
-                complete=i == len(names) - 1,
+                complete=i == len(batches) - 1,
             )
             if args.out is not None:
                 write_outputs(args.out, report, traces)
