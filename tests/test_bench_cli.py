@@ -234,8 +234,9 @@ def test_out_keeps_the_settings_done_when_a_run_is_interrupted(
     out = tmp_path / "bench"
     argv = ["bench", "mppi", "--settings", "SH-5ms,SH-5ms-field", "--cycles", "2"]
     argv += ["--warmup", "0", "--nthread", "1", "--no-progress", "--out", str(out)]
+    argv += ["--interleave", "0"]  # one setting after another
     assert main(argv) == 130  # the command line's exit status for an interrupt
-    assert "kept the 1 finished setting(s)" in capsys.readouterr().err
+    assert "kept the 1 finished setting(s): SH-5ms" in capsys.readouterr().err
     doc = json.loads((out / "bench.json").read_text())
     assert doc["complete"] is False
     assert [r["setting"] for r in doc["results"]] == ["SH-5ms"]
@@ -264,7 +265,39 @@ def test_interleaved_settings_take_turns_and_run_what_they_run_alone(capsys):
     assert doc["args"]["interleave"] == 2 and doc["complete"] is True
     flat, field = doc["results"]
     assert field["p50_over_flat"] == field["p50_ms"] / flat["p50_ms"]
-    assert main([*argv, "--interleave", "0"]) == 2
-    assert (
-        "--interleave 0: give the cycles each setting runs" in capsys.readouterr().err
-    )
+    assert main([*argv, "--interleave", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "--interleave -1: give the cycles each setting runs in its turn, or 0" in err
+
+
+def test_out_keeps_the_cycles_run_so_far_when_settings_by_turns_are_interrupted(
+    tmp_path, monkeypatch, capsys
+):
+    import gcmpc.commands.bench as bench
+
+    real = bench._SettingRun.cycle
+    calls = []
+
+    def interrupted_sixth(self):
+        calls.append(self.setting.name)
+        if len(calls) == 6:  # turns of 2: flat 0-1, field 0-1, flat 2, field 2
+            raise KeyboardInterrupt
+        real(self)
+
+    monkeypatch.setattr(bench._SettingRun, "cycle", interrupted_sixth)
+    out = tmp_path / "bench"
+    argv = ["bench", "mppi", "--settings", "SH-5ms,SH-5ms-field", "--cycles", "3"]
+    argv += ["--warmup", "0", "--nthread", "1", "--no-progress", "--out", str(out)]
+    assert main([*argv, "--interleave", "2", "--fixed-work"]) == 130
+    assert calls == ["SH-5ms"] * 2 + ["SH-5ms-field"] * 2 + ["SH-5ms", "SH-5ms-field"]
+    err = capsys.readouterr().err
+    assert "kept the cycles run so far of SH-5ms, SH-5ms-field" in err
+    doc = json.loads((out / "bench.json").read_text())
+    assert doc["complete"] is False
+    got = [(r["setting"], r["cycles"]) for r in doc["results"]]
+    assert got == [("SH-5ms", 3), ("SH-5ms-field", 2)]
+    cycles = np.load(out / "cycles.npz")
+    assert cycles["SH-5ms/step_ms"].shape == (3,)
+    assert cycles["SH-5ms-field/fixed_work_ms"].shape == (2,)
+    assert np.isfinite(cycles["SH-5ms-field/fixed_work_ms"]).all()
+    assert not (out / "cycle_times.png").exists()  # drawn once the run is complete

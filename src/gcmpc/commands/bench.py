@@ -37,10 +37,10 @@ out (each cycle's time over the unchanging batch's relative time beside it;
 each cycle, and ``fixed_work_adjusted_p99_over_p50`` is its second run so
 adjusted by its first: what the machine's jitter alone leaves of the same work at
 its median speed, the floor to read ``speed_adjusted_p99_over_p50`` against.
-The settings run one after another, or with ``--interleave N`` by turns of N
-cycles each, so that the machine's changes of speed over the run fall on all of
-them alike (what ``p50_over_flat``, a ratio of two settings, needs on a machine
-whose speed drifts within minutes). The machine's load average is recorded,
+The settings take turns of ``--interleave N`` cycles each (20 by default; 0: one
+after another), so that the machine's changes of speed over the run fall on all
+of them alike (what ``p50_over_flat``, a ratio of two settings, needs on a
+machine whose speed drifts within minutes). The machine's load average is recorded,
 since other processes share the cores, and per setting ``cpu_steal_share``, the
 share of the CPU time its hypervisor gave to other machines meanwhile
 (``/proc/stat``; None where it does not say).
@@ -80,6 +80,12 @@ TARGETS: dict[str, dict[str, float]] = {
     },
     "SH-5ms-field": {"p50_over_flat": 1.25},
 }
+#: cycles a setting runs in its turn when the settings take turns (``--interleave``):
+#: over three runs so the field's ratio to flat ground held at 1.09-1.10 where one
+#: setting after another gave 1.02-1.44 on the same machine, its speed drifting
+#: between them; the first cycle of a turn costs what the others do
+#: (docs/realtime.md, "The settings by turns")
+INTERLEAVE = 20
 #: the setting whose median the field settings' ``p50_over_flat`` divides by
 FLAT_SETTING = "SH-5ms"
 CONTROL_PERIOD = 0.01
@@ -196,11 +202,13 @@ def register(subparsers) -> None:
     p.add_argument(
         "--interleave",
         type=int,
-        default=None,
+        default=INTERLEAVE,
         metavar="N",
-        help="the settings take turns, N cycles each, rather than one after "
-        "another: the machine's changes of speed fall on them alike, as "
-        "p50_over_flat needs (--out's files then written once, at the end)",
+        help=f"the settings take turns of N cycles each (default {INTERLEAVE}), so "
+        "that the machine's changes of speed fall on them alike, as p50_over_flat "
+        "needs (--out's files written at the end, or with the cycles run so far "
+        "on an interrupt); 0: one setting after another, each written as it "
+        "finishes",
     )
     p.add_argument(
         "--out",
@@ -292,7 +300,7 @@ def bench_interleaved(
     if block < 1:
         raise ValueError(
             f"--interleave {block}: give the cycles each setting runs in its turn, "
-            "at least 1"
+            "at least 1 (0: one setting after another)"
         )
     per_cycle = kw.pop("per_cycle", False)
     runs: list[_SettingRun] = []
@@ -305,10 +313,25 @@ def bench_interleaved(
                     if r.done:
                         break
                     r.cycle()
+    except KeyboardInterrupt:
+        for r in runs:
+            r.close()
+        kept = [r.result(per_cycle=per_cycle) for r in runs if r.timed]
+        raise BenchInterrupted(kept) from None
     finally:
         for r in runs:
             r.close()
     return [r.result(per_cycle=per_cycle) for r in runs]
+
+
+class BenchInterrupted(KeyboardInterrupt):
+    """An interrupt of :func:`bench_interleaved`, with the report of the timed
+    cycles each setting had run (``results``; those that had run none left
+    out), so that the command keeps them."""
+
+    def __init__(self, results: list[dict]):
+        super().__init__()
+        self.results = results
 
 
 class _SettingRun:
@@ -477,21 +500,31 @@ class _SettingRun:
         if self.bar is not None:
             self.bar.close()
 
+    @property
+    def timed(self) -> int:
+        """The timed cycles run so far (the warm-up's not counted)."""
+        return max(0, self.i - self.warmup)
+
     def result(self, *, per_cycle: bool = False) -> dict:
-        setting, warmup, cycles, cfg = self.setting, self.warmup, self.cycles, self.cfg
+        """The report of the timed cycles run so far (all of them once
+        :attr:`done`; at least one)."""
+        if self.timed < 1:
+            raise ValueError(f"{self.setting.name}: no timed cycle has run")
+        setting, warmup, cfg = self.setting, self.warmup, self.cfg
+        n, cycles = self.i, self.timed
         fixed = self.fixed
         ms = 1e3
-        step = self.step_s[warmup:] * ms
-        phys = self.phys_s[warmup:] * ms
-        roll = self.roll_s[warmup:] * ms
-        used = self.used[warmup:]
+        step = self.step_s[warmup:n] * ms
+        phys = self.phys_s[warmup:n] * ms
+        roll = self.roll_s[warmup:n] * ms
+        used = self.used[warmup:n]
         p50 = float(np.percentile(step, 50))
         p99 = float(np.percentile(step, 99))
         physics = float(np.percentile(phys, 50))
-        tipping = tipping_cycles(self.reset_at, self.total)[warmup:]
+        tipping = tipping_cycles(self.reset_at, n)[warmup:]
         upright = step[~tipping]
-        fixed_ms = self.fixed_s[warmup:] * ms
-        again_ms = self.again_s[warmup:] * ms
+        fixed_ms = self.fixed_s[warmup:n] * ms
+        again_ms = self.again_s[warmup:n] * ms
         result = {
             "setting": setting.name,
             "num_samples": setting.num_samples,
@@ -525,7 +558,7 @@ class _SettingRun:
             "upright_p99_ms": float(np.percentile(upright, 99))
             if upright.size
             else None,
-            "mean_ess": float(self.ess[warmup:].mean()),
+            "mean_ess": float(self.ess[warmup:n].mean()),
             "time_budget_ms": setting.time_budget_ms,
             "budget_mode": cfg.budget_mode,
             "mean_samples": float(used.mean()),
@@ -731,43 +764,66 @@ def run_mppi(args: argparse.Namespace) -> int:
         fixed_work=args.fixed_work,
         per_cycle=args.out is not None,
     )
-    # one setting after another, each reported as it finishes; or all at once
-    batches = [[name] for name in names] if args.interleave is None else [list(names)]
+    # by turns (the default), reported at the end; or one setting after another,
+    # each reported as it finishes
+    if args.interleave < 0:
+        raise ValueError(
+            f"--interleave {args.interleave}: give the cycles each setting runs in "
+            "its turn, or 0 for one setting after another"
+        )
+    by_turns = args.interleave > 0 and len(names) > 1
+    batches = [list(names)] if by_turns else [[name] for name in names]
     results: list[dict] = []
     traces: dict[str, dict] = {}
+
+    def record(done: list[dict], which: list[str], *, complete: bool) -> None:
+        for name, r in zip(which, done, strict=True):
+            if args.out is not None:
+                traces[name] = r.pop("per_cycle")
+            results.append(r)
+        if not results:
+            return
+        relate_to_flat(results)
+        report.update(
+            machine={
+                **describe_machine(),
+                "loadavg_start": list(load_start),
+                "loadavg_end": list(os.getloadavg()),
+            },
+            nthread=results[0]["nthread"],
+            cores=os.cpu_count(),
+            results=results,
+            targets=check_targets(results),
+            complete=complete,
+        )
+        if args.out is not None:
+            write_outputs(args.out, report, traces)
+
     try:
         for i, batch in enumerate(batches):
-            done = (
-                [bench_mppi(SETTINGS[batch[0]], **kw)]
-                if args.interleave is None
-                else bench_interleaved(
-                    [SETTINGS[n] for n in batch], block=args.interleave, **kw
+            try:
+                done = (
+                    bench_interleaved(
+                        [SETTINGS[n] for n in batch], block=args.interleave, **kw
+                    )
+                    if by_turns
+                    else [bench_mppi(SETTINGS[batch[0]], **kw)]
                 )
-            )
-            for name, r in zip(batch, done, strict=True):
-                if args.out is not None:
-                    traces[name] = r.pop("per_cycle")
-                results.append(r)
-            relate_to_flat(results)
-            report.update(
-                machine={
-                    **describe_machine(),
-                    "loadavg_start": list(load_start),
-                    "loadavg_end": list(os.getloadavg()),
-                },
-                nthread=results[0]["nthread"],
-                cores=os.cpu_count(),
-                results=results,
-                targets=check_targets(results),
-                complete=i == len(batches) - 1,
-            )
-            if args.out is not None:
-                write_outputs(args.out, report, traces)
+            except BenchInterrupted as stop:  # by turns: the cycles run so far
+                kept = [r["setting"] for r in stop.results]
+                record(stop.results, kept, complete=False)
+                raise
+            record(done, batch, complete=i == len(batches) - 1)
     except KeyboardInterrupt:
         if args.out is not None and results:
+            what = (
+                "the cycles run so far of"
+                if by_turns
+                else f"the {len(results)} finished setting(s):"
+            )
             print(
-                f"kept the {len(results)} finished setting(s) in {args.out}/bench.json "
-                "and cycles.npz",
+                f"kept {what} {', '.join(r['setting'] for r in results)} in "
+                f"{args.out}/bench.json and cycles.npz",
                 file=sys.stderr,
             )
         raise
