@@ -243,23 +243,14 @@ def tipping_cycles(reset_at: list[int], total: int) -> np.ndarray:
     return tipping
 
 
-def bench_mppi(
-    setting: BenchSetting,
-    *,
-    cycles: int = 1000,
-    warmup: int = 20,
-    nthread: int | None = None,
-    chunk_size: int | None = None,
-    seed: int = 0,
-    progress: bool = True,
-    model_opt: dict[str, float] | None = None,
-    fixed_work: bool = False,
-    per_cycle: bool = False,
-) -> dict:
+def bench_mppi(setting: BenchSetting, *, per_cycle: bool = False, **kw) -> dict:
     """Time ``cycles`` MPPI cycles of one setting against bare physics.
 
-    ``model_opt`` sets attributes of the MPC model's ``opt`` (e.g. ``iterations``,
-    ``tolerance``) to time a cheaper surrogate; the controlled copy keeps its own.
+    ``kw``: :class:`_SettingRun`'s: ``cycles`` (1000), ``warmup`` (20),
+    ``nthread``, ``chunk_size``, ``seed``, ``progress``, ``model_opt`` and
+    ``fixed_work``. ``model_opt`` sets attributes of the MPC model's ``opt``
+    (e.g. ``iterations``, ``tolerance``) to time a cheaper surrogate; the
+    controlled copy keeps its own.
     ``fixed_work`` also times, every timed cycle, a batch that never changes
     (:class:`_FixedWork`). ``per_cycle`` adds ``"per_cycle"``: the timed cycles'
     own figures as arrays (``step_ms``, ``physics_ms``, ``rollout_ms``,
@@ -271,17 +262,7 @@ def bench_mppi(
         A dict of the setting, the timings in ms (see the module docstring), the
         number of tip-over resets of the controlled copy, and the mean ESS.
     """
-    run = _SettingRun(
-        setting,
-        cycles=cycles,
-        warmup=warmup,
-        nthread=nthread,
-        chunk_size=chunk_size,
-        seed=seed,
-        progress=progress,
-        model_opt=model_opt,
-        fixed_work=fixed_work,
-    )
+    run = _SettingRun(setting, **kw)
     try:
         while not run.done:
             run.cycle()
@@ -740,30 +721,20 @@ def run_mppi(args: argparse.Namespace) -> int:
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out {args.out} is a file; give a folder for the results")
     load_start = os.getloadavg()
-    report = {
-        "bench": "mppi",
-        "args": {
-            "settings": names,
-            "cycles": args.cycles,
-            "warmup": args.warmup,
-            "nthread": args.nthread,
-            "chunk_size": args.chunk_size,
-            "seed": args.seed,
-            "fixed_work": args.fixed_work,
-            "interleave": args.interleave,
-        },
-        "complete": False,
-    }
-    kw = dict(
+    run_args = dict(
         cycles=args.cycles,
         warmup=args.warmup,
         nthread=args.nthread,
         chunk_size=args.chunk_size,
         seed=args.seed,
-        progress=not args.no_progress,
         fixed_work=args.fixed_work,
-        per_cycle=args.out is not None,
     )
+    report = {
+        "bench": "mppi",
+        "args": {"settings": names, **run_args, "interleave": args.interleave},
+        "complete": False,
+    }
+    kw = dict(run_args, progress=not args.no_progress, per_cycle=args.out is not None)
     # by turns (the default), reported at the end; or one setting after another,
     # each reported as it finishes
     if args.interleave < 0:
