@@ -804,7 +804,9 @@ def run_mppi(args: argparse.Namespace) -> int:
         return 0
     m = report["machine"]
     print(
-        f"MPPI on the Diablo surrogate, {args.cycles} cycles per setting; "
+        f"MPPI on the Diablo surrogate, {args.cycles} cycles per setting"
+        + (f" by turns of {args.interleave}" if by_turns else "")
+        + "; "
         f"{m['cpu']}, {m['cores']} cores, nthread {report['nthread']}, "
         f"load average {m['loadavg_start'][0]:.2f} -> {m['loadavg_end'][0]:.2f}"
     )
