@@ -285,23 +285,22 @@ def bench_interleaved(
         )
     per_cycle = kw.pop("per_cycle", False)
     runs: list[_SettingRun] = []
+    interrupted = False
     try:
         for setting in settings:
             runs.append(_SettingRun(setting, cycles=cycles, **kw))
         while not all(r.done for r in runs):
             for r in runs:
-                for _ in range(block):
-                    if r.done:
-                        break
+                for _ in range(min(block, r.left)):
                     r.cycle()
     except KeyboardInterrupt:
-        for r in runs:
-            r.close()
-        kept = [r.result(per_cycle=per_cycle) for r in runs if r.timed]
-        raise BenchInterrupted(kept) from None
+        interrupted = True
     finally:
         for r in runs:
             r.close()
+    if interrupted:
+        kept = [r.result(per_cycle=per_cycle) for r in runs if r.timed]
+        raise BenchInterrupted(kept)
     return [r.result(per_cycle=per_cycle) for r in runs]
 
 
@@ -343,7 +342,7 @@ class _SettingRun:
 
         if cycles < 1 or warmup < 0:
             raise ValueError("need --cycles >= 1 and --warmup >= 0")
-        self.setting, self.cycles, self.warmup = setting, cycles, warmup
+        self.setting, self.warmup = setting, warmup
         self.seed, self.fixed_work = seed, fixed_work
         terrain = SlopedField() if setting.terrain == "field" else None
         self.terrain = terrain
@@ -404,10 +403,6 @@ class _SettingRun:
         self.mppi = MPPI(self.model, task.running_cost, config=cfg)
         # MPPI rolls out its own copy of the model: the one to pose the ground in
         self.refresh = task.scene_refresh(self.mppi.model, terrain)
-        self.hold = self.mppi.hold
-        self.nthread_used = self.mppi.nthread
-        self.chunk_used = self.mppi.chunk_size
-        self.nstep = self.mppi.nstep
         self.mppi.reset(np.tile(self.stand_ctrl, (setting.horizon, 1)))
         self._reset_sim()
         self.t_sim = 0.0
@@ -423,17 +418,17 @@ class _SettingRun:
         mujoco.mj_forward(sim, simdata)
 
     @property
+    def left(self) -> int:
+        """The cycles still to run (the warm-up's included)."""
+        return self.total - self.i
+
+    @property
     def done(self) -> bool:
-        return self.i >= self.total
+        return self.left == 0
 
     def cycle(self) -> None:
-        i, sim, simdata, state, mppi = (
-            self.i,
-            self.sim,
-            self.simdata,
-            self.state,
-            self.mppi,
-        )
+        i, state, mppi = self.i, self.state, self.mppi
+        sim, simdata = self.sim, self.simdata
         mujoco.mj_getState(sim, simdata, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         goals = _goal_sequence(self.t_sim, self.setting.horizon)
         t0 = time.perf_counter()
@@ -460,7 +455,7 @@ class _SettingRun:
             self.fixed_s[i] = self.fixed.time()
             self.again_s[i] = self.fixed.time()
         simdata.ctrl[:] = u
-        mujoco.mj_step(sim, simdata, nstep=self.hold)
+        mujoco.mj_step(sim, simdata, nstep=mppi.hold)
         self.t_sim += CONTROL_PERIOD
         if not np.isfinite(simdata.qpos).all() or self.task.fallen(simdata.sensordata):
             self.reset_at.append(i)
@@ -514,10 +509,10 @@ class _SettingRun:
             "model_dt": setting.model_dt,
             "terrain": setting.terrain,
             "mpc_ground": self.ground if self.terrain is not None else "exact",
-            "hold": self.hold,
-            "mj_steps_per_cycle": setting.num_samples * self.nstep,
-            "nthread": self.nthread_used,
-            "chunk_size": self.chunk_used,
+            "hold": self.mppi.hold,
+            "mj_steps_per_cycle": setting.num_samples * self.mppi.nstep,
+            "nthread": self.mppi.nthread,
+            "chunk_size": self.mppi.chunk_size,
             "cycles": cycles,
             "p50_ms": p50,
             "p99_ms": p99,

@@ -919,24 +919,20 @@ def reproduce(
         if name in sections
     }
 
-    if changes:
+    # the run's controller changes: the slope values' run settings, and the
+    # solver's start for every episode
+    every = {} if mpc_warmstart is None else {"mpc_warmstart": bool(mpc_warmstart)}
+
+    def changed(it: Any) -> Any:
+        if changes:
+            it = _with_slope_controller(it, changes)
+        return _with_controller(it, every, slope_only=False) if every else it
+
+    if changes or every:
         for sec in secs.values():
-            sec.items = [_with_slope_controller(it, changes) for it in sec.items]
+            sec.items = [changed(it) for it in sec.items]
             if "specs" in sec.context:
-                sec.context["specs"] = [
-                    _with_slope_controller(sp, changes) for sp in sec.context["specs"]
-                ]
-    if mpc_warmstart is not None:
-        every = {"mpc_warmstart": bool(mpc_warmstart)}
-        for sec in secs.values():
-            sec.items = [
-                _with_controller(it, every, slope_only=False) for it in sec.items
-            ]
-            if "specs" in sec.context:
-                sec.context["specs"] = [
-                    _with_controller(sp, every, slope_only=False)
-                    for sp in sec.context["specs"]
-                ]
+                sec.context["specs"] = [changed(sp) for sp in sec.context["specs"]]
     # one map over every episode of every section not already in the cache
     items = [it for s in secs.values() for it in s.items]
     cache = EpisodeCache(out / EPISODES_DIR)
