@@ -4,6 +4,7 @@ never asserted: they are measurements, not tests)."""
 import json
 
 import numpy as np
+import pytest
 
 from gcmpc.cli import main
 
@@ -104,6 +105,8 @@ def test_fixed_work_times_one_unchanging_batch_beside_the_cycles(capsys):
     # the same rollouts every time: the batch's work does not change
     assert r["fixed_work_same"] is True
     assert 0 < r["fixed_work_p50_ms"] <= r["fixed_work_p99_ms"]
+    tail = r["fixed_work_p99_ms"] / r["fixed_work_p50_ms"]
+    assert r["fixed_work_p99_over_p50"] == pytest.approx(tail)
     assert r["speed_adjusted_p99_over_p50"] >= 1.0  # a p99 is never under its p50
     assert r["fixed_work_adjusted_p99_over_p50"] >= 1.0
     assert main(argv) == 0
@@ -115,6 +118,7 @@ def test_fixed_work_times_one_unchanging_batch_beside_the_cycles(capsys):
 
     r = bench_mppi(SETTINGS["SH-5ms"], cycles=1, warmup=0, nthread=1, progress=False)
     assert (r["fixed_work_p50_ms"], r["fixed_work_same"]) == (None, None)
+    assert r["fixed_work_p99_over_p50"] is None
     assert r["speed_adjusted_p99_over_p50"] is None
     assert r["fixed_work_adjusted_p99_over_p50"] is None
 
@@ -189,6 +193,26 @@ def test_targets_are_checked_per_figure_and_the_field_against_flat_ground():
     assert set(sh) == {*TARGETS["SH-5ms"], "met"}
     assert sh["met"] is all(sh[k]["met"] for k in TARGETS["SH-5ms"])
     assert sh["p50_ms"]["met"] is (10.0 <= TARGETS["SH-5ms"]["p50_ms"])
+    assert "machine" not in sh["p99_over_p50"]  # no --fixed-work: not measured
+
+
+def test_the_tail_target_says_whether_the_machine_alone_misses_it():
+    from gcmpc.commands.bench import TARGETS, _machine_text, check_targets
+
+    bound = TARGETS["SH-5ms"]["p99_over_p50"]
+    base = {"setting": "SH-5ms", "terrain": "flat", "p50_ms": 10.0, "p99_ms": 15.0}
+    base |= {"p99_over_p50": 1.5, "overhead_ratio": 1.05}
+    rows = {}
+    for same in (bound - 0.1, bound + 0.1):
+        r = base | {"fixed_work_p99_over_p50": same}
+        rows[same] = row = check_targets([r])["SH-5ms"]["p99_over_p50"]
+        assert row["machine"] == same and row["met"] is False
+        assert row["machine_within"] is (same <= bound)
+    assert "the machine allows it" in _machine_text(rows[bound - 0.1])
+    assert "jitter alone is over it" in _machine_text(rows[bound + 0.1])
+    # the other targets have no machine figure
+    assert "machine" not in check_targets([r])["SH-5ms"]["p50_ms"]
+    assert _machine_text(check_targets([r])["SH-5ms"]["p50_ms"]) == ""
 
 
 def test_out_writes_the_report_every_cycle_and_the_figure(tmp_path, capsys):
@@ -196,8 +220,13 @@ def test_out_writes_the_report_every_cycle_and_the_figure(tmp_path, capsys):
     argv = ["bench", "mppi", "--settings", "SH-5ms,SH-5ms-field", "--cycles", "4"]
     argv += ["--warmup", "1", "--nthread", "1", "--no-progress", "--fixed-work"]
     assert main([*argv, "--out", str(out)]) == 0
-    assert "wrote" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "wrote" in printed
+    (line,) = [x for x in printed.splitlines() if x.startswith("SH-5ms targets:")]
+    assert "p99_over_p50" in line and "(the same work repeated" in line
     doc = json.loads((out / "bench.json").read_text())
+    tail = doc["targets"]["SH-5ms"]["p99_over_p50"]
+    assert tail["machine"] == doc["results"][0]["fixed_work_p99_over_p50"]
     assert doc["complete"] is True and doc["args"]["cycles"] == 4
     assert [r["setting"] for r in doc["results"]] == ["SH-5ms", "SH-5ms-field"]
     field = doc["results"][1]

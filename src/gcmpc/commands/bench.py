@@ -28,8 +28,9 @@ rollouts make and break contact and the solver works hardest).
 With ``--fixed-work`` every cycle also times one batch that never changes (the
 setting's K rollouts from the first timed cycle's state, under one fixed draw of
 controls, on a thread pool of its own with the same threads and chunking):
-``fixed_work_p50_ms`` / ``fixed_work_p99_ms`` are the machine's own spread for
-the same work, side by side with the cycles' (``fixed_work_same``: every
+``fixed_work_p50_ms`` / ``fixed_work_p99_ms`` (``fixed_work_p99_over_p50``) are
+the machine's own spread for the same work, side by side with the cycles'
+(``fixed_work_same``: every
 repetition gave the same rollouts, so the work was the same), and
 ``speed_adjusted_p99_over_p50`` the cycles' tail with the machine's speed taken
 out (each cycle's time over the unchanging batch's relative time beside it;
@@ -80,6 +81,10 @@ TARGETS: dict[str, dict[str, float]] = {
     },
     "SH-5ms-field": {"p50_over_flat": 1.25},
 }
+#: per target figure, the figure of ``--fixed-work`` that is the machine's own for
+#: it: the same work repeated beside the cycles, over the same bound, means the
+#: machine's jitter alone misses the target, whatever the cycle does
+MACHINE_FIGURES: dict[str, str] = {"p99_over_p50": "fixed_work_p99_over_p50"}
 #: cycles a setting runs in its turn when the settings take turns (``--interleave``):
 #: over three runs so the field's ratio to flat ground held at 1.09-1.10 where one
 #: setting after another gave 1.02-1.44 on the same machine, its speed drifting
@@ -549,6 +554,11 @@ class _SettingRun:
             "fixed_work_p99_ms": (
                 None if fixed is None else float(np.percentile(fixed_ms, 99))
             ),
+            "fixed_work_p99_over_p50": (
+                None
+                if fixed is None
+                else float(np.percentile(fixed_ms, 99) / np.median(fixed_ms))
+            ),
             "fixed_work_same": None if fixed is None else fixed.same,
             **(
                 _speed_adjusted(step, None)
@@ -673,17 +683,33 @@ def check_targets(results: list[dict]) -> dict[str, dict]:
     """Each setting's :data:`TARGETS` against its figures: per figure its
     ``value``, its ``target`` (an upper bound) and whether it is ``met``, and
     ``met`` for them all; a figure the run did not give (``p50_over_flat``
-    without :data:`FLAT_SETTING`) is left out."""
+    without :data:`FLAT_SETTING`) is left out. Where the run measured the
+    machine's own figure for it (:data:`MACHINE_FIGURES`, with ``--fixed-work``),
+    also that as ``machine`` and whether it is within the bound
+    (``machine_within``: if not, the machine alone misses the target)."""
     checks = {}
     for r in results:
-        rows = {
-            key: {"value": r[key], "target": bound, "met": r[key] <= bound}
-            for key, bound in TARGETS.get(r["setting"], {}).items()
-            if r.get(key) is not None
-        }
+        rows = {}
+        for key, bound in TARGETS.get(r["setting"], {}).items():
+            if r.get(key) is None:
+                continue
+            row = rows[key] = {"value": r[key], "target": bound, "met": r[key] <= bound}
+            machine = r.get(MACHINE_FIGURES.get(key, ""))
+            if machine is not None:
+                row |= {"machine": machine, "machine_within": machine <= bound}
         if rows:
             checks[r["setting"]] = {**rows, "met": all(v["met"] for v in rows.values())}
     return checks
+
+
+def _machine_text(row: dict) -> str:
+    """A target row's note on the machine's own figure for it, if measured."""
+    if "machine" not in row:
+        return ""
+    same = f" (the same work repeated {row['machine']:.2f}"
+    if row["machine_within"]:
+        return same + ": the machine allows it)"
+    return same + ": the machine's jitter alone is over it; judge on a quieter hour)"
 
 
 def write_outputs(out: Path, report: dict, traces: dict[str, dict]) -> None:
@@ -833,7 +859,7 @@ def run_mppi(args: argparse.Namespace) -> int:
     for r in results if args.fixed_work else ():
         print(
             f"{r['setting']}: p99 / p50 {r['p99_over_p50']:.2f}; the same "
-            f"work repeated {r['fixed_work_p99_ms'] / r['fixed_work_p50_ms']:.2f} "
+            f"work repeated {r['fixed_work_p99_over_p50']:.2f} "
             f"(the machine's own); at the machine's median speed "
             f"{r['speed_adjusted_p99_over_p50']:.2f} (each cycle over the same "
             "work's speed beside it"
@@ -856,6 +882,7 @@ def run_mppi(args: argparse.Namespace) -> int:
             + "; ".join(
                 f"{key} {v['value']:.2f} <= {v['target']}: "
                 + ("met" if v["met"] else "NOT met")
+                + _machine_text(v)
                 for key, v in c.items()
                 if key != "met"
             )
