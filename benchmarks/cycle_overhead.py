@@ -13,6 +13,12 @@ machine) and splits each cycle's compute time, as the loop measures it, into
 Medians per cycle in ms (run it on an idle machine):
 
     python benchmarks/cycle_overhead.py [--tasks flat,slope,ramps] [--duration 8]
+
+``--parts`` also times the pieces of the cycle apart, each call's wall time in
+the running loop (medians per call, ms): the plant's state for the MPC
+(``mpc_state``), the upper layer's goals, the prediction of the plan's start
+state, the scene refresh, the running cost, the terminal value with the
+observation and the network's forward pass inside it, and the rollout call.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import io
 import json
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +38,56 @@ import gcmpc.value_mpc as value_mpc
 from gcmpc.cli import main as gcmpc_main
 
 
-def one_task(task: str, duration: float, seed: int, extra: list[str]) -> dict:
+def _part_targets() -> dict[str, tuple[object, str]]:
+    """The cycle's pieces ``--parts`` times: name -> (class or module, attribute)."""
+    from gcmpc.diablo import planner
+    from gcmpc.diablo.plant import DiabloPlant
+    from gcmpc.diablo.task import DiabloTask
+    from gcmpc.mppi import MPPI
+
+    return {
+        "mpc_state": (DiabloPlant, "mpc_state"),
+        "goals": (planner.GoalPlanner, "goals"),
+        "predict": (value_mpc.ValueMPC, "predict"),
+        "scene_refresh": (value_mpc.ValueMPC, "prepare"),
+        "running_cost": (DiabloTask, "running_cost"),
+        "terminal": (value_mpc.ValueMPC, "_terminal"),
+        "observation": (DiabloTask, "observation"),
+        "value_forward": (value_mpc, "_evaluate"),
+        "rollout_call": (MPPI, "_rollout"),
+    }
+
+
+@contextlib.contextmanager
+def _timed_parts(parts: dict[str, list[float]]):
+    """Wrap each of :func:`_part_targets` so that its calls' wall times (ms) go
+    into ``parts``; unwrapped on exit."""
+    saved = []
+    for name, (owner, attr) in _part_targets().items():
+        fn = getattr(owner, attr)
+        times = parts.setdefault(name, [])
+
+        def timed(*args, _fn=fn, _times=times, **kwargs):
+            t0 = time.perf_counter()
+            out = _fn(*args, **kwargs)
+            _times.append((time.perf_counter() - t0) * 1e3)
+            return out
+
+        saved.append((owner, attr, fn))
+        setattr(owner, attr, timed)
+    try:
+        yield
+    finally:
+        for owner, attr, fn in saved:
+            setattr(owner, attr, fn)
+
+
+def one_task(
+    task: str, duration: float, seed: int, extra: list[str], *, parts: bool = False
+) -> dict:
     calls: list[tuple[float, float]] = []
     act = value_mpc.ValueMPC.act
+    part_times: dict[str, list[float]] = {}
 
     def timed_act(self, *args, **kwargs):
         u, info = act(self, *args, **kwargs)
@@ -46,7 +100,8 @@ def one_task(task: str, duration: float, seed: int, extra: list[str]) -> dict:
             argv = ["track", "--task", task, "--duration", str(duration)]
             argv += ["--seed", str(seed), "--delay-ms", "8", "--latency", "next"]
             argv += ["--no-video", "--json", "--out", tmp, *extra]
-            with contextlib.redirect_stdout(io.StringIO()):
+            timing = _timed_parts(part_times) if parts else contextlib.nullcontext()
+            with contextlib.redirect_stdout(io.StringIO()), timing:
                 if gcmpc_main(argv) != 0:
                     raise SystemExit(f"gcmpc {' '.join(argv)} failed")
             cycle = np.load(Path(tmp) / "episode.npz")["compute_ms"]
@@ -64,6 +119,7 @@ def one_task(task: str, duration: float, seed: int, extra: list[str]) -> dict:
         "mppi_rest_ms": float(np.median(step - roll)),
         "outside_ms": float(np.median(cycle - step)),
         "not_rollout_ms": float(np.median(cycle - roll)),
+        "parts_ms": {name: float(np.median(v)) for name, v in part_times.items() if v},
     }
 
 
@@ -75,10 +131,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--flags", default="", help="more gcmpc track flags, e.g. '--samples 20'"
     )
+    ap.add_argument(
+        "--parts", action="store_true", help="also time the cycle's pieces apart"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     rows = [
-        one_task(t, args.duration, args.seed, args.flags.split())
+        one_task(t, args.duration, args.seed, args.flags.split(), parts=args.parts)
         for t in args.tasks.split(",")
         if t
     ]
@@ -92,6 +151,13 @@ def main(argv: list[str] | None = None) -> int:
             f" | {r['mppi_rest_ms']:.2f} | {r['outside_ms']:.2f} | "
             f"{r['not_rollout_ms']:.2f}"
         )
+    if args.parts:
+        names = list(_part_targets())
+        print("task | " + " | ".join(names) + "  (ms per call, medians)")
+        for r in rows:
+            got = r["parts_ms"]
+            cells = (f"{got[n]:.3f}" if n in got else "-" for n in names)
+            print(f"{r['task']} | " + " | ".join(cells))
     return 0
 
 

@@ -274,6 +274,19 @@ def test_plant_to_surrogate_agrees(dt):
             rs, ws = _wheel_rel_base(sm, sd, side)
             np.testing.assert_allclose(rs, rp, atol=1e-9)
             np.testing.assert_allclose(ws, wp, atol=1e-9)
+        # into a caller's buffer: the same state, no new array
+        buf = np.full_like(state, np.nan)
+        assert K.plant_to_surrogate(pm, pd, sm, out=buf) is buf
+        np.testing.assert_array_equal(buf, state)
+
+
+def test_plant_to_surrogate_rejects_a_diverged_plant():
+    pm, sm = _plant(), load_surrogate()
+    pd = mujoco.MjData(pm)
+    mujoco.mj_resetDataKeyframe(pm, pd, 0)
+    pd.qvel[pm.joint("right_motor1").dofadr[0]] = np.nan
+    with pytest.raises(ValueError, match="plant_to_surrogate: input contains NaN"):
+        K.plant_to_surrogate(pm, pd, sm)
 
 
 def _plant() -> mujoco.MjModel:

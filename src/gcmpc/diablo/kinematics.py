@@ -55,10 +55,21 @@ SIDES = ("left", "right")
 
 def _finite(name: str, *arrays: np.ndarray) -> None:
     for a in arrays:
-        if not np.all(np.isfinite(a)):
+        # the method, not np.all: a third of the cost on the few numbers here
+        if not np.isfinite(a).all():
             raise ValueError(
                 f"{name}: input contains NaN or inf; pass finite joint values"
             )
+
+
+def _fk(q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return R_REACH * np.cos(0.5 * (q1 - q0)), 0.5 * (q0 + q1)
+
+
+def _dfk(
+    q0: np.ndarray, q1: np.ndarray, dq0: np.ndarray, dq1: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    return -L * np.sin(0.5 * (q1 - q0)) * (dq1 - dq0), 0.5 * (dq0 + dq1)
 
 
 def fk(q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,9 +85,7 @@ def fk(q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q0 = np.asarray(q0, dtype=float)
     q1 = np.asarray(q1, dtype=float)
     _finite("fk", q0, q1)
-    r = R_REACH * np.cos(0.5 * (q1 - q0))
-    theta = 0.5 * (q0 + q1)
-    return r, theta
+    return _fk(q0, q1)
 
 
 def dfk(
@@ -93,9 +102,7 @@ def dfk(
     """
     q0, q1, dq0, dq1 = (np.asarray(a, dtype=float) for a in (q0, q1, dq0, dq1))
     _finite("dfk", q0, q1, dq0, dq1)
-    dr = -L * np.sin(0.5 * (q1 - q0)) * (dq1 - dq0)
-    dtheta = 0.5 * (dq0 + dq1)
-    return dr, dtheta
+    return _dfk(q0, q1, dq0, dq1)
 
 
 def clamp_leg(r: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -161,30 +168,65 @@ class _Layout:
         self.root_qpos = int(root.qposadr[0])
         self.root_dof = int(root.dofadr[0])
 
+    def qpos_of(self, joint: str) -> np.ndarray:
+        """The qpos addresses of ``joint`` on each side (:data:`SIDES`), (2,)."""
+        return np.array([self.qpos[f"{s}_{joint}"] for s in SIDES])
+
+    def dof_of(self, joint: str) -> np.ndarray:
+        """The dof addresses of ``joint`` on each side (:data:`SIDES`), (2,)."""
+        return np.array([self.dof[f"{s}_{joint}"] for s in SIDES])
+
 
 _PLANT_JOINTS = tuple(
     f"{s}_{j}" for s in SIDES for j in ("motor0", "motor1", "coupler", "knee", "wheel")
 )
 _SURR_JOINTS = tuple(f"{s}_{j}" for s in SIDES for j in ("hip", "leg", "wheel"))
 
+
+class _Conversion:
+    """What :func:`plant_to_surrogate` needs of one plant and surrogate pair, made
+    once: both sides' joint addresses as index arrays, the surrogate's scratch
+    data and state size."""
+
+    def __init__(self, plant: mujoco.MjModel, surrogate: mujoco.MjModel) -> None:
+        play = _Layout(plant, _PLANT_JOINTS)
+        slay = _Layout(surrogate, _SURR_JOINTS)
+        self.root_p = slice(play.root_qpos, play.root_qpos + 7)
+        self.root_s = slice(slay.root_qpos, slay.root_qpos + 7)
+        self.twist_p = slice(play.root_dof, play.root_dof + 6)
+        self.twist_s = slice(slay.root_dof, slay.root_dof + 6)
+        # plant qpos of motor0, motor1 (both sides) and qvel of the same, then the
+        # wheels': gathered in one index each
+        self.q_motors = np.concatenate([play.qpos_of("motor0"), play.qpos_of("motor1")])
+        self.v_motors = np.concatenate([play.dof_of("motor0"), play.dof_of("motor1")])
+        self.q_wheel_p, self.v_wheel_p = play.qpos_of("wheel"), play.dof_of("wheel")
+        self.q_leg, self.q_hip = slay.qpos_of("leg"), slay.qpos_of("hip")
+        self.v_leg, self.v_hip = slay.dof_of("leg"), slay.dof_of("hip")
+        self.q_wheel_s, self.v_wheel_s = slay.qpos_of("wheel"), slay.dof_of("wheel")
+        self.data = mujoco.MjData(surrogate)
+        self.nstate = mujoco.mj_stateSize(surrogate, _FULLPHYSICS)
+
+
+_FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# per plant model, per surrogate model: the conversion between them
 _cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _cached(model: mujoco.MjModel, kind: str):
-    entry = _cache.get(model)
-    if entry is None:
-        if kind == "plant":
-            entry = (_Layout(model, _PLANT_JOINTS), None)
-        else:
-            entry = (_Layout(model, _SURR_JOINTS), mujoco.MjData(model))
-        _cache[model] = entry
-    return entry
+def _conversion(plant: mujoco.MjModel, surrogate: mujoco.MjModel) -> _Conversion:
+    per_plant = _cache.get(plant)
+    if per_plant is None:
+        per_plant = _cache[plant] = weakref.WeakKeyDictionary()
+    conv = per_plant.get(surrogate)
+    if conv is None:
+        conv = per_plant[surrogate] = _Conversion(plant, surrogate)
+    return conv
 
 
 def plant_to_surrogate(
     plant_model: mujoco.MjModel,
     plant_data: mujoco.MjData,
     surrogate_model: mujoco.MjModel,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """The plant's state as the surrogate's full physics state.
 
@@ -192,41 +234,38 @@ def plant_to_surrogate(
     their rates come from FK/dFK of the motor joints; the wheel angle and speed are
     converted so that the wheel's rotation *relative to the base* (and its rate)
     agrees: ``phi_s = phi_p + (q0 - q1) / 2``, ``dphi_s = dphi_p + (dq0 - dq1) / 2``.
-    The time is copied too.
+    The time is copied too. Both legs are converted at once (a control cycle's
+    first step: a few dozen NumPy calls on two numbers each).
 
     Args:
         plant_model, plant_data: the closed-chain plant and its current state.
         surrogate_model: the prismatic-leg model whose state is wanted.
+        out: optional ``(mj_stateSize(surrogate_model, mjSTATE_FULLPHYSICS),)``
+            array to write into.
 
     Returns:
-        ``(mj_stateSize(surrogate_model, mjSTATE_FULLPHYSICS),)`` state vector, a new
-        array.
+        The surrogate's state: ``out``, or a new array.
+
+    Raises:
+        ValueError: if the plant's motor joints are not finite.
     """
-    play, _ = _cached(plant_model, "plant")
-    slay, sdata = _cached(surrogate_model, "surrogate")
+    c = _conversion(plant_model, surrogate_model)
     qp, vp = plant_data.qpos, plant_data.qvel
-    qs, vs = sdata.qpos, sdata.qvel
-    qs[slay.root_qpos : slay.root_qpos + 7] = qp[play.root_qpos : play.root_qpos + 7]
-    vs[slay.root_dof : slay.root_dof + 6] = vp[play.root_dof : play.root_dof + 6]
-    for s in SIDES:
-        q0 = qp[play.qpos[f"{s}_motor0"]]
-        q1 = qp[play.qpos[f"{s}_motor1"]]
-        dq0 = vp[play.dof[f"{s}_motor0"]]
-        dq1 = vp[play.dof[f"{s}_motor1"]]
-        r, th = fk(q0, q1)
-        dr, dth = dfk(q0, q1, dq0, dq1)
-        qs[slay.qpos[f"{s}_leg"]] = r
-        qs[slay.qpos[f"{s}_hip"]] = th
-        vs[slay.dof[f"{s}_leg"]] = dr
-        vs[slay.dof[f"{s}_hip"]] = dth
-        qs[slay.qpos[f"{s}_wheel"]] = qp[play.qpos[f"{s}_wheel"]] + _wheel_offset(
-            q0, q1
-        )
-        vs[slay.dof[f"{s}_wheel"]] = vp[play.dof[f"{s}_wheel"]] + 0.5 * (dq0 - dq1)
-    sdata.time = plant_data.time
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state = np.empty(mujoco.mj_stateSize(surrogate_model, spec))
-    mujoco.mj_getState(surrogate_model, sdata, state, spec)
+    q = qp[c.q_motors]  # (4,): motor0 left, right, motor1 left, right
+    dq = vp[c.v_motors]
+    _finite("plant_to_surrogate", q, dq)
+    q0, q1, dq0, dq1 = q[:2], q[2:], dq[:2], dq[2:]
+    sd = c.data
+    qs, vs = sd.qpos, sd.qvel
+    qs[c.root_s] = qp[c.root_p]
+    vs[c.twist_s] = vp[c.twist_p]
+    qs[c.q_leg], qs[c.q_hip] = _fk(q0, q1)
+    vs[c.v_leg], vs[c.v_hip] = _dfk(q0, q1, dq0, dq1)
+    qs[c.q_wheel_s] = qp[c.q_wheel_p] + _wheel_offset(q0, q1)
+    vs[c.v_wheel_s] = vp[c.v_wheel_p] + 0.5 * (dq0 - dq1)
+    sd.time = plant_data.time
+    state = np.empty(c.nstate) if out is None else out
+    mujoco.mj_getState(surrogate_model, sd, state, _FULLPHYSICS)
     return state
 
 

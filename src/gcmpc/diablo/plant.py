@@ -72,10 +72,9 @@ class DiabloPlant(MujocoPlant):
 
     def mpc_state(self) -> np.ndarray:
         """The plant's state as the surrogate's full physics state (a view buffer)."""
-        self._state[:] = kinematics.plant_to_surrogate(
-            self.model, self.data, self.view_model
+        return kinematics.plant_to_surrogate(
+            self.model, self.data, self.view_model, out=self._state
         )
-        return self._state
 
     def sensors(self, state: np.ndarray | None = None) -> np.ndarray:
         """Surrogate sensors of the converted plant state (nsensordata,).
