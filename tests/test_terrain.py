@@ -123,6 +123,26 @@ def test_height_broadcasts() -> None:
     )
 
 
+@pytest.mark.parametrize("n", [2, 36, 500])  # the few-point and the NumPy check
+def test_sloped_field_in_its_core_is_the_windowed_field(n: int) -> None:
+    """Where the window is 1 the field skips it: the same numbers as through the
+    window, for points all inside the core and for a batch with one outside."""
+    field = SlopedField()
+    rng = np.random.default_rng(n)
+    x, y = rng.uniform(-2.4, 2.4, n), rng.uniform(-4.4, 0.4, n)
+    for xs, ys in ((x, y), (np.append(x, 3.5), np.append(y, 0.0))):
+        core, dcx, dcy, wx, dwx, wy, dwy = field._parts(xs, ys)
+        w = wx * wy
+        want = (w * core, dwx * wy * core + w * dcx, wx * dwy * core + w * dcy)
+        got = field.height_gradient(xs, ys)
+        for g, e in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g, e)
+        np.testing.assert_array_equal(field.height(xs, ys), want[0])
+        for g, e in zip(field.gradient(xs, ys), want[1:], strict=True):
+            np.testing.assert_array_equal(g, e)
+    assert field._in_core(x, y) and not field._in_core(np.append(x, 3.5), y)
+
+
 def test_slope_ahead_on_a_slope() -> None:
     s = Slope(10.0)
     yaw = np.array([0.0, np.pi, np.pi / 2, -np.pi / 2])

@@ -74,6 +74,10 @@ class SensorLayout:
     slots: dict[str, tuple[int, int]]
     nsensordata: int
 
+    def __post_init__(self) -> None:
+        # columns() per tuple of names, made once
+        object.__setattr__(self, "_columns", {})
+
     @classmethod
     def from_model(cls, model: mujoco.MjModel) -> SensorLayout:
         slots = {
@@ -93,6 +97,17 @@ class SensorLayout:
                 )
         return cls(slots=slots, nsensordata=int(model.nsensordata))
 
+    def columns(self, names: tuple[str, ...]) -> np.ndarray:
+        """The ``sensordata`` columns of the size-1 sensors ``names``, in order:
+        one gather for them all (made once per tuple)."""
+        cols = self._columns.get(names)
+        if cols is None:
+            sizes = {n: self.slots[n][1] for n in names}
+            if any(v != 1 for v in sizes.values()):
+                raise ValueError(f"columns() takes size-1 sensors, got sizes {sizes}")
+            cols = self._columns[names] = np.array([self.slots[n][0] for n in names])
+        return cols
+
     def get(self, sensordata: np.ndarray, name: str) -> np.ndarray:
         """``sensordata[..., slot]``; a size-1 sensor loses its last axis."""
         start, size = self.slots[name]
@@ -101,13 +116,16 @@ class SensorLayout:
         return sensordata[..., start : start + size]
 
 
-def quat_to_rpy(quat: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw (ZYX Euler) of unit quaternions ``(..., 4)``, (w, x, y, z)."""
+def quat_to_rpy(quat: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Roll, pitch, yaw (ZYX Euler) of unit quaternions ``(..., 4)``, (w, x, y, z);
+    into ``out`` (``(..., 3)``, e.g. a view of a wider array) if given."""
     w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=-1)
+    if out is None:
+        out = np.empty(quat.shape[:-1] + (3,))
+    np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y), out=out[..., 0])
+    np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0), out=out[..., 1])
+    np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z), out=out[..., 2])
+    return out
 
 
 def _yaw(quat: np.ndarray) -> np.ndarray:
@@ -175,8 +193,12 @@ def observation(
     elif out.shape != shape:
         raise ValueError(f"out has shape {out.shape}, expected {shape}")
     g = layout.get
-    q = g(sd, "base_quat")
-    rpy = quat_to_rpy(q)
+    k = 7 if yaw else 6  # roll, pitch (and yaw)
+    # roll, pitch, yaw straight into o (a scratch for the yaw without it)
+    rpy = out[..., 4:7] if yaw else np.empty(sd.shape[:-1] + (3,))
+    quat_to_rpy(g(sd, "base_quat"), out=rpy)
+    if not yaw:
+        out[..., 4:6] = rpy[..., :2]
     psi = rpy[..., 2]
     c, s = np.cos(psi), np.sin(psi)
     dv = g(sd, "base_linvel") - 0.5 * (
@@ -186,11 +208,8 @@ def observation(
     out[..., 1] = c * dv[..., 0] + s * dv[..., 1]
     out[..., 2] = -s * dv[..., 0] + c * dv[..., 1]
     out[..., 3] = dv[..., 2]
-    k = 7 if yaw else 6  # roll, pitch (and yaw)
-    out[..., 4:k] = rpy[..., : k - 4]
     out[..., k : k + 3] = g(sd, "base_gyro")
-    for i, name in enumerate(OBS_NAMES[10:]):
-        out[..., k + 3 + i] = g(sd, name)
+    out[..., k + 3 :] = sd[..., layout.columns(OBS_NAMES[10:])]
     return out
 
 

@@ -513,6 +513,14 @@ class RampCourse(Terrain):
             )
 
 
+def _within(s: FloatArray, lo: float, hi: float) -> bool:
+    """Whether every entry of ``s`` lies in [lo, hi] (True for none)."""
+    if s.size <= 64:  # the MPC's few points: Python's min and max cost less
+        v = s.ravel().tolist()
+        return min(v, default=lo) >= lo and max(v, default=hi) <= hi
+    return bool(s.min(initial=lo) >= lo and s.max(initial=hi) <= hi)
+
+
 def _taper(
     s: FloatArray, lo: float, hi: float, margin: float
 ) -> tuple[FloatArray, FloatArray]:
@@ -520,7 +528,7 @@ def _taper(
 
     Returns the window and its derivative with respect to s.
     """
-    if s.min(initial=lo) >= lo and s.max(initial=hi) <= hi:  # all on the flat top
+    if _within(s, lo, hi):  # all on the flat top
         return np.ones_like(s), np.zeros_like(s)
     # Distance outside [lo, hi], as a fraction of the margin, clipped to [0, 1].
     below = (lo - s) / margin
@@ -594,30 +602,50 @@ class SlopedField(Terrain):
         m = self.margin
         return (x0 - m, x1 + m, y0 - m, y1 + m)
 
+    def _core_height(self, x: FloatArray, y: FloatArray) -> FloatArray:
+        kx = 2 * np.pi / self.wavelength_x
+        ky = 2 * np.pi / self.wavelength_y
+        return 0.5 * self.amplitude_x * (
+            1 - np.cos(kx * x)
+        ) + 0.5 * self.amplitude_y * (1 - np.cos(ky * y))
+
+    def _core_gradient(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, ...]:
+        kx = 2 * np.pi / self.wavelength_x
+        ky = 2 * np.pi / self.wavelength_y
+        dcore_dx = 0.5 * self.amplitude_x * kx * np.sin(kx * x)
+        dcore_dy = 0.5 * self.amplitude_y * ky * np.sin(ky * y)
+        return dcore_dx, dcore_dy
+
+    def _in_core(self, x: FloatArray, y: FloatArray) -> bool:
+        """Whether every point lies where the window is 1 (the MPC's queries
+        along the lemniscate do): there the height and its gradient are the
+        core's alone, the same numbers for a third of the work."""
+        x0, x1, y0, y1 = self.core
+        return _within(x, x0, x1) and _within(y, y0, y1)
+
     def _parts(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, ...]:
         """Core height, its x and y derivatives, and the x and y windows with theirs."""
         x0, x1, y0, y1 = self.core
-        kx = 2 * np.pi / self.wavelength_x
-        ky = 2 * np.pi / self.wavelength_y
-        core = 0.5 * self.amplitude_x * (
-            1 - np.cos(kx * x)
-        ) + 0.5 * self.amplitude_y * (1 - np.cos(ky * y))
-        dcore_dx = 0.5 * self.amplitude_x * kx * np.sin(kx * x)
-        dcore_dy = 0.5 * self.amplitude_y * ky * np.sin(ky * y)
         wx, dwx = _taper(x, x0, x1, self.margin)
         wy, dwy = _taper(y, y0, y1, self.margin)
-        return core, dcore_dx, dcore_dy, wx, dwx, wy, dwy
+        return self._core_height(x, y), *self._core_gradient(x, y), wx, dwx, wy, dwy
 
     def _height(self, x: FloatArray, y: FloatArray) -> FloatArray:
+        if self._in_core(x, y):
+            return self._core_height(x, y)
         core, _, _, wx, _, wy, _ = self._parts(x, y)
         return wx * wy * core
 
     def _gradient(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+        if self._in_core(x, y):
+            return self._core_gradient(x, y)
         return self._height_gradient(x, y)[1:]
 
     def _height_gradient(
         self, x: FloatArray, y: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        if self._in_core(x, y):
+            return self._core_height(x, y), *self._core_gradient(x, y)
         core, dcx, dcy, wx, dwx, wy, dwy = self._parts(x, y)
         w = wx * wy
         return w * core, dwx * wy * core + w * dcx, wx * dwy * core + w * dcy
