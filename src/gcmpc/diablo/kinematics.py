@@ -181,6 +181,7 @@ _PLANT_JOINTS = tuple(
     f"{s}_{j}" for s in SIDES for j in ("motor0", "motor1", "coupler", "knee", "wheel")
 )
 _SURR_JOINTS = tuple(f"{s}_{j}" for s in SIDES for j in ("hip", "leg", "wheel"))
+_FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
 class _Conversion:
@@ -207,7 +208,6 @@ class _Conversion:
         self.nstate = mujoco.mj_stateSize(surrogate, _FULLPHYSICS)
 
 
-_FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 # per plant model, per surrogate model: the conversion between them
 _cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
