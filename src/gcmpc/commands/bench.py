@@ -506,6 +506,7 @@ class _SettingRun:
         upright = step[~tipping]
         fixed_ms = self.fixed_s[warmup:n] * ms
         again_ms = self.again_s[warmup:n] * ms
+        f50, f99 = (None, None) if fixed is None else np.percentile(fixed_ms, [50, 99])
         result = {
             "setting": setting.name,
             "num_samples": setting.num_samples,
@@ -550,15 +551,9 @@ class _SettingRun:
                 if setting.time_budget_ms is None
                 else int(np.sum(step > setting.time_budget_ms))
             ),
-            "fixed_work_p50_ms": None if fixed is None else float(np.median(fixed_ms)),
-            "fixed_work_p99_ms": (
-                None if fixed is None else float(np.percentile(fixed_ms, 99))
-            ),
-            "fixed_work_p99_over_p50": (
-                None
-                if fixed is None
-                else float(np.percentile(fixed_ms, 99) / np.median(fixed_ms))
-            ),
+            "fixed_work_p50_ms": None if fixed is None else float(f50),
+            "fixed_work_p99_ms": None if fixed is None else float(f99),
+            "fixed_work_p99_over_p50": None if fixed is None else float(f99 / f50),
             "fixed_work_same": None if fixed is None else fixed.same,
             **(
                 _speed_adjusted(step, None)

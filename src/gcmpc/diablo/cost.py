@@ -194,12 +194,9 @@ def observation(
         raise ValueError(f"out has shape {out.shape}, expected {shape}")
     g = layout.get
     k = 7 if yaw else 6  # roll, pitch (and yaw)
-    # roll, pitch, yaw straight into o (a scratch for the yaw without it)
-    rpy = out[..., 4:7] if yaw else np.empty(sd.shape[:-1] + (3,))
-    quat_to_rpy(g(sd, "base_quat"), out=rpy)
-    if not yaw:
-        out[..., 4:6] = rpy[..., :2]
-    psi = rpy[..., 2]
+    # roll, pitch, yaw straight into o's columns 4-6; without the yaw, the gyro
+    # below takes column 6 once the heading's cos and sin are read from it
+    psi = quat_to_rpy(g(sd, "base_quat"), out=out[..., 4:7])[..., 2]
     c, s = np.cos(psi), np.sin(psi)
     dv = g(sd, "base_linvel") - 0.5 * (
         g(sd, "left_axle_linvel") + g(sd, "right_axle_linvel")

@@ -602,16 +602,18 @@ class SlopedField(Terrain):
         m = self.margin
         return (x0 - m, x1 + m, y0 - m, y1 + m)
 
+    @cached_property
+    def _wavenumbers(self) -> tuple[float, float]:
+        return 2 * np.pi / self.wavelength_x, 2 * np.pi / self.wavelength_y
+
     def _core_height(self, x: FloatArray, y: FloatArray) -> FloatArray:
-        kx = 2 * np.pi / self.wavelength_x
-        ky = 2 * np.pi / self.wavelength_y
+        kx, ky = self._wavenumbers
         return 0.5 * self.amplitude_x * (
             1 - np.cos(kx * x)
         ) + 0.5 * self.amplitude_y * (1 - np.cos(ky * y))
 
     def _core_gradient(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, ...]:
-        kx = 2 * np.pi / self.wavelength_x
-        ky = 2 * np.pi / self.wavelength_y
+        kx, ky = self._wavenumbers
         dcore_dx = 0.5 * self.amplitude_x * kx * np.sin(kx * x)
         dcore_dy = 0.5 * self.amplitude_y * ky * np.sin(ky * y)
         return dcore_dx, dcore_dy

@@ -921,7 +921,7 @@ def reproduce(
 
     # the run's controller changes: the slope values' run settings, and the
     # solver's start for every episode
-    every = {} if mpc_warmstart is None else {"mpc_warmstart": bool(mpc_warmstart)}
+    every = {} if mpc_warmstart is None else {"mpc_warmstart": cfg.mpc_warmstart}
 
     def changed(it: Any) -> Any:
         if changes:
