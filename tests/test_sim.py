@@ -334,6 +334,7 @@ def test_async_planner_plans_back_to_back_and_the_plant_follows_its_newest_plan(
     assert m.cycles == 6 and len(ep.t) == 6  # the loop itself never waits
     np.testing.assert_allclose(ep.t, np.arange(6) * 0.01)
     assert m.plans == 5 and m.deadline_misses == 5  # plans that took >= a period
+    assert ep.late.tolist() == [True] * 5  # per plan, as compute_ms
     # the plan followed at the cycles at 20, 30, 40 and 50 ms: made 20, 17, 14
     # and 24 ms before
     assert m.plan_age_ms == pytest.approx({"p50": 18.5, "p99": 23.88, "max": 24.0})
@@ -350,10 +351,12 @@ def test_late_commands_delay_the_next_cycle_on_the_plants_clock():
     # cycle then, its goals and log at the plant's time
     assert log == [None] * 13 + [0.0] * 13 + [100.0] * 13 + [200.0] * 13 + [300.0] * 13
     assert ep.metrics.cycles == 5 and ep.metrics.deadline_misses == 5
+    assert ep.late.tolist() == [True] * 5 and "late" in ep.traces()
     np.testing.assert_allclose(ep.t, np.arange(5) * 0.013)
     assert len(ep.stage_cost) == 5
     log, ep = _labelled_run("hold", 4.0)
     assert ep.metrics.cycles == 6 and ep.metrics.deadline_misses == 0
+    assert ep.late.tolist() == [False] * 6
     assert log[:14] == [None] * 4 + [0.0] * 10
 
 
@@ -382,7 +385,8 @@ def test_next_applies_each_command_from_the_next_cycle_planned_from_there():
 
     # 9.5 ms is on time here (due at 10 ms); 13 ms is late: the cycle after it
     # starts when it arrives, the plant following the previous plan until then
-    assert _labelled_run("next", 9.5)[1].metrics.deadline_misses == 0
+    on_time = _labelled_run("next", 9.5)[1]
+    assert on_time.metrics.deadline_misses == 0 and not on_time.late.any()
     log, ep = _labelled_run("next", 13.0)
     assert log == (
         [None] * 13
@@ -469,3 +473,19 @@ def test_the_pose_of_a_state_in_the_mpcs_terms_is_the_plants_there():
     state[1:3] = (3.0, 4.0)  # qpos[0:2], after the state's time
     np.testing.assert_array_equal(mp.pose(state), [3.0, 4.0])
     np.testing.assert_array_equal(mp.pose(), model.key("stand").qpos[0:2])
+
+
+@pytest.mark.parametrize("ms, late", [(13.0, True), (4.0, False)])
+def test_in_lock_step_a_cycle_longer_than_the_period_counts_as_late(ms, late):
+    now = [0.0]
+    ep = run_episode(
+        LabelledPlant(),
+        Labelled(now, ms),
+        Clocked(),
+        task=ControllerConfig().task("flat"),
+        sim=SimConfig(duration_s=0.06),
+        clock=lambda: now[0],
+    )
+    # lock-step: every cycle runs its period whatever it took
+    assert ep.metrics.cycles == 6 and ep.late.tolist() == [late] * 6
+    assert ep.metrics.deadline_misses == (6 if late else 0)

@@ -234,6 +234,32 @@ def test_the_summary_says_when_the_budget_left_only_its_least_rollouts(
     assert "least rollouts" not in printed
 
 
+def test_the_summary_says_when_the_late_commands_ran_only_the_least_rollouts(
+    tmp_path, capsys
+):
+    base = ["track", *TINY, "--value", "none", "--no-video", "--delay-ms", "13"]
+    # every command 13 ms late, every cycle at the budget's least rollouts
+    out = tmp_path / "a"
+    assert main([*base, "--time-budget-ms", "0.001", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    n = metrics["cycles"]
+    assert metrics["deadline_misses"] == metrics["floor_late"] == n > 0
+    fc = metrics["floor_compute_ms"]
+    assert 0 < fc["p50"] <= fc["p99"]
+    assert f"note: {n} of the {n} late cycles ran only the budget's least" in printed
+    late = np.load(out / "episode.npz")["late"]
+    assert late.dtype == bool and late.tolist() == [True] * n
+    # late with all K rollouts (no budget): not the floor's, nothing to say of it
+    assert main([*base, "--out", str(tmp_path / "b")]) == 0
+    printed = capsys.readouterr().out
+    metrics = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert (
+        metrics["deadline_misses"] == metrics["cycles"] and "floor_late" not in metrics
+    )
+    assert "late cycles ran only" not in printed
+
+
 def test_the_summary_says_when_the_horizon_is_not_the_values_own(
     tmp_path, capsys, make_value
 ):

@@ -362,6 +362,9 @@ class Episode:
     actual: np.ndarray  # (N, n) what was achieved (task.achieved; v, w)
     stage_cost: np.ndarray  # (N,)
     compute_ms: np.ndarray  # (N,)
+    #: (N,) per controller call, as ``compute_ms``: its command missed the
+    #: deadline (``EpisodeMetrics.deadline_misses`` counts these)
+    late: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     #: rollouts each cycle's update used (``info.samples``; a time budget can
     #: cut them), empty when the controller does not say
     samples: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
@@ -378,6 +381,7 @@ class Episode:
             "actual": self.actual,
             "stage_cost": self.stage_cost,
             "compute_ms": self.compute_ms,
+            "late": self.late,
             "samples": self.samples,
         }
 
@@ -463,9 +467,12 @@ def run_episode(
     stage = np.zeros(n_cycles)
     comp: list[float] = []  # per controller call (ms)
     used: list[int] = []
+    #: per controller call: its command missed the deadline (in real time: it
+    #: arrived after the period it was due in; in lock-step: it took longer
+    #: than a period)
+    late: list[bool] = []
     ages: list[float] = []  # "async": the age of the plan in use at each tick (ms)
     fell, fall_time = False, None
-    misses = 0
     push = sim.push
     push_t0 = None if (push is None or push.start_x is not None) else push.start_s
     k = 0
@@ -589,7 +596,7 @@ def run_episode(
                     x, _, goals, _, tic = plan_cycle(t_s, plant.pose(), None)
                     u, info = act(x, goals, tic)
                     d = max(1, delay_of(delay_ms()))  # a plan takes a step at least
-                    misses += d >= sub
+                    late.append(d >= sub)
                     pending = (_plan_of(u, info), steps, steps + d)
                 if pending[2] <= steps:  # it arrives
                     active = (pending[0], pending[1])
@@ -636,8 +643,8 @@ def run_episode(
                 # cycle, the plant following the previous plan until it arrives
                 delay = delay_of(delay_ms())
                 plant.step(sub)  # on the command planned for this period
+                late.append(delay > sub)
                 if delay > sub:
-                    misses += 1
                     # the previous plan's knot 0 was this period: knot 1 on
                     _run_until_arrival(plant, delay - sub, sub, prev_plan)
                 plant.set_command(u)
@@ -650,8 +657,7 @@ def run_episode(
                 # "predict"); a command later than the period misses the deadline
                 # and delays the next cycle
                 delay = delay_of(delay_ms())
-                if delay >= sub:
-                    misses += 1
+                late.append(delay >= sub)
                 _run_until_arrival(plant, delay, sub, prev_plan if follow else None)
                 plant.set_command(u)
                 if delay < sub:
@@ -660,6 +666,7 @@ def run_episode(
                 delays.append(delay)
                 prev_plan = _plan_of(u, info)
             else:
+                late.append(comp[-1] > dt * 1e3)
                 plant.set_command(u)
                 plant.step(sub)
                 steps += sub
@@ -677,6 +684,7 @@ def run_episode(
     if tracking is not None:
         ref, err = tracking(t_log[:n_log], pose_log)
     cm = np.asarray(comp if comp else [0.0])
+    missed = np.asarray(late if late else [False], dtype=bool)
     n_used = np.asarray(used, dtype=int)
     if not fell:  # late cycles can leave the last entries unused
         stage = stage[:n_done]
@@ -688,7 +696,7 @@ def run_episode(
         max_error_m=float(np.max(err)),
         cumulative_cost=float(np.sum(stage)),
         compute_ms=_percentiles(cm),
-        deadline_misses=int(misses if sim.realtime else np.sum(cm > dt * 1e3)),
+        deadline_misses=int(np.sum(missed)),
         cycles=n_done,
         interrupted=interrupted,
         plans=len(comp),
@@ -703,5 +711,6 @@ def run_episode(
         actual=actual[:n_log],
         stage_cost=stage,
         compute_ms=cm,
+        late=missed,
         samples=n_used if len(n_used) and n_used.all() else np.zeros(0, dtype=int),
     )

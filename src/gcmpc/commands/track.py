@@ -63,6 +63,9 @@ from gcmpc.mppi import BUDGET_MODES, budget_batch_ends
 #: the summary notes when at least this share of a budgeted run's cycles ran only
 #: the budget's least rollouts (the machine's speed, not the controller, set them)
 FLOOR_NOTICE = 0.5
+#: ... and says where the late commands came from when more than this share of
+#: the controller calls were late (the real-time goal line: at most 1 %)
+LATE_NOTICE = 0.01
 
 
 def register(subparsers) -> None:
@@ -527,7 +530,8 @@ def run_track(
 def _sample_counts(ep, controller: ControllerConfig) -> dict:
     """What a time budget cut: the cycles that used fewer than K rollouts, the
     mean rollouts per cycle, and under a budget the cycles that ran no more than
-    its least, the first batch (nothing when the controller does not say)."""
+    its least, the first batch, with how many of them were late and what they
+    took (nothing when the controller does not say)."""
     if ep.samples.size == 0:
         return {}
     K = controller.num_samples
@@ -537,8 +541,16 @@ def _sample_counts(ep, controller: ControllerConfig) -> dict:
     }
     if controller.time_budget is not None:
         floor = budget_batch_ends(K, controller.budget_batches)[0]
+        at_floor = ep.samples <= floor if floor < K else np.zeros(0, dtype=bool)
         out["floor_samples"] = floor
-        out["floor_cycles"] = int(np.sum(ep.samples <= floor)) if floor < K else 0
+        out["floor_cycles"] = int(np.sum(at_floor))
+        if at_floor.any():
+            out["floor_late"] = int(np.sum(ep.late[at_floor]))
+            ms = ep.compute_ms[at_floor]
+            out["floor_compute_ms"] = {
+                "p50": float(np.percentile(ms, 50)),
+                "p99": float(np.percentile(ms, 99)),
+            }
     return out
 
 
@@ -643,6 +655,21 @@ def run(args: argparse.Namespace) -> int:
                 f"(docs/realtime.md, 'Filling the budget'); `gcmpc bench mppi` "
                 f"measures the machine, `--delay-ms D` runs the latency with all K"
             )
+    late = metrics["deadline_misses"]
+    if (
+        cfg.sim.realtime
+        and late > LATE_NOTICE * metrics["plans"]
+        and 2 * metrics.get("floor_late", 0) >= late
+    ):
+        fc = metrics["floor_compute_ms"]
+        print(
+            f"note: {metrics['floor_late']} of the {late} late {calls} ran only the "
+            f"budget's least rollouts ({metrics['floor_samples']}), which took p50 "
+            f"{fc['p50']:.1f} ms, p99 {fc['p99']:.1f} ms here: no budget cuts below "
+            f"them, so this machine is too slow for these settings in real time; "
+            f"`--budget-batches N` lowers that floor, at a cost in tracking "
+            f"(docs/realtime.md, 'A smaller least-rollouts floor')"
+        )
     stolen = metrics["machine"].get("cpu_steal_share")
     if stolen is not None and stolen >= STOLEN_NOTICE:
         print(
