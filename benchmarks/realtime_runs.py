@@ -96,7 +96,7 @@ def table(rows: list[dict]) -> str:
     lines = []
     lines.append(
         "| task | variant | RMS (m) per seed | max |w| (rad/s) per seed "
-        "| late % per seed | plan age p50/p99 ms | falls | spins "
+        "| late % (at the floor) per seed | plan age p50/p99 ms | falls | spins "
         "| cut / floor cycles % | mean rollouts | CPU stolen % per seed |"
     )
     lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
@@ -108,8 +108,11 @@ def table(rows: list[dict]) -> str:
             # late: the controller calls that took a period or more (with
             # --latency async the planner's plans, else one per cycle)
             n_calls = [calls(r) for r in rs]
+            # (at the floor): those of them that ran only the budget's least
+            # rollouts (gcmpc track's floor_late; runs before it have none)
             late = ", ".join(
                 f"{100 * r['deadline_misses'] / n:.1f}"
+                + (f" ({100 * r['floor_late'] / n:.1f})" if "floor_late" in r else "")
                 for r, n in zip(rs, n_calls, strict=True)
             )
             age = ", ".join(
