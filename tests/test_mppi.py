@@ -989,3 +989,31 @@ def test_held_controls_are_the_controls_the_cycle_rolls_out():
         np.testing.assert_array_equal(
             held_controls(mppi._controls, mppi.hold), mppi._ctrl
         )
+
+
+@pytest.mark.parametrize("elites", [0, 2])
+def test_cycles_in_a_trial_leave_nothing_but_the_budgets_timings(elites):
+    # the same cycles with and without trial cycles before them, bit for bit
+    tried = _ball_mppi(time_budget=1e6, elites=elites)
+    fresh = _ball_mppi(time_budget=1e6, elites=elites)
+    m = tried.model
+    with tried, fresh:
+        x = _state(m, mujoco.MjData(m))
+        tried.step(x)  # a plan, elites and a margin of its own before the trial
+        fresh.step(x)
+        tried.budget_margin = fresh.budget_margin = 1e-4
+        with tried.trial():
+            for _ in range(3):
+                tried.step(x + 0.01)
+            assert not np.array_equal(tried.U, fresh.U)
+        assert tried.budget_margin == 1e-4
+        np.testing.assert_array_equal(tried.U, fresh.U)
+        # what it measured of the machine stays
+        assert len(tried._per_round) > len(fresh._per_round)
+        d1, d2 = mujoco.MjData(m), mujoco.MjData(m)
+        u1, i1, q1 = _closed_loop(m, tried, d1, 4)
+        u2, i2, q2 = _closed_loop(m, fresh, d2, 4)
+    np.testing.assert_array_equal(u1, u2)
+    np.testing.assert_array_equal(q1, q2)
+    for a, b in zip(i1, i2, strict=True):
+        np.testing.assert_array_equal(a.weights, b.weights)

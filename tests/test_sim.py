@@ -489,3 +489,57 @@ def test_in_lock_step_a_cycle_longer_than_the_period_counts_as_late(ms, late):
     # lock-step: every cycle runs its period whatever it took
     assert ep.metrics.cycles == 6 and ep.late.tolist() == [late] * 6
     assert ep.metrics.deadline_misses == (6 if late else 0)
+
+
+class WarmedUp(Labelled):
+    """:class:`Labelled` with a warm-up that records its calls and, as a real
+    controller's first cycles do, spends time on the loop's clock."""
+
+    def __init__(self, now: list, ms: float):
+        super().__init__(now, ms)
+        self.warmed = []  # (state, goals, cycles) of every warm_up call
+
+    def warm_up(self, state, goals, *, cycles):
+        self.warmed.append((np.array(state), np.array(goals), cycles))
+        self.now[0] += 0.05 * cycles  # 50 ms a cycle: first-use costs
+
+
+@pytest.mark.parametrize(
+    "sim, warmed",
+    [
+        ({"realtime": True}, 20),  # measured delays: warmed up, 20 cycles
+        ({"realtime": True, "warmup_cycles": 3}, 3),
+        ({"realtime": True, "latency": "async"}, 20),
+        ({"realtime": True, "warmup_cycles": 0}, None),
+        ({"realtime": True, "delay_ms": 4.0}, None),  # a fixed delay: no clock
+        ({}, None),  # lock-step
+    ],
+)
+def test_a_real_time_run_warms_its_controller_up_before_the_clock_starts(sim, warmed):
+    now = [0.0]
+    controller = WarmedUp(now, 4.0)
+    ep = run_episode(
+        LabelledPlant(),
+        controller,
+        Clocked(),
+        task=ControllerConfig().task("flat"),
+        sim=SimConfig(duration_s=0.06, **sim),
+        clock=lambda: now[0],
+    )
+    if warmed is None:
+        assert controller.warmed == []
+    else:
+        ((state, goals, cycles),) = controller.warmed
+        assert cycles == warmed
+        # from the start state towards the goals of the run's start time
+        np.testing.assert_array_equal(goals, Clocked().goals(0.0, None, H=5, dt=0.01))
+        assert controller.goals[0].shape == goals.shape
+    # the warm-up's time is before the clock: no command of the run is late
+    assert ep.metrics.deadline_misses == 0 and not ep.late.any()
+    assert ep.metrics.cycles == 6
+
+
+def test_sim_warmup_cycles_must_be_a_whole_number_at_least_zero():
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="sim.warmup_cycles"):
+            SimConfig(warmup_cycles=bad)

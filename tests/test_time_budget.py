@@ -126,3 +126,23 @@ def test_realtime_runs_plan_over_the_values_realtime_horizon(tmp_path):
     assert ctrl.horizon == load_value(nodr).meta["horizon"]
     with pytest.raises(ValueError, match="realtime_horizon"):
         ControllerConfig(realtime_horizon=0)
+
+
+def test_a_warmed_up_value_mpc_plans_as_a_fresh_one_and_has_its_predictor():
+    trained = load_value(shipped_value("flat"), kind="flat", max_batch=30)
+    base = replace(trained.controller, horizon=8, num_samples=12, seed=2, nthread=2)
+    plant = DiabloPlant()
+    plant.reset()
+    state = plant.mpc_state().copy()
+    goals = np.tile([0.5, 0.0], (base.horizon + 1, 1))
+    task = base.task("flat")
+    fresh = ValueMPC(task, base, value=trained.value, support=trained.support)
+    warm = ValueMPC(task, base, value=trained.value, support=trained.support)
+    with fresh, warm:
+        warm.warm_up(state + 1e-3, goals[::-1], cycles=3)
+        assert warm._predictor is not None  # made before the clock starts
+        for _ in range(3):
+            u1, a = fresh.act(state, goals)
+            u2, b = warm.act(state, goals)
+            np.testing.assert_array_equal(u1, u2)
+            np.testing.assert_array_equal(a.sample_costs, b.sample_costs)

@@ -117,6 +117,7 @@ def test_defaults_and_precedence(tmp_path):
         (["--budget-miss-rate", "1"], "--budget-miss-rate must be below 1"),
         (["--temperature", "0"], "temperature (beta) must be > 0"),
         (["--elites", "30"], "elites must be 0 or an integer below 29"),
+        (["--warmup-cycles", "-1"], "sim.warmup_cycles must be a whole number >= 0"),
     ],
 )
 def test_bad_values_give_one_line_errors(tmp_path, capsys, argv, needle):

@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from gcmpc.checks import one_of
-from gcmpc.mppi import state_layout
+from gcmpc.mppi import SIZED_WINDOW, state_layout
 
 if TYPE_CHECKING:
     from gcmpc.task import Task
@@ -86,6 +86,11 @@ def realtime_budget(latency: str, control_period: float) -> float:
     return share * control_period
 
 
+#: the cycles a real-time run's controller warms up with before its clock starts
+#: (``SimConfig.warmup_cycles``): twice a "sized" budget's window of recent calls
+#: (``gcmpc.mppi.SIZED_WINDOW``), so that it sizes the first cycles by warm ones
+WARMUP_CYCLES = 2 * SIZED_WINDOW
+
 #: the share of real-time cycles that may end past that budget, where the
 #: controller's own ``budget_miss_rate`` is not set: a margin learned from the
 #: overruns keeps the late commands under 1 % (``docs/realtime.md``, "A margin
@@ -133,6 +138,11 @@ class SimConfig:
     #: this long; bit for bit on one machine, not across CPUs whose NumPy kernels
     #: round differently, ``docs/realtime.md``); None: measured
     delay_ms: float | None = None
+    #: with ``realtime`` and measured delays: control cycles the controller runs
+    #: from the start state before the clock starts, then forgets (its
+    #: ``warm_up``, where it has one), so that what is made on first use does not
+    #: make the run's first commands late; 0: none
+    warmup_cycles: int = WARMUP_CYCLES
     #: the Diablo's start (x, y, yaw), which `gcmpc track` passes to the plant
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     push: Push | None = None
@@ -140,6 +150,12 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.duration_s <= 0:
             raise ValueError(f"sim.duration_s must be > 0, got {self.duration_s}")
+        w = self.warmup_cycles
+        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 0:
+            raise ValueError(
+                f"sim.warmup_cycles must be a whole number >= 0 (0: no warm-up), "
+                f"got {w!r}"
+            )
         one_of("sim.latency", self.latency, LATENCY_MODES)
         one_of("sim.goals_from", self.goals_from, GOALS_FROM)
         if self.delay_ms is not None:
@@ -457,6 +473,12 @@ def run_episode(
     sub = sim.substeps
     H = controller.horizon
     dt = sim.control_period
+    warm_up = getattr(controller, "warm_up", None)
+    if sim.realtime and sim.delay_ms is None and sim.warmup_cycles and warm_up:
+        # before the clock starts: the first cycles' first-use costs are not the
+        # run's (the controller forgets the cycles, keeps what it measured)
+        goals = planner.goals(0.0, plant.pose(), H=H, dt=dt)
+        warm_up(plant.mpc_state(), goals, cycles=sim.warmup_cycles)
     c_max = task.max_stage_cost
     asynchronous = sim.realtime and sim.latency == "async"
 

@@ -32,12 +32,13 @@ every knot state ``x_0 .. x_H`` are available; the knot states themselves are
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import os
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal
 
@@ -635,6 +636,30 @@ class MPPI:
         self._n_elite = 0
         if seed is not None:
             self.rng = np.random.default_rng(seed)
+
+    @contextlib.contextmanager
+    def trial(self) -> Iterator[None]:
+        """Cycles that leave nothing behind but what they measured of the machine.
+
+        Inside, :meth:`step` runs as ever; on exit the nominal sequence, the
+        generator's state, the kept elites and a budget's learned margin are
+        what they were before, and only the timings a time budget sizes its
+        cycles by stay (the recent rollout calls' speed, the last cost
+        evaluation's time): how a real-time run warms its controller up before
+        its clock starts (:meth:`gcmpc.value_mpc.ValueMPC.warm_up`).
+        """
+        U = self._U.copy()
+        rng = copy.deepcopy(self.rng.bit_generator.state)
+        n_elite, elite = self._n_elite, self._elite.copy()
+        margin = self.budget_margin
+        try:
+            yield
+        finally:
+            self._U[...] = U
+            self.rng.bit_generator.state = rng
+            self._n_elite = n_elite
+            self._elite[...] = elite
+            self.budget_margin = margin
 
     def close(self) -> None:
         """Shut the rollout thread pool down."""

@@ -380,6 +380,21 @@ class ValueMPC:
         info.compute_ms = info.compute_time * 1e3
         return u, info
 
+    def warm_up(self, state: np.ndarray, goals: np.ndarray, *, cycles: int) -> None:
+        """Run ``cycles`` control cycles and a prediction from ``state`` towards
+        ``goals``, then forget them (:meth:`gcmpc.mppi.MPPI.trial`): the first
+        cycles of a process pay for what is made on first use (the predictor's
+        model, buffers, the rollout pool's first calls) and are late in real time,
+        at the start of the run, where a late command costs the most. The MPC's
+        plan, generator and elites are as before; the rollouts' measured speed,
+        which a time budget sizes the cycles by, stays. A real-time run calls it
+        before its clock starts (``SimConfig.warmup_cycles``)."""
+        with self.mppi.trial():
+            u = self._nominal
+            for _ in range(max(0, int(cycles))):
+                u, _ = self.act(state, goals)
+            self.predict(state, u, self.config.control_period)
+
     def predict(
         self, state: np.ndarray, u: np.ndarray, duration_s: float
     ) -> np.ndarray:

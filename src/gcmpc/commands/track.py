@@ -55,7 +55,13 @@ from gcmpc.diablo.scenarios import (
     scenario_value,
 )
 from gcmpc.diablo.values import TrainedValue, trained_controller, value_label
-from gcmpc.loop import GOALS_FROM, LATENCY_MODES, REALTIME_MISS_RATE, realtime_budget
+from gcmpc.loop import (
+    GOALS_FROM,
+    LATENCY_MODES,
+    REALTIME_MISS_RATE,
+    WARMUP_CYCLES,
+    realtime_budget,
+)
 from gcmpc.machine import STOLEN_NOTICE, CpuClock
 from gcmpc.machine import describe as describe_machine
 from gcmpc.mppi import BUDGET_MODES, budget_batch_ends
@@ -134,6 +140,15 @@ def register(subparsers) -> None:
         "of its measured compute time: a run that does not depend on the "
         "machine's speed or load (implies "
         "--realtime; no time budget unless --time-budget-ms; sim.delay_ms)",
+    )
+    p.add_argument(
+        "--warmup-cycles",
+        type=int,
+        default=None,
+        help="with --realtime: control cycles the controller runs from the start "
+        "and forgets before the clock starts, so that its first-use costs do not "
+        f"make the first commands late (sim.warmup_cycles, {WARMUP_CYCLES}; 0: "
+        "none)",
     )
     p.add_argument(
         "--support-z",
@@ -360,6 +375,8 @@ def resolve(args: argparse.Namespace):
     if args.delay_ms is not None:
         sim["delay_ms"] = nonnegative("--delay-ms", args.delay_ms)
         sim["realtime"] = True
+    if args.warmup_cycles is not None:
+        sim["warmup_cycles"] = args.warmup_cycles
     cfg = replace(cfg, **top)
 
     trained = scenario_value(cfg.task, cfg.value)
