@@ -641,13 +641,19 @@ class SlopedField(Terrain):
     def _gradient(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
         if self._in_core(x, y):
             return self._core_gradient(x, y)
-        return self._height_gradient(x, y)[1:]
+        return self._windowed(x, y)[1:]
 
     def _height_gradient(
         self, x: FloatArray, y: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         if self._in_core(x, y):
             return self._core_height(x, y), *self._core_gradient(x, y)
+        return self._windowed(x, y)
+
+    def _windowed(
+        self, x: FloatArray, y: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Height and gradient through the window, anywhere (the core test done)."""
         core, dcx, dcy, wx, dwx, wy, dwy = self._parts(x, y)
         w = wx * wy
         return w * core, dwx * wy * core + w * dcx, wx * dwy * core + w * dcy
