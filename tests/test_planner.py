@@ -142,10 +142,42 @@ def test_straight_line_starts_from_rest_at_constant_acceleration():
         StraightLine(start_s=-1.0)
 
 
+@pytest.mark.parametrize("finite_difference", [False, True])
+def test_lemniscate_from_rest_runs_the_same_curve_later(finite_difference):
+    paper = Lemniscate(r=1.5, T=30.0, finite_difference=finite_difference)
+    ref = Lemniscate(r=1.5, T=30.0, finite_difference=finite_difference, start_s=2.0)
+    assert ref.duration == 31.0  # the period and half the start
+    # at rest at t = 0, where the paper's curve is at speed 2 pi r / T x 2
+    x, y, psi, v, w = ref.at(np.array([0.0]))
+    np.testing.assert_allclose([x[0], y[0], psi[0], v[0], w[0]], 0.0, atol=1e-12)
+    assert paper.at(np.array([0.0]))[3][0] > 0.6
+    # after the start: the paper's curve one second (start_s / 2) later
+    t = np.linspace(2.0, 31.0, 59)
+    for a, b in zip(ref.at(t), paper.at(t - 1.0), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    # while starting: the curve's point at t^2 / (2 start_s), at rate t / start_s
+    t = np.array([0.5, 1.0, 1.5])
+    got, want = ref.at(t), paper.at(t * t / 4.0)
+    np.testing.assert_allclose(got[:3], want[:3], atol=1e-12)
+    np.testing.assert_allclose(got[3], want[3] * t / 2.0, atol=1e-12)
+    np.testing.assert_allclose(got[4], want[4] * t / 2.0, atol=1e-12)
+    np.testing.assert_allclose(ref.position(t), want[:2], atol=1e-12)
+    np.testing.assert_allclose(ref.heading(t), want[2], atol=1e-12)
+    if not finite_difference:  # the speed is the path's derivative
+        tt, h = np.linspace(0.2, 3.0, 15), 1e-6
+        x1, y1 = ref.position(tt + h)
+        x0, y0 = ref.position(tt - h)
+        num = np.hypot(x1 - x0, y1 - y0) / (2 * h)
+        np.testing.assert_allclose(num, ref.at(tt)[3], atol=1e-5)
+    with pytest.raises(ValueError, match="Lemniscate start_s must be >= 0"):
+        Lemniscate(start_s=-0.5)
+
+
 @pytest.mark.parametrize(
     "ref",
     [
         Lemniscate(r=1.0, T=20.0, x0=0.5, finite_difference=True, fd_dt=0.005),
+        Lemniscate(r=1.0, T=20.0, start_s=1.0),
         ConstantVelocity(v=0.4, w=0.5, psi0=1.0),
         StraightLine(v=0.8, length_s=5.0),
         StraightLine(v=0.8, length_s=5.0, start_s=1.5),

@@ -13,6 +13,7 @@ import pytest
 
 from gcmpc.cli import build_parser, main
 from gcmpc.commands.track import resolve
+from gcmpc.diablo.scenarios import START_S, ReferenceConfig, TrackConfig, build
 
 TINY = ["--duration", "0.3", "--horizon", "10", "--samples", "8"]
 
@@ -72,6 +73,14 @@ def test_defaults_and_precedence(tmp_path):
     ramps, _ = resolve(_args("--task", "ramps"))
     # the course (14 m) at 1 m/s, plus 2 s
     assert ramps.sim.duration_s == pytest.approx(16.0)
+    # each task's start from rest, written as the number it is
+    assert (cfg.reference.start_s, ramps.reference.start_s) == (
+        START_S["flat"],
+        START_S["ramps"],
+    )
+    for task in ("flat", "ramps"):
+        cfg0, _ = resolve(_args("--task", task, "--start-time", "0.5"))
+        assert cfg0.reference.start_s == 0.5
     toml = tmp_path / "c.toml"
     toml.write_text(
         'task = "slope"\n[controller]\nhorizon = 25\n[sim]\nduration_s = 3.0\n'
@@ -107,6 +116,18 @@ def test_defaults_and_precedence(tmp_path):
     assert cfg.controller.temperature == 30.0 and cfg.controller.horizon == 25
 
 
+@pytest.mark.parametrize("task", ["flat", "ramps"])
+def test_a_scenario_starts_its_reference_as_its_config_says(task):
+    def start(**ref):
+        cfg = TrackConfig(task=task, reference=ReferenceConfig(**ref))
+        _task, _terrain, reference, _planner, controller = build(cfg)
+        controller.close()
+        return reference.start_s
+
+    assert start() == START_S[task]  # unset: the task's
+    assert start(start_s=0.0) == 0.0 and start(start_s=1.5) == 1.5
+
+
 @pytest.mark.parametrize(
     "argv, needle",
     [
@@ -118,6 +139,7 @@ def test_defaults_and_precedence(tmp_path):
         (["--temperature", "0"], "temperature (beta) must be > 0"),
         (["--elites", "30"], "elites must be 0 or an integer below 29"),
         (["--warmup-cycles", "-1"], "sim.warmup_cycles must be a whole number >= 0"),
+        (["--start-time", "-1"], "reference.start_s must be >= 0"),
     ],
 )
 def test_bad_values_give_one_line_errors(tmp_path, capsys, argv, needle):

@@ -246,7 +246,9 @@ def register(subparsers) -> None:
         "--start-time",
         type=float,
         default=None,
-        help="ramps: seconds to reach the speed from rest (1; 0: at once)",
+        help="seconds the reference takes to reach its speed from rest "
+        "(reference.start_s; default: the task's, ramps 1, the figure eight 0, "
+        "the paper's; 0: at once)",
     )
     p.add_argument("--config", type=Path, default=None, help="TOML config file")
     p.add_argument("--out", type=Path, default=None, help="output folder")
@@ -413,6 +415,8 @@ def resolve(args: argparse.Namespace):
         value=trained.spec if trained is not None else "none",
         controller=controller,
         sim=replace(cfg.sim, **sim),
+        # the task's start, written as the number it is
+        reference=replace(cfg.reference, start_s=cfg.reference.start_for(cfg.task)),
     )
     if not cfg.out_dir:
         stamp = time.strftime("%Y%m%d-%H%M%S")

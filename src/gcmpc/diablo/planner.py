@@ -51,6 +51,7 @@ __all__ = [
     "GoalPlanner",
     "UnicycleRollout",
     "simulate_unicycle",
+    "start_warp",
     "wrap_angle",
     "unicycle_step",
 ]
@@ -105,6 +106,26 @@ def _arc(
     x = x0 + d * np.cos(pm)
     y = y0 + d * np.sin(pm)
     return x, y, psi0 + dpsi, np.full_like(t, v), np.full_like(t, w)
+
+
+def start_warp(t: np.ndarray, start_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """A reference's own time ``tau`` and its rate ``dtau/dt`` at times ``t`` when
+    it starts from rest: constant acceleration of ``tau`` over ``start_s`` seconds
+    (``tau = t^2 / (2 start_s)``, rate ``t / start_s``), then ``tau = t - start_s / 2``
+    at rate 1; ``t <= 0`` is the start. ``start_s = 0`` is ``tau = t``."""
+    t = np.asarray(t, dtype=float)
+    if start_s == 0.0:
+        return t, np.ones_like(t)
+    tc = np.clip(t, 0.0, start_s)
+    return tc * tc / (2.0 * start_s) + np.maximum(t - start_s, 0.0), tc / start_s
+
+
+def _check_start(name: str, start_s: float) -> None:
+    real(f"{name} start_s", start_s)
+    if start_s < 0:
+        raise ValueError(
+            f"{name} start_s must be >= 0 (0: full speed at once), got {start_s}."
+        )
 
 
 def _check_range(name: str, rng: Sequence[float] | None) -> tuple[float, float] | None:
@@ -226,12 +247,18 @@ class Lemniscate(_ReferenceMixin):
     ``v = |p(t + dt) - p(t)| / dt``, ``w = wrap(psi(t + dt) - psi(t)) / dt``, which
     agree with the analytic forms to O(dt).
 
+    With ``start_s > 0`` the curve is run in its own time ``tau`` that starts from
+    rest (:func:`start_warp`): the same path, its speed and yaw rate scaled from 0
+    up to the paper's over ``start_s`` seconds, and one period lasts ``T + start_s
+    / 2``. ``start_s = 0`` (default) is the paper's curve, at speed from t = 0.
+
     Attributes:
         r: size (m): the half-width of the eight; its height is ``2 r``.
         T: period (s).
         x0, y0: start point (m).
         finite_difference: use the paper's finite differences for ``v`` and ``w``.
         fd_dt: the finite-difference step (s).
+        start_s: time to reach the curve's speed from rest (s); 0: at once.
     """
 
     r: float = 2.0
@@ -240,6 +267,7 @@ class Lemniscate(_ReferenceMixin):
     y0: float = 0.0
     finite_difference: bool = False
     fd_dt: float = 0.01
+    start_s: float = 0.0
     kind: str = field(default="lemniscate", init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -248,10 +276,11 @@ class Lemniscate(_ReferenceMixin):
         real("Lemniscate x0", self.x0)
         real("Lemniscate y0", self.y0)
         positive("Lemniscate fd_dt", self.fd_dt)
+        _check_start("Lemniscate", self.start_s)
 
     @property
     def duration(self) -> float:
-        return float(self.T)
+        return float(self.T) + 0.5 * self.start_s
 
     def _geometry(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """``x, y, psi`` and the tangent ``(x', y') / (r om)`` at times ``t``."""
@@ -267,29 +296,30 @@ class Lemniscate(_ReferenceMixin):
 
     def position(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(x, y)`` at times ``t``."""
-        return self._geometry(t)[:2]
+        return self._geometry(start_warp(t, self.start_s)[0])[:2]
 
     def heading(self, t: np.ndarray) -> np.ndarray:
         """Tangent heading ``atan2(y', x')`` at times ``t``."""
-        return self._geometry(t)[2]
+        return self._geometry(start_warp(t, self.start_s)[0])[2]
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(x, y, psi, v, w)`` at times ``t`` (any shape)."""
-        t = np.asarray(t, dtype=float)
-        x, y, psi, dx, dy, s2, c1 = self._geometry(t)
+        tau, rate = start_warp(t, self.start_s)
+        x, y, psi, dx, dy, s2, c1 = self._geometry(tau)
         if self.finite_difference:
+            # the paper's differences in the curve's own time, at its rate
             h = self.fd_dt
-            x1, y1, psi1 = self._geometry(t + h)[:3]
+            x1, y1, psi1 = self._geometry(tau + h)[:3]
             v = np.hypot(x1 - x, y1 - y) / h
             w = wrap_angle(psi1 - psi) / h
-            return x, y, psi, v, w
+            return x, y, psi, v * rate, w * rate
         om = _TAU / self.T
         sp2 = dx * dx + dy * dy
         v = (self.r * om) * np.sqrt(sp2)
         # w = (x' y'' - y' x'') / |p'|^2 with x'' = -4 r om^2 sin 2th and
         # y'' = -r om^2 cos th; the common factors leave one om.
         w = om * (4.0 * dy * s2 - dx * c1) / sp2
-        return x, y, psi, v, w
+        return x, y, psi, v * rate, w * rate
 
 
 @dataclass(frozen=True)
@@ -358,15 +388,11 @@ class StraightLine(_ReferenceMixin):
     kind: str = field(default="straight_line", init=False, repr=False)
 
     def __post_init__(self) -> None:
-        for name in ("v", "x0", "y0", "psi0", "start_s"):
+        for name in ("v", "x0", "y0", "psi0"):
             real(f"StraightLine {name}", getattr(self, name))
         if self.length_s is not None:
             positive("StraightLine length_s", self.length_s)
-        if self.start_s < 0:
-            raise ValueError(
-                f"StraightLine start_s must be >= 0 (0: full speed at once), "
-                f"got {self.start_s}."
-            )
+        _check_start("StraightLine", self.start_s)
 
     @property
     def duration(self) -> float | None:
@@ -377,11 +403,8 @@ class StraightLine(_ReferenceMixin):
         t = np.asarray(t, dtype=float)
         if self.start_s == 0.0:
             return _arc(t, self.v, 0.0, self.x0, self.y0, self.psi0)
-        ta = self.start_s
-        tc = np.clip(t, 0.0, ta)
-        # distance: v t^2 / (2 ta) while accelerating, then v (t - ta / 2)
-        d = self.v * (tc * tc / (2.0 * ta) + np.maximum(t - ta, 0.0))
-        speed = self.v * tc / ta
+        tau, rate = start_warp(t, self.start_s)
+        d, speed = self.v * tau, self.v * rate
         x = self.x0 + d * math.cos(self.psi0)
         y = self.y0 + d * math.sin(self.psi0)
         return x, y, np.full_like(t, self.psi0), speed, np.zeros_like(t)

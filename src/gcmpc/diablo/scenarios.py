@@ -49,22 +49,34 @@ PLAIN_HORIZON = 60
 PLAIN_SAMPLES = 35
 
 
+#: the time (s) a task's reference takes to reach its speed from rest
+#: (``reference.start_s`` unset): the ramp course's straight line 1 s, so that
+#: the pendulum is not asked for 1 m/s at once; the figure eight the paper's,
+#: at speed from t = 0
+START_S = {"flat": 0.0, "slope": 0.0, "ramps": 1.0}
+
+
 @dataclass(frozen=True)
 class ReferenceConfig:
-    """The reference: lemniscate size and period; ramp-course speed and the time
-    the ramp-course reference takes to reach it from rest (``start_s``, 0: full
-    speed at t = 0; see :class:`gcmpc.diablo.planner.StraightLine`)."""
+    """The reference: lemniscate size and period; ramp-course speed; and the time
+    either takes to reach its speed from rest (``start_s``, 0: full speed at
+    t = 0; None: the task's, :data:`START_S`; see
+    :func:`gcmpc.diablo.planner.start_warp`)."""
 
     r: float = 2.0
     T: float = 40.0
     v: float = 1.0
-    start_s: float = 1.0
+    start_s: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("r", "T", "v"):
             positive(f"reference.{name}", getattr(self, name))
-        # 0: full speed at once
-        nonnegative("reference.start_s", self.start_s)
+        if self.start_s is not None:  # 0: full speed at once
+            nonnegative("reference.start_s", self.start_s)
+
+    def start_for(self, task: str) -> float:
+        """``start_s``, or where unset the task's (:data:`START_S`)."""
+        return START_S[task] if self.start_s is None else float(self.start_s)
 
 
 @dataclass(frozen=True)
@@ -186,10 +198,10 @@ def build(cfg: TrackConfig, trained: TrainedValue | None = None, *, terrain=None
             y0=y0,
             psi0=psi0,
             length_s=cfg.sim.duration_s,
-            start_s=rc.start_s,
+            start_s=rc.start_for(cfg.task),
         )
     else:
-        reference = Lemniscate(r=rc.r, T=rc.T)
+        reference = Lemniscate(r=rc.r, T=rc.T, start_s=rc.start_for(cfg.task))
     if terrain is None:
         terrain = task_terrain(cfg.task)
     planner = GoalPlanner(
@@ -268,6 +280,7 @@ __all__ = [
     "PLAIN_SAMPLES",
     "SHIPPED_VALUES",
     "SPIN_YAW_RATE",
+    "START_S",
     "TASKS",
     "VALUE_TASK",
     "ReferenceConfig",
