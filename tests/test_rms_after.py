@@ -1,0 +1,53 @@
+"""``benchmarks/rms_after.py``: the tracking error from a time on, from kept runs."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+spec = importlib.util.spec_from_file_location("rms_after", BENCH / "rms_after.py")
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+
+
+def _run(tmp_path, variant, err_before, err_after):
+    t = np.arange(400) * 0.01  # 4 s, the first 2 s with one error, then another
+    err = np.where(t < 2.0, err_before, err_after)
+    ref = np.zeros((t.size, 3))
+    pose = np.c_[np.zeros(t.size), err, np.zeros(t.size)]  # off by err along y
+    path = tmp_path / f"flat-1-{variant}" / "episode.npz"
+    path.parent.mkdir()
+    np.savez(path, t=t, pose=pose, ref=ref, actual=np.zeros((t.size, 2)))
+    rms = float(np.sqrt(np.mean(err**2)))
+    keys = {"task": "flat", "seed": 1, "variant": variant, "fell": False}
+    return keys | {
+        "max_abs_yaw_rate": 0.5,
+        "rms_error_m": rms,
+        "files": {"episode": str(path)},
+    }
+
+
+def test_the_error_from_a_time_on_leaves_the_start_out(tmp_path, monkeypatch, capsys):
+    runs = [_run(tmp_path, "a", 0.3, 0.01), _run(tmp_path, "b", 0.0, 0.02)]
+    src = tmp_path / "runs.json"
+    src.write_text(json.dumps(runs))
+    out = tmp_path / "rms.json"
+    argv = ["rms_after.py", str(src), "--from", "2", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    bench.main()
+    got = {r["variant"]: r for r in json.loads(out.read_text())}
+    # over the whole run the start's error counts; from 2 s on only the later one
+    assert got["a"]["rms_error_m"] > got["b"]["rms_error_m"]
+    assert got["a"]["rms_error_from_m"] == pytest.approx(0.01)
+    assert got["b"]["rms_error_from_m"] == pytest.approx(0.02)
+    assert "| flat | a | 1 |" in capsys.readouterr().out
+
+
+def test_a_run_without_its_episode_is_refused(tmp_path):
+    run = {"task": "flat", "seed": 3, "variant": "x", "files": {}}
+    with pytest.raises(SystemExit, match="run realtime_runs.py with --keep DIR"):
+        bench.one_run(run, 2.0)
