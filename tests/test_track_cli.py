@@ -109,6 +109,12 @@ def test_defaults_and_precedence(tmp_path):
     assert resolve(_args())[0].controller.antithetic is True
     assert resolve(_args("--no-antithetic"))[0].controller.antithetic is False
     assert resolve(_args())[0].controller.mpc_warmstart is False
+    # the least rollouts under a budget: slope_dr's run setting, the flat value's 3
+    slope, _ = resolve(_args("--task", "slope", "--realtime"))
+    flat, _ = resolve(_args("--realtime"))
+    assert (slope.controller.budget_batches, flat.controller.budget_batches) == (5, 3)
+    slope, _ = resolve(_args("--task", "slope", "--realtime", "--budget-batches", "3"))
+    assert slope.controller.budget_batches == 3
     cfg, _ = resolve(_args("--mpc-warmstart"))
     assert cfg.controller.mpc_warmstart is True
     # a flag on top of the value's trained controller
