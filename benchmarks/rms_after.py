@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gcmpc.config import atomic_write_text
-from gcmpc.diablo.scenarios import SPIN_YAW_RATE
+from gcmpc.diablo.scenarios import SPIN_YAW_RATE, position_error
 
 
 def one_run(run: dict, t0: float) -> dict:
@@ -36,7 +36,7 @@ def one_run(run: dict, t0: float) -> dict:
         )
     e = np.load(path)
     t = e["t"]
-    err = np.hypot(*(e["pose"][:, :2] - e["ref"][:, :2]).T)
+    err = position_error(e["pose"], e["ref"])  # as gcmpc track's RMS error
     after = t >= t0
     if not after.any():
         raise SystemExit(f"{path}: the run ends before --from {t0} s")

@@ -152,6 +152,12 @@ def scenario_value(task: str, spec: str) -> TrainedValue | None:
     return load_value(path, kind=VALUE_TASK[task])
 
 
+def position_error(pose: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The tracking error (m) per cycle: the planar distance between the poses
+    ``(N, >= 2)`` and the reference poses ``(N, >= 2)``, both ``(x, y, ...)``."""
+    return np.hypot(pose[:, 0] - ref[:, 0], pose[:, 1] - ref[:, 1])
+
+
 def planar_tracking(reference):
     """The loop's tracking error for a reference ``at(t) -> (x, y, psi, v, w)``:
     the reference pose (x, y, psi) and the position error (m) of the pose (x, y,
@@ -160,7 +166,7 @@ def planar_tracking(reference):
     def tracking(t: np.ndarray, pose: np.ndarray):
         rx, ry, rpsi, _, _ = reference.at(t)
         ref = np.stack([rx, ry, rpsi], axis=-1)
-        return ref, np.hypot(pose[:, 0] - rx, pose[:, 1] - ry)
+        return ref, position_error(pose, ref)
 
     return tracking
 
@@ -288,6 +294,7 @@ __all__ = [
     "build",
     "max_abs_yaw_rate",
     "planar_tracking",
+    "position_error",
     "ramp_duration",
     "reference_path",
     "run_built",
