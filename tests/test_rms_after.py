@@ -51,3 +51,26 @@ def test_a_run_without_its_episode_is_refused(tmp_path):
     run = {"task": "flat", "seed": 3, "variant": "x", "files": {}}
     with pytest.raises(SystemExit, match="run realtime_runs.py with --keep DIR"):
         bench.one_run(run, 2.0)
+
+
+def test_the_reference_clock_compares_the_same_stretch_of_the_curve(tmp_path):
+    # a run from a 1 s start reaches the curve's time tau = t - 0.5 only after
+    # 1 s; its error is 0.05 m on the stretch tau in [1, 2] of the curve, 0 elsewhere
+    run = _run(tmp_path, "s1", 0.0, 0.0)
+    episode = Path(run["files"]["episode"])
+    e = dict(np.load(episode))
+    tau = np.where(e["t"] < 1.0, e["t"] ** 2 / 2.0, e["t"] - 0.5)
+    e["pose"][:, 1] = np.where((tau >= 1.0) & (tau <= 2.0), 0.05, 0.0)
+    np.savez(episode, **e)
+    (episode.parent / "config.toml").write_text("[reference]\nstart_s = 1.0\n")
+    on_curve = bench.one_run(run, 1.0, 2.0, "reference")
+    assert on_curve["rms_error_from_m"] == pytest.approx(0.05)
+    # the run's own clock from 1 to 2 s holds tau in [0.5, 1.5]: half of it off
+    on_run = bench.one_run(run, 1.0, 2.0, "run")
+    assert on_run["rms_error_from_m"] == pytest.approx(0.05 / np.sqrt(2), rel=0.05)
+
+
+def test_the_reference_clock_needs_the_runs_config(tmp_path):
+    run = _run(tmp_path, "x", 0.0, 0.0)
+    with pytest.raises(SystemExit, match="no reference.start_s"):
+        bench.one_run(run, 1.0, 2.0, "reference")
