@@ -9,6 +9,7 @@ import pytest
 from gcmpc.cli import main
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.cost import CostConfig, max_stage_cost
+from gcmpc.diablo.scenarios import PAPER_START_S, START_S
 from gcmpc.executor import LocalExecutor
 from gcmpc.experiments import reproduce as rp
 
@@ -296,6 +297,9 @@ def test_e3_runs_at_the_papers_step_unless_told(tmp_path, make_value):
     }
     paper = e3.plan(vals, runs=1)[0]
     assert {t.controller.model_dt for t in paper} == {e3.MODEL_DT} == {0.005}
+    # the paper's figure eight, at speed from t = 0, whatever the task's start
+    assert START_S["flat"] > 0
+    assert {t.reference.start_for(t.task) for t in paper} == {PAPER_START_S} == {0.0}
     own = {
         t.method: t.controller.model_dt for t in e3.plan(vals, runs=1, model_dt=None)[0]
     }

@@ -13,6 +13,7 @@ import pytest
 
 from gcmpc.cli import build_parser, main
 from gcmpc.commands.track import resolve
+from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.scenarios import START_S, ReferenceConfig, TrackConfig, build
 
 TINY = ["--duration", "0.3", "--horizon", "10", "--samples", "8"]
@@ -94,8 +95,8 @@ def test_defaults_and_precedence(tmp_path):
     cfg, value = resolve(_args(*args))
     assert value is not None and cfg.value.endswith("slope_dr.npz")
     assert cfg.controller.horizon == 25 and cfg.controller.num_samples == 30
-    cfg, _ = resolve(_args("--budget-batches", "5", "--latency", "async"))
-    assert cfg.controller.budget_batches == 5 and cfg.sim.latency == "async"
+    cfg, _ = resolve(_args("--budget-batches", "4", "--latency", "async"))
+    assert cfg.controller.budget_batches == 4 and cfg.sim.latency == "async"
     cfg, _ = resolve(_args("--budget-miss-rate", "0.005"))
     assert cfg.controller.budget_miss_rate == 0.005
     cfg, _ = resolve(_args("--budget-miss-rate", "0"))
@@ -109,12 +110,15 @@ def test_defaults_and_precedence(tmp_path):
     assert resolve(_args())[0].controller.antithetic is True
     assert resolve(_args("--no-antithetic"))[0].controller.antithetic is False
     assert resolve(_args())[0].controller.mpc_warmstart is False
-    # the least rollouts under a budget: slope_dr's run setting, the flat value's 3
+    # the least rollouts under a budget: both shipped values' run setting (the
+    # library's default is 3), and the flag over it
     slope, _ = resolve(_args("--task", "slope", "--realtime"))
     flat, _ = resolve(_args("--realtime"))
-    assert (slope.controller.budget_batches, flat.controller.budget_batches) == (5, 3)
-    slope, _ = resolve(_args("--task", "slope", "--realtime", "--budget-batches", "3"))
-    assert slope.controller.budget_batches == 3
+    assert (slope.controller.budget_batches, flat.controller.budget_batches) == (5, 5)
+    assert ControllerConfig().budget_batches == 3
+    for task in ("slope", "flat"):
+        cfg, _ = resolve(_args("--task", task, "--realtime", "--budget-batches", "3"))
+        assert cfg.controller.budget_batches == 3
     cfg, _ = resolve(_args("--mpc-warmstart"))
     assert cfg.controller.mpc_warmstart is True
     # a flag on top of the value's trained controller

@@ -43,8 +43,10 @@ from gcmpc.checks import nonnegative, positive
 from gcmpc.diablo.controller import ControllerConfig
 from gcmpc.diablo.model import SURROGATE_SOLVERS
 from gcmpc.diablo.scenarios import (
+    PAPER_START_S,
     PLAIN_HORIZON,
     PLAIN_SAMPLES,
+    START_S,
     TASKS,
     TrackConfig,
     build,
@@ -209,8 +211,8 @@ def register(subparsers) -> None:
         type=int,
         default=None,
         help="under a time budget a cycle runs at least K / N rollouts, the first "
-        "of N batches (controller.budget_batches, 3): a larger N trades rollouts "
-        "for punctuality",
+        "of N batches (controller.budget_batches; the shipped values run 5): a "
+        "larger N trades rollouts for punctuality",
     )
     p.add_argument(
         "--budget-miss-rate",
@@ -247,8 +249,9 @@ def register(subparsers) -> None:
         type=float,
         default=None,
         help="seconds the reference takes to reach its speed from rest "
-        "(reference.start_s; default: the task's, ramps 1, the figure eight 0, "
-        "the paper's; 0: at once)",
+        "(reference.start_s; default: the task's, "
+        + ", ".join(f"{task} {s:g}" for task, s in START_S.items())
+        + f"; 0: at once, as the paper's figure eight, {PAPER_START_S:g})",
     )
     p.add_argument("--config", type=Path, default=None, help="TOML config file")
     p.add_argument("--out", type=Path, default=None, help="output folder")

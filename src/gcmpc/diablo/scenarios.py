@@ -51,9 +51,14 @@ PLAIN_SAMPLES = 35
 
 #: the time (s) a task's reference takes to reach its speed from rest
 #: (``reference.start_s`` unset): the ramp course's straight line 1 s, so that
-#: the pendulum is not asked for 1 m/s at once; the figure eight the paper's,
-#: at speed from t = 0
-START_S = {"flat": 0.0, "slope": 0.0, "ramps": 1.0}
+#: the pendulum is not asked for 1 m/s at once; the figure eight on flat ground
+#: 1 s too (the paper's starts at speed, which spins the flat value at few
+#: rollouts: docs/realtime.md, "A start from rest for the figure eight"); on the
+#: sloped field the paper's, at speed from t = 0 (the two measured even there).
+#: E3 runs the paper's figure eight on both (:data:`PAPER_START_S`).
+START_S = {"flat": 1.0, "slope": 0.0, "ramps": 1.0}
+#: the paper's figure eight: at its speed from t = 0
+PAPER_START_S = 0.0
 
 
 @dataclass(frozen=True)
@@ -286,6 +291,7 @@ __all__ = [
     "PLAIN_SAMPLES",
     "SHIPPED_VALUES",
     "SPIN_YAW_RATE",
+    "PAPER_START_S",
     "START_S",
     "TASKS",
     "VALUE_TASK",

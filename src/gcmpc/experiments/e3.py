@@ -3,7 +3,9 @@
 Two methods, each ``runs`` episodes that differ only in the MPPI seed:
 
 - ``flat``: the lemniscate (r = 2 m, T = 40 s) on flat ground, the flat value,
-  H = 40 steps (0.4 s);
+  H = 40 steps (0.4 s), at speed from t = 0 as the paper's
+  (:data:`gcmpc.diablo.scenarios.PAPER_START_S`; ``gcmpc track --task flat``
+  starts it from rest);
 - ``slope``: the same lemniscate on :class:`gcmpc.diablo.terrain.SlopedField`, the slope
   value (goal ``[v, w, alpha]``), H = 46 steps (0.46 s).
 
@@ -33,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcmpc.diablo.scenarios import ReferenceConfig, spins
+from gcmpc.diablo.scenarios import PAPER_START_S, ReferenceConfig, spins
 from gcmpc.diablo.values import load_value
 from gcmpc.experiments.trials import Trial, timed_compute
 from gcmpc.loop import SimConfig
@@ -71,7 +73,7 @@ def plan(
     Returns:
         (trials, {task: reason}) for the tasks without a checkpoint.
     """
-    ref = ReferenceConfig()
+    ref = ReferenceConfig(start_s=PAPER_START_S)  # the paper's, not the task's
     dur = float(duration_s or ref.T)
     trials, missing = [], {}
     for task, (_, horizon) in METHODS.items():
