@@ -211,8 +211,9 @@ def register(subparsers) -> None:
         type=int,
         default=None,
         help="under a time budget a cycle runs at least K / N rollouts, the first "
-        "of N batches (controller.budget_batches; the shipped values run 5): a "
-        "larger N trades rollouts for punctuality",
+        "of N batches (controller.budget_batches: the value's run setting where "
+        f"it has one, else {ControllerConfig.budget_batches}): a larger N trades "
+        "rollouts for punctuality",
     )
     p.add_argument(
         "--budget-miss-rate",

@@ -287,11 +287,11 @@ def ramp_duration(cfg: TrackConfig) -> float:
 
 __all__ = [
     "GOAL_RANGES",
+    "PAPER_START_S",
     "PLAIN_HORIZON",
     "PLAIN_SAMPLES",
     "SHIPPED_VALUES",
     "SPIN_YAW_RATE",
-    "PAPER_START_S",
     "START_S",
     "TASKS",
     "VALUE_TASK",
