@@ -304,19 +304,29 @@ def test_sigterm_stops_like_ctrl_c_and_resume_goes_on(tmp_path):
     out = tmp_path / "run"
     args = [sys.executable, "-m", "gcmpc.cli", "train", "--task", "flat"]
     args += ["--horizon", "6", "--samples", "6", "--episode-s", "0.3"]
-    args += ["--episodes", "50", "--no-progress", "--out", str(out)]
-    proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
-    log = out / "train_log.jsonl"
-    deadline = time.monotonic() + 120
-    while not (log.is_file() and log.read_text().count("\n") >= 1):
-        assert proc.poll() is None and time.monotonic() < deadline
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    # far more episodes than it runs before the signal, so that it is still
+    # training when the signal comes, however slow the machine
+    args += ["--episodes", "400", "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        log = out / "train_log.jsonl"
+        deadline = time.monotonic() + 120
+        while not (log.is_file() and log.read_text().count("\n") >= 1):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        assert proc.poll() is None, "training ended before the signal"
+        proc.send_signal(signal.SIGTERM)
+        stdout, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, (stdout, err)
     assert "interrupted" in err
     done = len(log.read_text().splitlines())
-    assert 1 <= done < 50
+    assert 1 <= done < 400
     rc = main(["train", "--resume", "--episodes", str(done + 1), "--out", str(out)])
     assert rc == 0
     rows = [json.loads(x) for x in log.read_text().splitlines()]
