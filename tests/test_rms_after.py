@@ -74,3 +74,15 @@ def test_the_reference_clock_needs_the_runs_config(tmp_path):
     run = _run(tmp_path, "x", 0.0, 0.0)
     with pytest.raises(SystemExit, match="no reference.start_s"):
         bench.one_run(run, 1.0, 2.0, "reference")
+
+
+def test_an_empty_window_is_refused(tmp_path, monkeypatch):
+    src = tmp_path / "runs.json"
+    src.write_text(json.dumps([_run(tmp_path, "a", 0.0, 0.0)]))
+    argv = ["rms_after.py", str(src), "--from", "2", "--until", "1"]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit, match="--until must be after --from"):
+        bench.main()
+    # a window past the run's end names the span the run has
+    with pytest.raises(SystemExit, match=r"spans 0-3\.99 s"):
+        bench.one_run(json.loads(src.read_text())[0], 5.0, 6.0, "run")
