@@ -36,7 +36,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from gcmpc.checks import positive, real
+from gcmpc.checks import nonnegative, positive, real
 
 __all__ = [
     "ArcSlopeGoal",
@@ -118,14 +118,6 @@ def start_warp(t: np.ndarray, start_s: float) -> tuple[np.ndarray, np.ndarray]:
         return t, np.ones_like(t)
     tc = np.clip(t, 0.0, start_s)
     return tc * tc / (2.0 * start_s) + np.maximum(t - start_s, 0.0), tc / start_s
-
-
-def _check_start(name: str, start_s: float) -> None:
-    real(f"{name} start_s", start_s)
-    if start_s < 0:
-        raise ValueError(
-            f"{name} start_s must be >= 0 (0: full speed at once), got {start_s}."
-        )
 
 
 def _check_range(name: str, rng: Sequence[float] | None) -> tuple[float, float] | None:
@@ -276,7 +268,7 @@ class Lemniscate(_ReferenceMixin):
         real("Lemniscate x0", self.x0)
         real("Lemniscate y0", self.y0)
         positive("Lemniscate fd_dt", self.fd_dt)
-        _check_start("Lemniscate", self.start_s)
+        nonnegative("Lemniscate start_s", self.start_s)  # 0: at speed at once
 
     @property
     def duration(self) -> float:
@@ -312,14 +304,17 @@ class Lemniscate(_ReferenceMixin):
             x1, y1, psi1 = self._geometry(tau + h)[:3]
             v = np.hypot(x1 - x, y1 - y) / h
             w = wrap_angle(psi1 - psi) / h
-            return x, y, psi, v * rate, w * rate
-        om = _TAU / self.T
-        sp2 = dx * dx + dy * dy
-        v = (self.r * om) * np.sqrt(sp2)
-        # w = (x' y'' - y' x'') / |p'|^2 with x'' = -4 r om^2 sin 2th and
-        # y'' = -r om^2 cos th; the common factors leave one om.
-        w = om * (4.0 * dy * s2 - dx * c1) / sp2
-        return x, y, psi, v * rate, w * rate
+        else:
+            om = _TAU / self.T
+            sp2 = dx * dx + dy * dy
+            v = (self.r * om) * np.sqrt(sp2)
+            # w = (x' y'' - y' x'') / |p'|^2 with x'' = -4 r om^2 sin 2th and
+            # y'' = -r om^2 cos th; the common factors leave one om.
+            w = om * (4.0 * dy * s2 - dx * c1) / sp2
+        if self.start_s:  # in the curve's own time, at its rate (1 without a start)
+            v *= rate
+            w *= rate
+        return x, y, psi, v, w
 
 
 @dataclass(frozen=True)
@@ -392,7 +387,7 @@ class StraightLine(_ReferenceMixin):
             real(f"StraightLine {name}", getattr(self, name))
         if self.length_s is not None:
             positive("StraightLine length_s", self.length_s)
-        _check_start("StraightLine", self.start_s)
+        nonnegative("StraightLine start_s", self.start_s)  # 0: at speed at once
 
     @property
     def duration(self) -> float | None:
