@@ -567,6 +567,8 @@ def _pendulum_mppi(**overrides) -> MPPI:
         ({"time_budget": 0.0}, r"time_budget must be a positive number of seconds"),
         ({"budget_batches": 0}, r"budget_batches must be an integer >= 1"),
         ({"budget_mode": "late"}, r"budget_mode must be one of"),
+        ({"budget_least": 0}, r"budget_least must be an integer >= 1"),
+        ({"budget_least": True}, r"budget_least must be an integer >= 1"),
         ({"budget_miss_rate": 0.0}, r"budget_miss_rate must be a share in \(0, 1\)"),
         ({"budget_miss_rate": 1.0}, r"budget_miss_rate must be a share in \(0, 1\)"),
         ({"elites": 3}, r"elites must be 0 or an integer below 3"),
@@ -899,6 +901,65 @@ def test_a_filled_budget_halves_its_calls_down_to_single_rounds(monkeypatch):
         assert clock.calls == [(0, 60)]
 
 
+@pytest.mark.parametrize("least", [None, 2, 4])
+def test_a_floor_that_yields_runs_the_rounds_that_fit(least, monkeypatch):
+    # K = 30 on 2 threads, first batch 10, the recent calls at 1 s a round: with
+    # 7.5 s left the first batch fits and the floor is as ever (14 rows); with
+    # 3.5 s, 3 rounds (6 rows) fit, and a floor that yields runs those, at least
+    # budget_least; with nothing left, budget_least; None: the first batch always
+    import gcmpc.mppi as mppi_module
+
+    kw = dict(time_budget=1.0, budget_least=least)
+    for mode in ("sized", "refined"):
+        with _ball_mppi(**kw, budget_mode=mode) as mppi:
+            clock = _RolloutClock(mppi)
+            monkeypatch.setattr(mppi_module, "time", clock)
+            monkeypatch.setattr(mppi, "_rollout", clock.rollout)
+            mppi._post_s = 0.0
+            mppi._per_round.append(1.0)
+            refine = mode == "refined"
+            got = [
+                mppi._rollout_sized(clock.now + left, refine=refine)
+                for left in (7.5, 3.5, 0.0)
+            ]
+        floor = 10 if least is None else least
+        assert got == [14, max(6, floor) if least else 10, floor], mode
+    with _ball_mppi(**kw, num_samples=60, budget_mode="filled") as mppi:
+        # first batch 20: with 16 s left as ever; with 4 s, 4 rounds (8 rows)
+        clock = _RolloutClock(mppi)
+        monkeypatch.setattr(mppi_module, "time", clock)
+        monkeypatch.setattr(mppi, "_rollout", clock.rollout)
+        mppi._post_s = 0.0
+        mppi._per_round.append(1.0)
+        got = []
+        for left in (16.0, 4.0, 0.0):
+            clock.now, clock.calls = 0.0, []
+            got.append((mppi._rollout_filled(left), clock.calls))
+            mppi._per_round.clear()
+            mppi._per_round.append(1.0)
+    assert got[0] == (32, [(0, 20), (20, 26), (26, 28), (28, 30), (30, 32)])
+    if least is None:
+        assert got[1] == (20, [(0, 20)]) and got[2] == (20, [(0, 20)])
+    else:
+        assert got[1] == (8, [(0, 8)])  # the rounds that fit, in one call
+        assert got[2] == (least, [(0, least)])
+
+
+@pytest.mark.parametrize("mode", BUDGET_MODES)
+def test_a_cycle_begun_past_its_budget_yields_to_the_least(mode):
+    # a cycle begun 10 s before a 1 s budget: the first batch (10) where the
+    # floor does not yield or nothing sizes the cycle ("batches"), else 3
+    with _ball_mppi(time_budget=1.0, budget_mode=mode, budget_least=3) as mppi:
+        x = _state(mppi.model, mujoco.MjData(mppi.model))
+        assert mppi.step(x)[1].samples == 30
+        late = mppi.step(x, started=time.perf_counter() - 10.0)[1]
+        assert late.samples == (10 if mode == "batches" else 3)
+        assert late.weights.shape == (late.samples,)
+        assert late.weights.sum() == pytest.approx(1.0)
+        assert late.nominal_cost == late.sample_costs[0]  # the nominal is in
+        assert mppi.step(x)[1].samples == 30  # on time again: all of them
+
+
 @pytest.mark.parametrize("mode", BUDGET_MODES)
 def test_a_budget_counts_from_the_cycle_start(mode):
     # a 1 s budget is never reached from this call, but is spent from a cycle
@@ -971,6 +1032,15 @@ def test_overruns_of_the_first_batch_alone_leave_the_margin(mode, monkeypatch):
             assert mppi.step(x, started=time.perf_counter() - 10.0)[1].samples == 10
         assert mppi.budget_margin == 0.0
         assert mppi.step(x)[1].samples == 30
+    # with a floor that yields, the overruns of cycles at its least alike
+    kw = dict(time_budget=1.0, budget_mode=mode, budget_miss_rate=rate)
+    with _ball_mppi(**kw, budget_least=2) as mppi:
+        x = _state(mppi.model, mujoco.MjData(mppi.model))
+        mppi.step(x)
+        for _ in range(3):
+            late = mppi.step(x, started=time.perf_counter() - 10.0)[1]
+            assert late.samples == (10 if mode == "batches" else 2)
+        assert mppi.budget_margin == 0.0
     monkeypatch.setattr(gcmpc.mppi, "MARGIN_FLOOR_OVERRUNS", True)
     with _ball_mppi(time_budget=1.0, budget_mode=mode, budget_miss_rate=rate) as mppi:
         x = _state(mppi.model, mujoco.MjData(mppi.model))

@@ -254,7 +254,16 @@ class MPPIConfig:
             exactly.
         budget_batches: batches of the K rollouts under a ``time_budget``
             (>= 1; K is split as evenly as it goes); the first is the least a
-            cycle runs.
+            cycle runs, unless ``budget_least`` lets it yield.
+        budget_least: None: the first batch is a hard floor, run even where it
+            is expected to end past the budget. n >= 1: where a cycle sized by
+            the recent calls' speed ("sized", "refined", "filled") expects even
+            the first batch to end past the budget, it runs as many rollouts as
+            are expected to fit instead, at least n (sample 0, the nominal,
+            always among them): in a slow stretch of the machine the floor
+            yields to the deadline rather than make every command late; at the
+            machine's usual speed nothing changes. "batches" sizes nothing
+            before its first batch, which it always runs.
         budget_mode: how a ``time_budget`` cuts a cycle. "sized" (the default;
             best on the slope, ``docs/realtime.md``): one rollout call per
             cycle, of as many rollouts as the time left is expected to allow,
@@ -336,6 +345,7 @@ class MPPIConfig:
     noise_knots: int | None = 3
     time_budget: float | None = None
     budget_batches: int = 3
+    budget_least: int | None = None
     budget_mode: Literal["batches", "sized", "refined", "filled"] = "sized"
     budget_miss_rate: float | None = None
     antithetic: bool = False
@@ -404,6 +414,17 @@ class MPPIConfig:
                 f"MPPIConfig.budget_batches must be an integer >= 1, got {bb!r}"
             )
         one_of("MPPIConfig.budget_mode", self.budget_mode, BUDGET_MODES)
+        least = self.budget_least
+        if least is not None and (
+            isinstance(least, bool)
+            or not isinstance(least, (int, np.integer))
+            or least < 1
+        ):
+            raise ValueError(
+                f"MPPIConfig.budget_least must be an integer >= 1 (the fewest "
+                f"rollouts a cycle may yield to), or None (the first batch always), "
+                f"got {least!r}"
+            )
         r = self.budget_miss_rate
         if r is not None and not (is_positive(r) and r < 1):
             raise ValueError(
@@ -598,7 +619,15 @@ class MPPI:
         # first e rows for each number e of rollouts a cycle can stop at
         n_b = cfg.budget_batches if cfg.time_budget is not None else 1
         self._ends = budget_batch_ends(K, n_b)
-        self._first = self._ends[0]  # the rollouts a budgeted cycle always runs
+        self._first = self._ends[0]  # the rollouts a budgeted cycle runs at least
+        #: the fewest a cycle sized by the recent speed may yield to
+        #: (``budget_least``; the first batch where that is None, and in the
+        #: "batches" mode, which sizes nothing)
+        self._least = (
+            self._first
+            if cfg.budget_least is None or cfg.budget_mode == "batches"
+            else min(self._first, int(cfg.budget_least))
+        )
         self._all_rows = (
             self._models, self._x0, self._ctrl, self._state_out, self._sens_out
         )  # fmt: skip
@@ -838,12 +867,13 @@ class MPPI:
         if budget is not None and rate is not None:
             # the margin's quantile tracker: it settles where a share `rate` of
             # the cycles it could have cut end past the budget. A cycle that ran
-            # only its first batch could not have been cut: its overrun says the
+            # only its least (the first batch, or budget_least where the floor
+            # yields) could not have been cut: its overrun says the
             # machine is slow, which the sizing already learns, not that the
             # margin is short, and widening on it would pin the margin at the
             # budget through a slow stretch (MARGIN_FLOOR_OVERRUNS)
             late = t_end > deadline
-            if not late or K > self._first or MARGIN_FLOOR_OVERRUNS:
+            if not late or K > self._least or MARGIN_FLOOR_OVERRUNS:
                 moved = self.budget_margin + MARGIN_STEP * budget * (late - rate)
                 self.budget_margin = min(budget, max(0.0, moved))
         info = MPPIInfo(
@@ -951,8 +981,13 @@ class MPPI:
         threads = max(1, self.nthread)
         share = REFINE_FIRST_SHARE if refine else 1.0
         left = deadline - time.perf_counter() - self._post_s
-        rounds = int(share * left // max(self._per_round))
+        slowest = max(self._per_round)
+        rounds = int(share * left // slowest)
         rows = min(self.K, max(self._first, rounds * threads))
+        if rows == self._first and self._least < self._first:
+            # not even the first batch is expected to fit: as many as do
+            fit = int(left // slowest) * threads
+            rows = max(self._least, min(self._first, fit))
         t0 = time.perf_counter()
         self._rollout(0, rows)
         t1 = time.perf_counter()
@@ -985,7 +1020,11 @@ class MPPI:
             if done and fit < 1:
                 break
             rounds = max(1, int(FILL_SHARE * fit)) if done else int(FILL_SHARE * fit)
-            end = min(self.K, max(self._first, done + rounds * threads))
+            floor = self._first
+            if not done and fit * threads < floor:
+                # not even the first batch is expected to fit: as many as do
+                floor = max(self._least, fit * threads)
+            end = min(self.K, max(floor, done + rounds * threads))
             self._rollout(done, end)
             took = time.perf_counter() - t0
             if done:

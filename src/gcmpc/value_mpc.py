@@ -89,6 +89,10 @@ class ValueMPCConfig:
     #: what lock-step runs need to repeat exactly
     time_budget: float | None = None
     budget_batches: int = MPPIConfig.budget_batches
+    #: the fewest rollouts a cycle may yield to where even the first batch is
+    #: expected to end past the budget (None: the first batch always;
+    #: :attr:`gcmpc.mppi.MPPIConfig.budget_least`)
+    budget_least: int | None = MPPIConfig.budget_least
     #: "batches", "sized", "refined" or "filled"
     #: (:attr:`gcmpc.mppi.MPPIConfig.budget_mode`)
     budget_mode: str = MPPIConfig.budget_mode
@@ -151,6 +155,11 @@ class ValueMPCConfig:
             raise ValueError(
                 f"controller.budget_batches must be >= 1, got {self.budget_batches}"
             )
+        if self.budget_least is not None and self.budget_least < 1:
+            raise ValueError(
+                f"controller.budget_least must be >= 1 rollout, or left out (the "
+                f"first batch always), got {self.budget_least}"
+            )
         one_of("controller.budget_mode", self.budget_mode, BUDGET_MODES)
         # the MPPI fields (temperature, gamma, seed, threads, steps) as MPPI checks
         # them, here rather than when a run first builds its MPPI
@@ -178,6 +187,7 @@ class ValueMPCConfig:
             elites=self.elites,
             time_budget=self.time_budget,
             budget_batches=self.budget_batches,
+            budget_least=self.budget_least,
             budget_mode=self.budget_mode,
             budget_miss_rate=self.budget_miss_rate,
         )
@@ -191,7 +201,7 @@ def inert_settings(a: dict[str, Any], b: dict[str, Any]) -> frozenset[str]:
     in these."""
     out = {"nthread"}
     if a.get("time_budget") is None and b.get("time_budget") is None:
-        out |= {"budget_mode", "budget_batches", "budget_miss_rate"}
+        out |= {"budget_mode", "budget_batches", "budget_least", "budget_miss_rate"}
     return frozenset(out)
 
 

@@ -216,6 +216,16 @@ def register(subparsers) -> None:
         "rollouts for punctuality",
     )
     p.add_argument(
+        "--budget-least",
+        type=int,
+        default=None,
+        help="under a time budget: where even the first batch is expected to end "
+        "past it (a slow stretch of the machine), a cycle runs as many rollouts "
+        "as are expected to fit, at least N (controller.budget_least: the "
+        "value's run setting where it has one, else "
+        f"{ControllerConfig.budget_least}; 0: none, the first batch always)",
+    )
+    p.add_argument(
         "--budget-miss-rate",
         type=float,
         default=None,
@@ -358,6 +368,10 @@ def resolve(args: argparse.Namespace):
         if getattr(args, flag) is not None:
             ctrl[key] = getattr(args, flag)
             set_ctrl.add(key)
+    if args.budget_least is not None:
+        least = nonnegative("--budget-least", args.budget_least)
+        ctrl["budget_least"] = int(least) if least > 0 else None
+        set_ctrl.add("budget_least")
     if args.budget_miss_rate is not None:
         rate = nonnegative("--budget-miss-rate", args.budget_miss_rate)
         if rate >= 1:

@@ -38,6 +38,7 @@ RUN_KEYS = (
     "time_budget",
     "budget_mode",
     "budget_batches",
+    "budget_least",
     "budget_miss_rate",
     "terminal_alpha",
 )
