@@ -183,6 +183,39 @@ def test_value_mpc_predicts_the_state_after_the_latency():
         assert np.abs(ahead - after).max() < 0.5 * moved
 
 
+def test_a_prediction_on_the_sloped_field_stands_on_the_mpcs_scene():
+    # the MPC's planes under the wheels: a prediction before any cycle poses
+    # them from its state; one after a cycle steps on them as posed, and leaves
+    # the MPC planning what an MPC that never predicted plans
+    from gcmpc.diablo.terrain import SlopedField
+
+    terrain = SlopedField()
+    cfg = ControllerConfig(horizon=6, num_samples=6, nthread=0, seed=1)
+    plant = DiabloPlant(terrain)
+    plant.reset((1.0, -1.0, 0.5))  # on the slope
+    state = plant.mpc_state().copy()
+    goals = np.tile([0.4, 0.0], (cfg.horizon + 1, 1))
+    with DiabloMPC(cfg, terrain=terrain) as mpc, DiabloMPC(cfg, terrain=terrain) as ref:
+        u = mpc.task.nominal_control(mpc.model)
+        planes = [mpc.model.body(n).id for n in ("terrain_local_left_wheel",)]
+        assert np.allclose(mpc.model.body_pos[planes], 0.0)  # not posed yet
+        ahead = mpc.predict(state, u, 0.01).copy()
+        x, y, z = mpc.model.body_pos[planes[0]]
+        assert np.hypot(x - 1.0, y + 1.0) < 0.3  # under the wheel
+        assert z == pytest.approx(float(terrain.height(x, y)), abs=1e-9) and z > 0.01
+        assert ahead[0] == pytest.approx(state[0] + 0.01)
+        dt = mpc.model.opt.timestep
+        u1, a = mpc.act(state, goals)
+        mpc.predict(ahead, u1, 0.01)
+        assert mpc.model.opt.timestep == dt  # the rollouts' step again
+        u2, b = mpc.act(ahead, goals)
+        r1, c = ref.act(state, goals)
+        r2, d = ref.act(ahead, goals)
+    np.testing.assert_array_equal(u1, r1)
+    np.testing.assert_array_equal(u2, r2)
+    np.testing.assert_array_equal(b.sample_costs, d.sample_costs)
+
+
 def test_the_loop_tells_the_controller_when_its_cycle_began():
     import time
 

@@ -244,7 +244,7 @@ class ValueMPC:
         self.config = cfg
         self.scene = scene
         model = task.mpc_model(scene, timestep=cfg.model_dt)
-        self._predictor = None  # built by predict() on first use
+        self._predictor = None  # predict()'s data and output, made on first use
         if len(cfg.sigma) not in (1, model.nu):
             raise ValueError(
                 f"controller.sigma has {len(cfg.sigma)} variances; the task "
@@ -308,6 +308,7 @@ class ValueMPC:
         # MPPI rolls out its own copy: that is the model the scene refresh poses
         self.model = self.mppi.model
         self._refresh = task.scene_refresh(self.model, scene)
+        self._posed = False  # whether prepare() has posed the scene yet
         self.reset()
 
     @property
@@ -408,25 +409,33 @@ class ValueMPC:
     def predict(
         self, state: np.ndarray, u: np.ndarray, duration_s: float
     ) -> np.ndarray:
-        """The state ``duration_s`` after ``state`` under the command ``u``, by the
-        task's model of this MPC's scene at a fine step (``PREDICT_DT``, so that a
-        few milliseconds of latency are more than zero steps): what real-time runs
-        plan from when the command will arrive late (``SimConfig.latency``).
-        Returns a buffer of this MPC's (overwritten by the next call)."""
+        """The state ``duration_s`` after ``state`` under the command ``u``, by this
+        MPC's own model at a fine step (``PREDICT_DT``, so that a few milliseconds
+        of latency are more than zero steps): what real-time runs plan from when
+        the command will arrive late (``SimConfig.latency``). The scene is the
+        model's as the last cycle refreshed it (:meth:`prepare`), from that
+        cycle's start state, a period or less from ``state``: a second refresh
+        from ``state`` cost as much as the MPC's own and moved the prediction by
+        micrometres (``docs/realtime.md``, "The prediction on the MPC's own
+        scene"). Returns a buffer of this MPC's (overwritten by the next call)."""
         if self._predictor is None:
-            model = self.task.mpc_model(self.scene, timestep=PREDICT_DT)
             self._predictor = (
-                model,
-                mujoco.MjData(model),
-                self.task.scene_refresh(model, self.scene),
-                np.empty(mujoco.mj_stateSize(model, _FULLPHYSICS)),
+                mujoco.MjData(self.model),
+                np.empty(mujoco.mj_stateSize(self.model, _FULLPHYSICS)),
             )
-        model, data, refresh, out = self._predictor
-        if refresh is not None:
-            refresh(state)
+        data, out = self._predictor
+        if self._refresh is not None and not self._posed:
+            self.prepare(state)  # no cycle yet: the scene from this state
+        model = self.model
         mujoco.mj_setState(model, data, state, _FULLPHYSICS)
         data.ctrl[:] = u
-        mujoco.mj_step(model, data, nstep=max(1, int(round(duration_s / PREDICT_DT))))
+        # the rollouts' model at the fine step: no rollout runs meanwhile
+        model_dt = model.opt.timestep
+        model.opt.timestep = PREDICT_DT
+        try:
+            mujoco.mj_step(model, data, nstep=max(1, round(duration_s / PREDICT_DT)))
+        finally:
+            model.opt.timestep = model_dt
         mujoco.mj_getState(model, data, out, _FULLPHYSICS)
         return out
 
@@ -435,6 +444,7 @@ class ValueMPC:
         (:meth:`gcmpc.task.Task.scene_refresh`); :meth:`act` does it itself."""
         if self._refresh is not None:
             self._refresh(state)
+            self._posed = True
 
     def close(self) -> None:
         self.mppi.close()
