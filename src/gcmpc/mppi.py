@@ -258,12 +258,14 @@ class MPPIConfig:
         budget_least: None: the first batch is a hard floor, run even where it
             is expected to end past the budget. n >= 1: where a cycle sized by
             the recent calls' speed ("sized", "refined", "filled") expects even
-            the first batch to end past the budget, it runs as many rollouts as
-            are expected to fit instead, at least n (sample 0, the nominal,
-            always among them): in a slow stretch of the machine the floor
-            yields to the deadline rather than make every command late; at the
-            machine's usual speed nothing changes. "batches" sizes nothing
-            before its first batch, which it always runs.
+            the first batch to end past the budget itself (at the median speed
+            of the last :data:`SIZED_WINDOW` calls, not the slowest the sizing
+            takes, and with no learned margin), it runs as many rollouts as are
+            expected to fit instead, at least n (sample 0, the nominal, always
+            among them): in a slow stretch of the machine the floor yields to
+            the deadline rather than make every command late; at the machine's
+            usual speed nothing changes. "batches" sizes nothing before its
+            first batch, which it always runs.
         budget_mode: how a ``time_budget`` cuts a cycle. "sized" (the default;
             best on the slope, ``docs/realtime.md``): one rollout call per
             cycle, of as many rollouts as the time left is expected to allow,
@@ -802,10 +804,12 @@ class MPPI:
             if mode == "batches":
                 K = self._rollout_within(deadline - self.budget_margin)
             elif mode == "filled":
-                K = self._rollout_filled(deadline - self.budget_margin)
+                K = self._rollout_filled(deadline - self.budget_margin, deadline)
             else:
                 refine = mode == "refined"
-                K = self._rollout_sized(deadline - self.budget_margin, refine=refine)
+                K = self._rollout_sized(
+                    deadline - self.budget_margin, deadline, refine=refine
+                )
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
         S, w, batch = self._S, self._w, self.batch
@@ -867,13 +871,13 @@ class MPPI:
         if budget is not None and rate is not None:
             # the margin's quantile tracker: it settles where a share `rate` of
             # the cycles it could have cut end past the budget. A cycle that ran
-            # only its least (the first batch, or budget_least where the floor
-            # yields) could not have been cut: its overrun says the
+            # only its first batch (or fewer, where the floor yields, which the
+            # margin does not decide) could not have been cut: its overrun says the
             # machine is slow, which the sizing already learns, not that the
             # margin is short, and widening on it would pin the margin at the
             # budget through a slow stretch (MARGIN_FLOOR_OVERRUNS)
             late = t_end > deadline
-            if not late or K > self._least or MARGIN_FLOOR_OVERRUNS:
+            if not late or K > self._first or MARGIN_FLOOR_OVERRUNS:
                 moved = self.budget_margin + MARGIN_STEP * budget * (late - rate)
                 self.budget_margin = min(budget, max(0.0, moved))
         info = MPPIInfo(
@@ -969,7 +973,21 @@ class MPPI:
             done = e
         return done
 
-    def _rollout_sized(self, deadline: float, *, refine: bool = False) -> int:
+    def _yielded(self, deadline: float | None) -> int | None:
+        """With ``budget_least``: the rows a cycle yields to where the first
+        batch is expected to end past ``deadline``, the budget's own (no
+        margin), at the recent calls' median speed, not their slowest: a slow
+        stretch of the machine, not the odd slow call, makes the floor yield.
+        None: the first batch fits (or the floor never yields)."""
+        if deadline is None or self._least >= self._first:
+            return None
+        left = deadline - time.perf_counter() - self._post_s
+        fit = int(left // float(np.median(self._per_round))) * max(1, self.nthread)
+        return None if fit >= self._first else max(self._least, fit)
+
+    def _rollout_sized(
+        self, deadline: float, budget_end: float | None = None, *, refine: bool = False
+    ) -> int:
         """Roll out, in one call, as many rows as ``deadline`` (perf_counter
         seconds) less the cost evaluation's time is expected to allow by the
         recent calls' slowest speed; before anything is measured, the batches in
@@ -981,13 +999,10 @@ class MPPI:
         threads = max(1, self.nthread)
         share = REFINE_FIRST_SHARE if refine else 1.0
         left = deadline - time.perf_counter() - self._post_s
-        slowest = max(self._per_round)
-        rounds = int(share * left // slowest)
+        rounds = int(share * left // max(self._per_round))
         rows = min(self.K, max(self._first, rounds * threads))
-        if rows == self._first and self._least < self._first:
-            # not even the first batch is expected to fit: as many as do
-            fit = int(left // slowest) * threads
-            rows = max(self._least, min(self._first, fit))
+        if rows == self._first:
+            rows = self._yielded(budget_end) or rows
         t0 = time.perf_counter()
         self._rollout(0, rows)
         t1 = time.perf_counter()
@@ -1001,7 +1016,7 @@ class MPPI:
                 rows = end
         return rows
 
-    def _rollout_filled(self, deadline: float) -> int:
+    def _rollout_filled(self, deadline: float, budget_end: float | None = None) -> int:
         """Fill the time to ``deadline`` (perf_counter seconds) less the cost
         evaluation's with rollout calls of shrinking size ("filled"): each runs
         :data:`FILL_SHARE` of the whole rounds (one rollout per thread) still
@@ -1022,8 +1037,7 @@ class MPPI:
             rounds = max(1, int(FILL_SHARE * fit)) if done else int(FILL_SHARE * fit)
             floor = self._first
             if not done and fit * threads < floor:
-                # not even the first batch is expected to fit: as many as do
-                floor = max(self._least, fit * threads)
+                floor = self._yielded(budget_end) or floor
             end = min(self.K, max(floor, done + rounds * threads))
             self._rollout(done, end)
             took = time.perf_counter() - t0
