@@ -19,6 +19,12 @@ the running loop (medians per call, ms): the plant's state for the MPC
 (``mpc_state``), the upper layer's goals, the prediction of the plan's start
 state, the scene refresh, the running cost, the terminal value with the
 observation and the network's forward pass inside it, and the rollout call.
+
+``--realtime`` runs ``gcmpc track --task T --realtime`` instead (the shipped
+real-time run: a time budget, late commands) and splits its cycles into the
+late ones and those on time (means, ms, of the same three parts and the
+rollouts a cycle ran): whether a late cycle's rollouts alone took longer (the
+work) or every part with them (the machine).
 """
 
 from __future__ import annotations
@@ -83,7 +89,13 @@ def _timed_parts(parts: dict[str, list[float]]):
 
 
 def one_task(
-    task: str, duration: float, seed: int, extra: list[str], *, parts: bool = False
+    task: str,
+    duration: float,
+    seed: int,
+    extra: list[str],
+    *,
+    parts: bool = False,
+    realtime: bool = False,
 ) -> dict:
     calls: list[tuple[float, float]] = []
     act = value_mpc.ValueMPC.act
@@ -98,19 +110,34 @@ def one_task(
     try:
         with tempfile.TemporaryDirectory() as tmp:
             argv = ["track", "--task", task, "--duration", str(duration)]
-            argv += ["--seed", str(seed), "--delay-ms", "8", "--latency", "next"]
-            argv += ["--no-video", "--json", "--out", tmp, *extra]
+            argv += ["--seed", str(seed)]
+            argv += ["--realtime"] if realtime else ["--delay-ms", "8"]
+            argv += ["--latency", "next", "--no-video", "--json", "--out", tmp]
+            argv += extra
             timing = _timed_parts(part_times) if parts else contextlib.nullcontext()
             with contextlib.redirect_stdout(io.StringIO()), timing:
                 if gcmpc_main(argv) != 0:
                     raise SystemExit(f"gcmpc {' '.join(argv)} failed")
-            cycle = np.load(Path(tmp) / "episode.npz")["compute_ms"]
+            ep = np.load(Path(tmp) / "episode.npz")
+            cycle, late, used = ep["compute_ms"], ep["late"], ep["samples"]
     finally:
         value_mpc.ValueMPC.act = act
-    step = np.array([c[0] for c in calls])
-    roll = np.array([c[1] for c in calls])
-    n = min(len(cycle), len(step))
-    cycle, step, roll = cycle[:n], step[:n], roll[:n]
+    # the warm-up's calls come first, before the clock: the run's are the last
+    n = min(len(cycle), len(calls))
+    step = np.array([c[0] for c in calls[len(calls) - n :]])
+    roll = np.array([c[1] for c in calls[len(calls) - n :]])
+    cycle, late, used = cycle[:n], late[:n].astype(bool), used[:n]
+    split = {}
+    for name, rows in (("late", late), ("on_time", ~late)):
+        if rows.any():
+            split[name] = {
+                "cycles": int(rows.sum()),
+                "cycle_ms": float(np.mean(cycle[rows])),
+                "rollout_ms": float(np.mean(roll[rows])),
+                "mppi_rest_ms": float(np.mean((step - roll)[rows])),
+                "outside_ms": float(np.mean((cycle - step)[rows])),
+                "rollouts": float(np.mean(used[rows])),
+            }
     return {
         "task": task,
         "cycles": int(n),
@@ -120,6 +147,7 @@ def one_task(
         "outside_ms": float(np.median(cycle - step)),
         "not_rollout_ms": float(np.median(cycle - roll)),
         "parts_ms": {name: float(np.median(v)) for name, v in part_times.items() if v},
+        "late_split": split if realtime else {},
     }
 
 
@@ -134,10 +162,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--parts", action="store_true", help="also time the cycle's pieces apart"
     )
+    ap.add_argument(
+        "--realtime",
+        action="store_true",
+        help="run --realtime (a time budget, late commands) and split the late "
+        "cycles from those on time",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     rows = [
-        one_task(t, args.duration, args.seed, args.flags.split(), parts=args.parts)
+        one_task(
+            t,
+            args.duration,
+            args.seed,
+            args.flags.split(),
+            parts=args.parts,
+            realtime=args.realtime,
+        )
         for t in args.tasks.split(",")
         if t
     ]
@@ -151,6 +192,18 @@ def main(argv: list[str] | None = None) -> int:
             f" | {r['mppi_rest_ms']:.2f} | {r['outside_ms']:.2f} | "
             f"{r['not_rollout_ms']:.2f}"
         )
+    if args.realtime:
+        print(
+            "task | cycles | count | cycle ms | rollout | MPPI rest | outside MPPI "
+            "| rollouts  (means)"
+        )
+        for r in rows:
+            for name, g in r["late_split"].items():
+                print(
+                    f"{r['task']} | {name} | {g['cycles']} | {g['cycle_ms']:.2f} | "
+                    f"{g['rollout_ms']:.2f} | {g['mppi_rest_ms']:.2f} | "
+                    f"{g['outside_ms']:.2f} | {g['rollouts']:.1f}"
+                )
     if args.parts:
         names = list(_part_targets())
         print("task | " + " | ".join(names) + "  (ms per call, medians)")

@@ -28,3 +28,34 @@ def test_parts_times_each_piece_of_a_slope_run_and_unwraps():
     assert after == before
     # without --parts nothing is wrapped or timed apart
     assert bench.one_task("flat", 0.05, 0, ["--samples", "4"])["parts_ms"] == {}
+
+
+def test_realtime_splits_the_late_cycles_from_those_on_time():
+    # every cycle made late on purpose (9 ms of sleep in the prediction, which a
+    # time budget does not count as rollouts), then a run with no sleep
+    import time
+
+    import gcmpc.value_mpc as value_mpc
+
+    predict = value_mpc.ValueMPC.predict
+
+    def slow(self, *args, **kwargs):
+        time.sleep(0.011)
+        return predict(self, *args, **kwargs)
+
+    value_mpc.ValueMPC.predict = slow
+    try:
+        row = bench.one_task("flat", 0.1, 0, ["--samples", "4"], realtime=True)
+    finally:
+        value_mpc.ValueMPC.predict = predict
+    split = row["late_split"]
+    assert sum(g["cycles"] for g in split.values()) == row["cycles"]
+    late = split["late"]
+    # the first cycle predicts nothing (no plan yet): every other one is late,
+    # by the sleep outside MPPI
+    assert late["cycles"] >= row["cycles"] - 1
+    assert late["outside_ms"] >= 11.0 > late["rollout_ms"]
+    assert late["cycle_ms"] >= late["outside_ms"] + late["rollout_ms"]
+    assert 1 <= late["rollouts"] <= 4
+    # the delay-ms form splits nothing
+    assert bench.one_task("flat", 0.05, 0, ["--samples", "4"])["late_split"] == {}
