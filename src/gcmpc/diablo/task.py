@@ -344,7 +344,10 @@ class DiabloTask(Task):
             g[:, 2] = 0.0
         else:
             pos = self.layout.get(sensordata, "base_pos")
-            psi = heading(self.layout, sensordata)
+            if self.obs_yaw == "world":  # o's yaw, the same numbers
+                psi = obs[:, OBS_NAMES.index("yaw")]
+            else:
+                psi = heading(self.layout, sensordata)
             alpha = scene.slope_ahead(pos[:, 0], pos[:, 1], psi)
             np.degrees(alpha, out=g[:, 2])
         return g
