@@ -166,17 +166,20 @@ def test_realtime_latency_modes():
         assert plant.time >= 0.3 - 1e-9 and 0 < ep.metrics.cycles <= 30
 
 
-def test_value_mpc_predicts_the_state_after_the_latency():
+@pytest.mark.parametrize("ms", [6, 10])
+def test_value_mpc_predicts_the_state_after_the_latency(ms):
+    # 6 ms (more than one of the MPC's own 5 ms steps, less than two) and 10 ms
     cfg = ControllerConfig(horizon=10, num_samples=8, nthread=0)
     plant = DiabloPlant(None)
     state = plant.mpc_state().copy()
     with DiabloMPC(cfg) as mpc:
         u = mpc.task.nominal_control(mpc.model)
-        ahead = mpc.predict(state, u, 0.006).copy()
-        assert ahead[0] == pytest.approx(state[0] + 0.006)  # the state's time
-        # the same as the plant itself runs over those 6 ms, to the model's error
+        ahead = mpc.predict(state, u, ms / 1e3).copy()
+        assert ahead[0] == pytest.approx(state[0] + ms / 1e3)  # the state's time
+        assert mpc.model.opt.timestep == cfg.model_dt
+        # the same as the plant itself runs over those ms, to the model's error
         plant.set_command(u)
-        plant.step(6)
+        plant.step(ms)
         after = plant.mpc_state()
         moved = np.abs(after - state).max()
         assert moved > 0

@@ -28,7 +28,11 @@ from gcmpc.mppi import BUDGET_MODES, MPPI, MPPIConfig, MPPIInfo, RolloutBatch
 from gcmpc.task import Task, check_goals
 from gcmpc.value import NumpyValue
 
-#: the step (s) of the model :meth:`ValueMPC.predict` runs ahead with
+#: the step (s) :meth:`ValueMPC.predict` runs ahead with, so that a few
+#: milliseconds of latency are more than zero steps (at the MPC's own step where
+#: the time ahead is a whole number of them, a period, it tracked no better and
+#: spun once in twelve runs: ``docs/realtime.md``, "The prediction on the MPC's
+#: own scene")
 PREDICT_DT = 0.001
 _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -395,7 +399,7 @@ class ValueMPC:
         """Run ``cycles`` control cycles and a prediction from ``state`` towards
         ``goals``, then forget them (:meth:`gcmpc.mppi.MPPI.trial`): the first
         cycles of a process pay for what is made on first use (the predictor's
-        model, buffers, the rollout pool's first calls) and are late in real time,
+        data, buffers, the rollout pool's first calls) and are late in real time,
         at the start of the run, where a late command costs the most. The MPC's
         plan, generator and elites are as before; the rollouts' measured speed,
         which a time budget sizes the cycles by, stays. A real-time run calls it
@@ -410,14 +414,14 @@ class ValueMPC:
         self, state: np.ndarray, u: np.ndarray, duration_s: float
     ) -> np.ndarray:
         """The state ``duration_s`` after ``state`` under the command ``u``, by this
-        MPC's own model at a fine step (``PREDICT_DT``, so that a few milliseconds
-        of latency are more than zero steps): what real-time runs plan from when
-        the command will arrive late (``SimConfig.latency``). The scene is the
-        model's as the last cycle refreshed it (:meth:`prepare`), from that
-        cycle's start state, a period or less from ``state``: a second refresh
-        from ``state`` cost as much as the MPC's own and moved the prediction by
-        micrometres (``docs/realtime.md``, "The prediction on the MPC's own
-        scene"). Returns a buffer of this MPC's (overwritten by the next call)."""
+        MPC's own model at the fine step ``PREDICT_DT``: what real-time runs plan
+        from when the command will arrive late (``SimConfig.latency``). The
+        scene is the model's as the last cycle refreshed it (:meth:`prepare`),
+        from that cycle's start state, a period or less from ``state``: a second
+        refresh from ``state`` cost as much as the MPC's own and moved the
+        prediction by micrometres (``docs/realtime.md``, "The prediction on the
+        MPC's own scene"). Returns a buffer of this MPC's (overwritten by the next
+        call)."""
         if self._predictor is None:
             self._predictor = (
                 mujoco.MjData(self.model),
