@@ -101,6 +101,13 @@ def test_defaults_and_precedence(tmp_path):
     assert cfg.controller.budget_miss_rate == 0.005
     cfg, _ = resolve(_args("--budget-miss-rate", "0"))
     assert cfg.controller.budget_miss_rate is None  # 0: no margin
+    # the floor that yields: off unless asked for (0: off again)
+    assert resolve(_args("--realtime"))[0].controller.budget_least is None
+    cfg, _ = resolve(_args("--realtime", "--budget-least", "4"))
+    assert cfg.controller.budget_least == 4
+    assert cfg.controller.mppi_config().budget_least == 4
+    cfg, _ = resolve(_args("--realtime", "--budget-least", "0"))
+    assert cfg.controller.budget_least is None
     cfg, _ = resolve(_args("--antithetic", "--elites", "2"))
     mppi = cfg.controller.mppi_config()
     assert (mppi.antithetic, mppi.elites) == (True, 2)
@@ -146,6 +153,7 @@ def test_a_scenario_starts_its_reference_as_its_config_says(task):
         (["--horizon", "0"], "horizon must be >= 1"),
         (["--budget-batches", "0"], "budget_batches must be >= 1"),
         (["--budget-miss-rate", "1"], "--budget-miss-rate must be below 1"),
+        (["--budget-least", "-2"], "--budget-least must be >= 0"),
         (["--temperature", "0"], "temperature (beta) must be > 0"),
         (["--elites", "30"], "elites must be 0 or an integer below 29"),
         (["--warmup-cycles", "-1"], "sim.warmup_cycles must be a whole number >= 0"),
