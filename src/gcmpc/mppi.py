@@ -990,7 +990,9 @@ class MPPI:
     ) -> int:
         """Roll out, in one call, as many rows as ``deadline`` (perf_counter
         seconds) less the cost evaluation's time is expected to allow by the
-        recent calls' slowest speed; before anything is measured, the batches in
+        recent calls' slowest speed, at least the first batch, or fewer where
+        the floor yields at ``budget_end`` (the budget itself,
+        :meth:`_yielded`); before anything is measured, the batches in
         turn. With ``refine`` ("refined"), that call fills
         :data:`REFINE_FIRST_SHARE` of the time left, and a second one the rest at
         the speed the first just measured. Returns the rows done."""
@@ -1018,7 +1020,8 @@ class MPPI:
 
     def _rollout_filled(self, deadline: float, budget_end: float | None = None) -> int:
         """Fill the time to ``deadline`` (perf_counter seconds) less the cost
-        evaluation's with rollout calls of shrinking size ("filled"): each runs
+        evaluation's with rollout calls of shrinking size ("filled"; the first
+        call's floor yields at ``budget_end`` as :meth:`_yielded` says): each runs
         :data:`FILL_SHARE` of the whole rounds (one rollout per thread) still
         expected to fit, at least one, the first at least the first batch; the
         first is judged by the recent calls' slowest speed, each later one by the

@@ -219,11 +219,13 @@ def register(subparsers) -> None:
         "--budget-least",
         type=int,
         default=None,
+        metavar="N",
         help="under a time budget: where even the first batch is expected to end "
         "past it (a slow stretch of the machine), a cycle runs as many rollouts "
         "as are expected to fit, at least N (controller.budget_least: the "
         "value's run setting where it has one, else "
-        f"{ControllerConfig.budget_least}; 0: none, the first batch always)",
+        f"{ControllerConfig.budget_least or 'off'}; 0: off, the first batch "
+        "always)",
     )
     p.add_argument(
         "--budget-miss-rate",
