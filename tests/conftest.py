@@ -1,6 +1,20 @@
-"""Shared test fixtures."""
+"""Shared test fixtures, and the loader of the benchmark scripts under test."""
+
+import importlib.util
+from pathlib import Path
 
 import pytest
+
+#: the benchmark scripts (``python benchmarks/NAME.py``), not a package
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load_benchmark(name: str):
+    """``benchmarks/<name>.py`` as a module of that name, for its tests."""
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -1,15 +1,9 @@
 """``benchmarks/cycle_overhead.py --parts``: every piece of the cycle it names is
 called and timed in a real run, and the wrappers come off afterwards."""
 
-import importlib.util
-from pathlib import Path
+from conftest import load_benchmark
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-spec = importlib.util.spec_from_file_location(
-    "cycle_overhead", BENCH / "cycle_overhead.py"
-)
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+bench = load_benchmark("cycle_overhead")
 
 
 def test_parts_times_each_piece_of_a_slope_run_and_unwraps():

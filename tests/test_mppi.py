@@ -921,14 +921,16 @@ def test_a_floor_that_yields_runs_the_rounds_that_fit(least, monkeypatch):
             got = []
             for left in (7.5, 3.5, 0.0):
                 end = clock.now + left
-                got.append(mppi._rollout_sized(end, end, refine=refine))
+                got.append(mppi._rollout_sized(end, refine=refine))
             # judged at the budget itself, not less the margin, and at the
             # recent calls' median speed, not the odd slow call's
             end = clock.now + 3.5
-            got.append(mppi._rollout_sized(end - 3.0, end, refine=refine))
+            mppi.budget_margin = 3.0
+            got.append(mppi._rollout_sized(end - 3.0, refine=refine))
+            mppi.budget_margin = 0.0
             mppi._per_round.extend([1.0, 1.0, 10.0])
             end = clock.now + 7.5  # the slowest says the first batch does not fit
-            got.append(mppi._rollout_sized(end, end, refine=refine))
+            got.append(mppi._rollout_sized(end, refine=refine))
         fits = 6 if least else 10
         floor = least or 10
         # (refined's second call then sizes by the first's speed: 4 more)
@@ -943,11 +945,11 @@ def test_a_floor_that_yields_runs_the_rounds_that_fit(least, monkeypatch):
         got = []
         for left in (16.0, 4.0, 0.0):
             clock.now, clock.calls = 0.0, []
-            got.append((mppi._rollout_filled(left, left), clock.calls))
+            got.append((mppi._rollout_filled(left), clock.calls))
             mppi._per_round.clear()
             mppi._per_round.append(1.0)
-    clock.now, clock.calls = 0.0, []
-    assert mppi._rollout_filled(-2.0, 16.0) == 20  # the margin yields nothing
+    clock.now, clock.calls, mppi.budget_margin = 0.0, [], 18.0
+    assert mppi._rollout_filled(-2.0) == 20  # the margin yields nothing
     assert got[0] == (32, [(0, 20), (20, 26), (26, 28), (28, 30), (30, 32)])
     if least is None:
         assert got[1] == (20, [(0, 20)]) and got[2] == (20, [(0, 20)])

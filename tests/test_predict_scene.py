@@ -1,17 +1,11 @@
 """``benchmarks/predict_scene.py``: the prediction on the MPC's own scene against
 one on a model of its own, refreshed from the state it predicts from."""
 
-import importlib.util
-from pathlib import Path
+from conftest import load_benchmark
 
 import gcmpc.value_mpc as value_mpc
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-spec = importlib.util.spec_from_file_location(
-    "predict_scene", BENCH / "predict_scene.py"
-)
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+bench = load_benchmark("predict_scene")
 
 
 def test_the_two_predictions_agree_and_the_wrapper_comes_off():

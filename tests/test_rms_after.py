@@ -1,17 +1,14 @@
 """``benchmarks/rms_after.py``: the tracking error from a time on, from kept runs."""
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_benchmark
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-spec = importlib.util.spec_from_file_location("rms_after", BENCH / "rms_after.py")
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+bench = load_benchmark("rms_after")
 
 
 def _run(tmp_path, variant, err_before, err_after):

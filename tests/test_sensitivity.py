@@ -1,16 +1,12 @@
 """The closed-loop sensitivity benchmark (``benchmarks/sensitivity.py``)."""
 
-import importlib.util
 import sys
-from pathlib import Path
 
 import numpy as np
+from conftest import BENCHMARKS, load_benchmark
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(BENCH))
-spec = importlib.util.spec_from_file_location("sensitivity", BENCH / "sensitivity.py")
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+sys.path.insert(0, str(BENCHMARKS))  # it imports its sibling scripts
+bench = load_benchmark("sensitivity")
 
 
 def test_parting_per_second_and_first_time_over_the_line():

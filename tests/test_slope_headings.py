@@ -1,15 +1,10 @@
 """The heading benchmark's summary (``benchmarks/slope_headings.py``): the flat-cost
 ratios against the flat value, per heading and pooled."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from conftest import load_benchmark
 
-PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "slope_headings.py"
-spec = importlib.util.spec_from_file_location("slope_headings", PATH)
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+bench = load_benchmark("slope_headings")
 
 
 def _row(value, heading, cost, seed=0, ground="flat", w=1.0):

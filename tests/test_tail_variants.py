@@ -1,17 +1,12 @@
 """``benchmarks/tail.py``'s solver variants change what they name and keep the rest
 of the MPC model's flags."""
 
-import importlib.util
-from pathlib import Path
-
 import mujoco
+from conftest import load_benchmark
 
 from gcmpc.diablo.controller import ControllerConfig
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-spec = importlib.util.spec_from_file_location("tail", BENCH / "tail.py")
-tail = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(tail)
+tail = load_benchmark("tail")
 
 _D = mujoco.mjtDisableBit
 

@@ -1,16 +1,11 @@
 """``benchmarks/tail_work.py``: its solver counts come from the very rollouts MPPI
 ran (the one-step replay lands where the batch rollout did)."""
 
-import importlib.util
-from pathlib import Path
-
 import mujoco
 import numpy as np
+from conftest import load_benchmark
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-spec = importlib.util.spec_from_file_location("tail_work", BENCH / "tail_work.py")
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+bench = load_benchmark("tail_work")
 
 
 def test_the_solver_replay_is_the_batch_rollouts_physics():

@@ -623,11 +623,10 @@ class MPPI:
         self._ends = budget_batch_ends(K, n_b)
         self._first = self._ends[0]  # the rollouts a budgeted cycle runs at least
         #: the fewest a cycle sized by the recent speed may yield to
-        #: (``budget_least``; the first batch where that is None, and in the
-        #: "batches" mode, which sizes nothing)
+        #: (``budget_least``; the first batch where that is None)
         self._least = (
             self._first
-            if cfg.budget_least is None or cfg.budget_mode == "batches"
+            if cfg.budget_least is None
             else min(self._first, int(cfg.budget_least))
         )
         self._all_rows = (
@@ -804,12 +803,10 @@ class MPPI:
             if mode == "batches":
                 K = self._rollout_within(deadline - self.budget_margin)
             elif mode == "filled":
-                K = self._rollout_filled(deadline - self.budget_margin, deadline)
+                K = self._rollout_filled(deadline - self.budget_margin)
             else:
                 refine = mode == "refined"
-                K = self._rollout_sized(
-                    deadline - self.budget_margin, deadline, refine=refine
-                )
+                K = self._rollout_sized(deadline - self.budget_margin, refine=refine)
         t_post = time.perf_counter()
         rollout_time = t_post - t_roll
         S, w, batch = self._S, self._w, self.batch
@@ -973,27 +970,25 @@ class MPPI:
             done = e
         return done
 
-    def _yielded(self, deadline: float | None) -> int | None:
-        """With ``budget_least``: the rows a cycle yields to where the first
-        batch is expected to end past ``deadline``, the budget's own (no
-        margin), at the recent calls' median speed, not their slowest: a slow
-        stretch of the machine, not the odd slow call, makes the floor yield.
-        None: the first batch fits (or the floor never yields)."""
-        if deadline is None or self._least >= self._first:
+    def _yielded(self, deadline: float) -> int | None:
+        """With ``budget_least``: the rows a cycle sized to end at ``deadline``
+        (the budget less its margin) yields to where the first batch is expected
+        to end past the budget itself (no margin), at the recent calls' median
+        speed, not their slowest: a slow stretch of the machine, not the odd
+        slow call, makes the floor yield. None: the first batch fits (or the
+        floor never yields; "batches" never asks, it sizes nothing)."""
+        if self._least >= self._first:
             return None
-        left = deadline - time.perf_counter() - self._post_s
+        left = deadline + self.budget_margin - time.perf_counter() - self._post_s
         fit = int(left // float(np.median(self._per_round))) * max(1, self.nthread)
         return None if fit >= self._first else max(self._least, fit)
 
-    def _rollout_sized(
-        self, deadline: float, budget_end: float | None = None, *, refine: bool = False
-    ) -> int:
+    def _rollout_sized(self, deadline: float, *, refine: bool = False) -> int:
         """Roll out, in one call, as many rows as ``deadline`` (perf_counter
         seconds) less the cost evaluation's time is expected to allow by the
         recent calls' slowest speed, at least the first batch, or fewer where
-        the floor yields at ``budget_end`` (the budget itself,
-        :meth:`_yielded`); before anything is measured, the batches in
-        turn. With ``refine`` ("refined"), that call fills
+        the floor yields (:meth:`_yielded`); before anything is measured, the
+        batches in turn. With ``refine`` ("refined"), that call fills
         :data:`REFINE_FIRST_SHARE` of the time left, and a second one the rest at
         the speed the first just measured. Returns the rows done."""
         if not self._per_round:
@@ -1004,7 +999,7 @@ class MPPI:
         rounds = int(share * left // max(self._per_round))
         rows = min(self.K, max(self._first, rounds * threads))
         if rows == self._first:
-            rows = self._yielded(budget_end) or rows
+            rows = self._yielded(deadline) or rows
         t0 = time.perf_counter()
         self._rollout(0, rows)
         t1 = time.perf_counter()
@@ -1018,10 +1013,10 @@ class MPPI:
                 rows = end
         return rows
 
-    def _rollout_filled(self, deadline: float, budget_end: float | None = None) -> int:
+    def _rollout_filled(self, deadline: float) -> int:
         """Fill the time to ``deadline`` (perf_counter seconds) less the cost
         evaluation's with rollout calls of shrinking size ("filled"; the first
-        call's floor yields at ``budget_end`` as :meth:`_yielded` says): each runs
+        call's floor yields as :meth:`_yielded` says): each runs
         :data:`FILL_SHARE` of the whole rounds (one rollout per thread) still
         expected to fit, at least one, the first at least the first batch; the
         first is judged by the recent calls' slowest speed, each later one by the
@@ -1040,7 +1035,7 @@ class MPPI:
             rounds = max(1, int(FILL_SHARE * fit)) if done else int(FILL_SHARE * fit)
             floor = self._first
             if not done and fit * threads < floor:
-                floor = self._yielded(budget_end) or floor
+                floor = self._yielded(deadline) or floor
             end = min(self.K, max(floor, done + rounds * threads))
             self._rollout(done, end)
             took = time.perf_counter() - t0

@@ -159,11 +159,6 @@ class ValueMPCConfig:
             raise ValueError(
                 f"controller.budget_batches must be >= 1, got {self.budget_batches}"
             )
-        if self.budget_least is not None and self.budget_least < 1:
-            raise ValueError(
-                f"controller.budget_least must be >= 1 rollout, or left out (the "
-                f"first batch always), got {self.budget_least}"
-            )
         one_of("controller.budget_mode", self.budget_mode, BUDGET_MODES)
         # the MPPI fields (temperature, gamma, seed, threads, steps) as MPPI checks
         # them, here rather than when a run first builds its MPPI

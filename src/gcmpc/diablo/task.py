@@ -73,6 +73,8 @@ START_HEADINGS: tuple[str, ...] = get_args(StartHeading)
 #: the default: "state", the ground under each rollout's end, which measured
 #: better than the paper's "goal" (``docs/slope_values.md``)
 DEFAULT_TERMINAL_ALPHA = "state"
+#: the yaw's column in the observation with the world yaw (``OBS_NAMES``)
+_OBS_YAW = OBS_NAMES.index("yaw")
 
 #: The paper's evaluation grids (E1 flat, E2 slope).
 E1_V: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
@@ -345,7 +347,7 @@ class DiabloTask(Task):
         else:
             pos = self.layout.get(sensordata, "base_pos")
             if self.obs_yaw == "world":  # o's yaw, the same numbers
-                psi = obs[:, OBS_NAMES.index("yaw")]
+                psi = obs[:, _OBS_YAW]
             else:
                 psi = heading(self.layout, sensordata)
             alpha = scene.slope_ahead(pos[:, 0], pos[:, 1], psi)
