@@ -214,7 +214,8 @@ def _rollouts(mpc: ValueMPC, K: int, fallen_rows: list[int]) -> RolloutBatch:
 @pytest.mark.parametrize("gamma", [0.99, 0.9])
 def test_the_terminal_value_is_clipped_and_a_fall_gets_the_largest_value(gamma):
     K = 8
-    outputs = np.array([-1e12, -1.0, 0.0, 5.0, 1e12, np.inf, -np.inf, 3.0])
+    # a NaN is undefined: the worst
+    outputs = np.array([-1e12, np.nan, 0.0, 5.0, 1e12, np.inf, -np.inf, 3.0])
     calls = []
 
     def stub(obs, goal):
@@ -234,7 +235,7 @@ def test_the_terminal_value_is_clipped_and_a_fall_gets_the_largest_value(gamma):
         assert calls[-1] == ((K, 20), (2,))
         assert np.all((v >= 0.0) & (v <= mpc.value_max))
         np.testing.assert_array_equal(
-            v, [0.0, 0.0, 0.0, 5.0, mpc.value_max, mpc.value_max, 0.0, 3.0]
+            v, [0.0, mpc.value_max, 0.0, 5.0, mpc.value_max, mpc.value_max, 0.0, 3.0]
         )
         # a rollout that ends fallen gets exactly c_max / (1 - gamma), whatever V
         # says there (here a cheap 0, 5 and 3)
@@ -244,7 +245,7 @@ def test_the_terminal_value_is_clipped_and_a_fall_gets_the_largest_value(gamma):
         v = mpc._terminal(batch)
         assert np.all(v[fell] == mpc.value_max)
         np.testing.assert_array_equal(
-            np.delete(v, fell), [0.0, 0.0, mpc.value_max, mpc.value_max, 0.0]
+            np.delete(v, fell), [0.0, mpc.value_max, mpc.value_max, mpc.value_max, 0.0]
         )
     finally:
         mpc.close()

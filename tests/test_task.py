@@ -12,9 +12,11 @@ from gcmpc.diablo.cost import (
     SensorLayout,
     base_height_above_wheels,
     dist,
+    fallen,
     forward_speed,
     observation,
     quat_to_rpy,
+    stage_cost,
     tilt,
     yaw_rate,
 )
@@ -217,3 +219,58 @@ def test_running_cost_is_the_stage_cost_plus_the_chosen_control_term():
         kind="flat", cost=CostConfig(control_cost="cross", control_weight=0)
     )
     np.testing.assert_array_equal(off.running_cost(batch), stage)
+
+
+def _random_sd(layout, shape, seed=0):
+    """Sensor data of random unit base orientations, heights around the stance."""
+    rng = np.random.default_rng(seed)
+    sd = rng.normal(size=shape + (layout.nsensordata,))
+    q = rng.normal(size=shape + (4,))
+    a = layout.slots["base_quat"][0]
+    sd[..., a : a + 4] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    sd[..., layout.slots["base_pos"][0] + 2] = rng.uniform(0.0, 0.4, size=shape)
+    return sd
+
+
+def test_rows_gather_the_named_entries_as_get_reads_them():
+    L = _layout()
+    # a rollout batch's sensor data: every other step of a longer buffer
+    sd = _random_sd(L, (5, 13))[:, ::2]
+    spec = ("base_quat", ("base_pos", 2), ("left_axle_linvel", 0))
+    rows = L.rows(sd, spec)
+    assert rows.shape == (6,) + sd.shape[:-1] and rows.flags.c_contiguous
+    want = [L.get(sd, "base_quat")[..., i] for i in range(4)]
+    want += [L.get(sd, "base_pos")[..., 2], L.get(sd, "left_axle_linvel")[..., 0]]
+    for row, col in zip(rows, want, strict=True):
+        np.testing.assert_array_equal(row, col)
+    # one state, and the same spec again (its index made once)
+    np.testing.assert_array_equal(L.rows(sd[2, 3], spec), rows[:, 2, 3])
+
+
+@pytest.mark.parametrize("shape", [(6, 35), (7,), ()])
+def test_stage_cost_and_fall_test_are_their_terms_of_the_named_functions(shape):
+    """The running cost reads its sensors in one gather: the same numbers as the
+    terms' own functions give, on a batch, a row of end states and one state."""
+    L, cfg = _layout(), CostConfig()
+    sd = _random_sd(L, shape, seed=1)
+    goals = np.random.default_rng(2).normal(size=shape + (3,))
+    want = cfg.w_v * dist(forward_speed(L, sd), goals[..., 0], cfg.beta_v)
+    want += cfg.w_w * dist(yaw_rate(L, sd), goals[..., 1], cfg.beta_w)
+    want += cfg.w_tip * (base_height_above_wheels(L, sd) < cfg.z_th)
+    np.testing.assert_array_equal(stage_cost(L, sd, goals, cfg), want)
+    down = fallen(L, sd, cfg)
+    np.testing.assert_array_equal(
+        down, (base_height_above_wheels(L, sd) < cfg.z_fall) | (tilt(L, sd) > 1.0)
+    )
+    assert 0 < np.mean(down) < 1 or shape == ()
+
+
+def test_fall_test_at_the_tilt_bound():
+    """Tilted just short of ``max_tilt`` stands, just past it has fallen, and
+    upside down too (the tilt's cosine -1)."""
+    L, cfg = _layout(), CostConfig()
+    tilts = cfg.max_tilt + np.array([-1e-9, 1e-9, math.pi - cfg.max_tilt])
+    q = np.zeros((3, 4))
+    q[:, 0], q[:, 1] = np.cos(tilts / 2), np.sin(tilts / 2)  # about x
+    sd = np.stack([_sd(L, base_quat=qi, base_pos=[0, 0, 0.3]) for qi in q])
+    np.testing.assert_array_equal(fallen(L, sd, cfg), [False, True, True])

@@ -852,7 +852,9 @@ class MPPI:
             # U <- sum_k w_k (U + eps_k) = sum_k w_k u_k: a convex combination, so
             # it stays inside the bounds up to rounding.
             np.matmul(w, controls.reshape(K, -1), out=U.reshape(-1))
-            np.clip(U, self.u_min, self.u_max, out=U)
+            if self._bounded:  # np.clip's numbers, for less than its call costs
+                np.minimum(U, self.u_max, out=U)
+                np.maximum(U, self.u_min, out=U)
         else:  # every rollout diverged: keep U, report the failure as inf
             w[...] = 1.0 / K
             cost = math.inf

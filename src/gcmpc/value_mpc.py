@@ -336,8 +336,10 @@ class ValueMPC:
                 np.std(vals, axis=0, out=spread)
                 spread *= self.config.ensemble_kappa
                 v += spread
-        np.nan_to_num(v, copy=False, nan=self.value_max)  # an undefined V: the worst
-        np.clip(v, 0.0, self.value_max, out=v)
+        # an undefined V: the worst; an infinite one the bound on its side
+        np.copyto(v, self.value_max, where=np.isnan(v))
+        np.minimum(v, self.value_max, out=v)
+        np.maximum(v, 0.0, out=v)
         v[self.task.fallen(sd)] = self.value_max
         if self._support is not None:  # unfamiliar end states: the worst
             self._guard(o, v)

@@ -25,6 +25,7 @@ angular velocity). The control cost ``c_u`` uses MPPI's ``Sigma^-1`` metric; wha
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -75,8 +76,9 @@ class SensorLayout:
     nsensordata: int
 
     def __post_init__(self) -> None:
-        # columns() per tuple of names, made once
+        # columns() per tuple of names and rows() per spec, made once
         object.__setattr__(self, "_columns", {})
+        object.__setattr__(self, "_rows", {})
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel) -> SensorLayout:
@@ -108,6 +110,25 @@ class SensorLayout:
             cols = self._columns[names] = np.array([self.slots[n][0] for n in names])
         return cols
 
+    def rows(self, sensordata: np.ndarray, spec: tuple) -> np.ndarray:
+        """The sensor entries ``spec`` names (a sensor's name for all its
+        entries, ``(name, i)`` for its ``i``-th) gathered in one indexing, one
+        contiguous row each: shape ``(n,) + sensordata.shape[:-1]``. The rows are
+        the same numbers as :meth:`get`'s columns; arithmetic on them makes no
+        strided passes over ``sensordata`` (index arrays made once per spec)."""
+        idx = self._rows.get(spec)
+        if idx is None:
+            cols = []
+            for item in spec:
+                name, i = (item, None) if isinstance(item, str) else item
+                start, size = self.slots[name]
+                cols += range(start, start + size) if i is None else [start + i]
+            idx = self._rows[spec] = np.array(cols)
+        nd = sensordata.ndim
+        if nd == 1:
+            return sensordata[idx]
+        return sensordata.transpose((nd - 1, *range(nd - 1)))[idx]
+
     def get(self, sensordata: np.ndarray, name: str) -> np.ndarray:
         """``sensordata[..., slot]``; a size-1 sensor loses its last axis."""
         start, size = self.slots[name]
@@ -116,21 +137,39 @@ class SensorLayout:
         return sensordata[..., start : start + size]
 
 
+def _clip_unit(x: np.ndarray) -> np.ndarray:
+    """``x`` clipped into [-1, 1] (``np.clip``'s numbers at a fraction of its
+    call's cost on a few dozen entries)."""
+    return np.maximum(np.minimum(x, 1.0), -1.0)
+
+
+def _yaw_of(qw, qx, qy, qz) -> np.ndarray:
+    """ZYX yaw of the unit quaternions with components ``(qw, qx, qy, qz)``."""
+    return np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
 def quat_to_rpy(quat: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Roll, pitch, yaw (ZYX Euler) of unit quaternions ``(..., 4)``, (w, x, y, z);
     into ``out`` (``(..., 3)``, e.g. a view of a wider array) if given."""
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
     if out is None:
         out = np.empty(quat.shape[:-1] + (3,))
-    np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y), out=out[..., 0])
-    np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0), out=out[..., 1])
-    np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z), out=out[..., 2])
+    _rpy_of(quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3], out)
     return out
 
 
+def _rpy_of(qw, qx, qy, qz, out: np.ndarray) -> None:
+    """:func:`quat_to_rpy` from the components, into ``out`` (``(..., 3)``)."""
+    np.arctan2(
+        2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy), out=out[..., 0]
+    )
+    np.arcsin(_clip_unit(2.0 * (qw * qy - qz * qx)), out=out[..., 1])
+    np.arctan2(
+        2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz), out=out[..., 2]
+    )
+
+
 def _yaw(quat: np.ndarray) -> np.ndarray:
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return _yaw_of(quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3])
 
 
 def heading(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
@@ -138,37 +177,76 @@ def heading(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
     return _yaw(layout.get(sd, "base_quat"))
 
 
+def _height_of(z_base, z_left, z_right) -> np.ndarray:
+    return z_base - 0.5 * (z_left + z_right)
+
+
 def base_height_above_wheels(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
     """``z_base - mean(z_axle)`` (m), shape ``sd.shape[:-1]``."""
-    zl = layout.get(sd, "left_axle_pos")[..., 2]
-    zr = layout.get(sd, "right_axle_pos")[..., 2]
-    return layout.get(sd, "base_pos")[..., 2] - 0.5 * (zl + zr)
+    return _height_of(
+        layout.get(sd, "base_pos")[..., 2],
+        layout.get(sd, "left_axle_pos")[..., 2],
+        layout.get(sd, "right_axle_pos")[..., 2],
+    )
+
+
+def _forward_of(qw, qx, qy, qz, vx, vy) -> np.ndarray:
+    yaw = _yaw_of(qw, qx, qy, qz)
+    return np.cos(yaw) * vx + np.sin(yaw) * vy
 
 
 def forward_speed(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
     """Base velocity along its horizontal heading (m/s)."""
-    yaw = _yaw(layout.get(sd, "base_quat"))
+    q = layout.get(sd, "base_quat")
     v = layout.get(sd, "base_linvel")
-    return np.cos(yaw) * v[..., 0] + np.sin(yaw) * v[..., 1]
+    return _forward_of(q[..., 0], q[..., 1], q[..., 2], q[..., 3], v[..., 0], v[..., 1])
+
+
+def _yaw_rate_of(qw, qx, qy, qz, gx, gy, gz) -> np.ndarray:
+    # third row of the rotation matrix body -> world
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    return r20 * gx + r21 * gy + r22 * gz
 
 
 def yaw_rate(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
     """World-z component of the base's angular velocity (rad/s)."""
     q = layout.get(sd, "base_quat")
     g = layout.get(sd, "base_gyro")
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    # third row of the rotation matrix body -> world
-    r20 = 2.0 * (x * z - w * y)
-    r21 = 2.0 * (y * z + w * x)
-    r22 = 1.0 - 2.0 * (x * x + y * y)
-    return r20 * g[..., 0] + r21 * g[..., 1] + r22 * g[..., 2]
+    return _yaw_rate_of(
+        q[..., 0], q[..., 1], q[..., 2], q[..., 3], g[..., 0], g[..., 1], g[..., 2]
+    )
+
+
+def _up_of(qx, qy) -> np.ndarray:
+    """The world z component of the base's z axis: the cosine of its tilt."""
+    return 1.0 - 2.0 * (qx * qx + qy * qy)
 
 
 def tilt(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
     """Angle (rad) between the base's z axis and the world's z axis."""
     q = layout.get(sd, "base_quat")
-    cz = 1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2)
-    return np.arccos(np.clip(cz, -1.0, 1.0))
+    return np.arccos(_clip_unit(_up_of(q[..., 1], q[..., 2])))
+
+
+#: the heights of the base and of the two wheel axles, as :meth:`SensorLayout.rows`
+#: names them
+_HEIGHTS = (("base_pos", 2), ("left_axle_pos", 2), ("right_axle_pos", 2))
+#: what the running cost reads, gathered in one indexing: the base's orientation,
+#: its horizontal velocity, its gyro and the heights
+_COST_ROWS = ("base_quat", ("base_linvel", 0), ("base_linvel", 1), "base_gyro") + (
+    _HEIGHTS
+)
+#: what the tip-over test reads: the orientation's x, y and the heights
+_FALL_ROWS = (("base_quat", 1), ("base_quat", 2)) + _HEIGHTS
+#: what the observation reads but the gyro and the leg and wheel columns
+_OBS_ROWS = (
+    "base_quat",
+    "base_linvel",
+    "left_axle_linvel",
+    "right_axle_linvel",
+) + _HEIGHTS
 
 
 def observation(
@@ -192,20 +270,22 @@ def observation(
         out = np.empty(shape)
     elif out.shape != shape:
         raise ValueError(f"out has shape {out.shape}, expected {shape}")
-    g = layout.get
+    (qw, qx, qy, qz, vx, vy, vz, lvx, lvy, lvz, rvx, rvy, rvz, zb, zl, zr) = (
+        layout.rows(sd, _OBS_ROWS)
+    )
     k = 7 if yaw else 6  # roll, pitch (and yaw)
     # roll, pitch, yaw straight into o's columns 4-6; without the yaw, the gyro
     # below takes column 6 once the heading's cos and sin are read from it
-    psi = quat_to_rpy(g(sd, "base_quat"), out=out[..., 4:7])[..., 2]
+    _rpy_of(qw, qx, qy, qz, out[..., 4:7])
+    psi = out[..., 6]
     c, s = np.cos(psi), np.sin(psi)
-    dv = g(sd, "base_linvel") - 0.5 * (
-        g(sd, "left_axle_linvel") + g(sd, "right_axle_linvel")
-    )
-    out[..., 0] = base_height_above_wheels(layout, sd)
-    out[..., 1] = c * dv[..., 0] + s * dv[..., 1]
-    out[..., 2] = -s * dv[..., 0] + c * dv[..., 1]
-    out[..., 3] = dv[..., 2]
-    out[..., k : k + 3] = g(sd, "base_gyro")
+    dx = vx - 0.5 * (lvx + rvx)
+    dy = vy - 0.5 * (lvy + rvy)
+    out[..., 0] = _height_of(zb, zl, zr)
+    out[..., 1] = c * dx + s * dy
+    out[..., 2] = -s * dx + c * dy
+    out[..., 3] = vz - 0.5 * (lvz + rvz)
+    out[..., k : k + 3] = layout.get(sd, "base_gyro")
     out[..., k + 3 :] = sd[..., layout.columns(OBS_NAMES[10:])]
     return out
 
@@ -256,12 +336,12 @@ def stage_cost(
     layout: SensorLayout, sd: np.ndarray, goals: np.ndarray, cfg: CostConfig
 ) -> np.ndarray:
     """The state part of the running cost: ``sd (..., nsd)``, ``goals (..., >= 2)``."""
-    v = forward_speed(layout, sd)
-    w = yaw_rate(layout, sd)
-    z = base_height_above_wheels(layout, sd)
+    qw, qx, qy, qz, vx, vy, gx, gy, gz, zb, zl, zr = layout.rows(sd, _COST_ROWS)
+    v = _forward_of(qw, qx, qy, qz, vx, vy)
+    w = _yaw_rate_of(qw, qx, qy, qz, gx, gy, gz)
     c = cfg.w_v * dist(v, goals[..., 0], cfg.beta_v)
     c += cfg.w_w * dist(w, goals[..., 1], cfg.beta_w)
-    c += cfg.w_tip * (z < cfg.z_th)
+    c += cfg.w_tip * (_height_of(zb, zl, zr) < cfg.z_th)
     return c
 
 
@@ -271,7 +351,9 @@ def max_stage_cost(cfg: CostConfig) -> float:
 
 
 def fallen(layout: SensorLayout, sd: np.ndarray, cfg: CostConfig) -> np.ndarray:
-    """Tip-over: base too low above the wheels (``z_fall``) or too tilted."""
-    return (base_height_above_wheels(layout, sd) < cfg.z_fall) | (
-        tilt(layout, sd) > cfg.max_tilt
+    """Tip-over: base too low above the wheels (``z_fall``) or too tilted
+    (``max_tilt``: the tilt's cosine below its cosine)."""
+    qx, qy, zb, zl, zr = layout.rows(sd, _FALL_ROWS)
+    return (_height_of(zb, zl, zr) < cfg.z_fall) | (
+        _up_of(qx, qy) < math.cos(cfg.max_tilt)
     )
