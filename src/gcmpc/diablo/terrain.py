@@ -92,8 +92,19 @@ def _set(obj: Any, name: str, value: Any) -> None:
     object.__setattr__(obj, name, value)
 
 
+def _broadcast(*values: ArrayLike) -> list[FloatArray]:
+    """``values`` as float arrays of their broadcast shape (arrays of one shape
+    as they are: the MPC's queries, for which ``np.broadcast_arrays`` cost more
+    than the terrain's arithmetic)."""
+    arrays = [np.asarray(v, float) for v in values]
+    shape = arrays[0].shape
+    if all(a.shape == shape for a in arrays):
+        return arrays
+    return np.broadcast_arrays(*arrays)
+
+
 def _xy(x: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    xa, ya = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    xa, ya = _broadcast(x, y)
     return xa, ya
 
 
@@ -282,10 +293,8 @@ class Terrain(abc.ABC):
 
         ``atan(dh/dx cos(yaw) + dh/dy sin(yaw))``, broadcast over x, y and yaw.
         """
-        xa, ya, yawa = np.broadcast_arrays(
-            np.asarray(x, float), np.asarray(y, float), np.asarray(yaw, float)
-        )
-        gx, gy = self.gradient(xa, ya)
+        xa, ya, yawa = _broadcast(x, y, yaw)
+        gx, gy = self._gradient(xa, ya)
         return np.arctan(gx * np.cos(yawa) + gy * np.sin(yawa))
 
     def gradient(self, x: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray]:
