@@ -118,6 +118,17 @@ def test_height_broadcasts() -> None:
     h = terrain.height(np.zeros((3, 1)), np.zeros((1, 4)))
     assert h.shape == (3, 4)
     assert terrain.slope_ahead(0.0, 0.0, np.zeros(5)).shape == (5,)
+    # arrays of one shape (the MPC's queries, which skip the broadcast) give the
+    # numbers their broadcast does, and stay the caller's, unchanged
+    x, y = np.linspace(-3, 3, 6), np.linspace(-5, 1, 6)
+    yaw = np.full(6, 0.7)
+    before = (x.copy(), y.copy(), yaw.copy())
+    np.testing.assert_array_equal(
+        terrain.slope_ahead(x, y, yaw),
+        terrain.slope_ahead(x, y[:, None], 0.7).diagonal(),
+    )
+    for a, b in zip((x, y, yaw), before, strict=True):
+        np.testing.assert_array_equal(a, b)
     assert float(Slope(10.0).height(1.0, 0.0)) == pytest.approx(
         math.tan(math.radians(10))
     )
