@@ -332,6 +332,10 @@ def test_plan_is_kanayama_along_the_predicted_unicycle():
     np.testing.assert_allclose(
         plan.refs, np.stack(ref.at(3.0 + np.arange(H + 1) * DT), -1)
     )
+    # the control loop's goals() are the plan's goals, bit for bit
+    np.testing.assert_array_equal(
+        planner.goals(3.0, (0.4, -0.3, 1.0), H=H, dt=DT), plan.goals
+    )
 
 
 def test_goal_planner_clips_to_goal_ranges():

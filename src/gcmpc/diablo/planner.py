@@ -518,7 +518,7 @@ def _slope_deg(slope_fn: SlopeFn, xs: Any, ys: Any, ps: Any) -> np.ndarray:
             f"slope_fn returned shape {alpha.shape} for {np.shape(xs)} poses; it must "
             "return one slope angle (radians) per pose."
         )
-    if not np.all(np.isfinite(alpha)):
+    if not np.isfinite(alpha).all():
         raise ValueError("slope_fn returned non-finite slope angles.")
     return np.degrees(alpha)
 
@@ -624,6 +624,18 @@ class GoalPlanner:
         Returns:
             A :class:`GoalPlan`.
         """
+        goals, poses, ref_cols = self._solve(t, pose, H, dt)
+        return GoalPlan(goals=goals, poses=poses, refs=np.stack(ref_cols, axis=-1))
+
+    def goals(self, t: float, pose: Any, *, H: int, dt: float) -> np.ndarray:
+        """``(H + 1, goal_dim)`` goals for knots at ``t + k dt``; see :meth:`plan`
+        (the control loop's every cycle: no :class:`GoalPlan` made)."""
+        return self._solve(t, pose, H, dt)[0]
+
+    def _solve(
+        self, t: float, pose: Any, H: int, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """The goals, the predicted poses and the reference's columns."""
         H, dt = _check_horizon(H, dt)
         t = real("t", t)
         x, y, p = _check_pose(pose)
@@ -678,11 +690,7 @@ class GoalPlanner:
                 goals[:, 2] = _slope_deg(
                     self.slope_fn, poses[:, 0], poses[:, 1], poses[:, 2]
                 )
-        return GoalPlan(goals=goals, poses=poses, refs=np.stack(ref_cols, axis=-1))
-
-    def goals(self, t: float, pose: Any, *, H: int, dt: float) -> np.ndarray:
-        """``(H + 1, goal_dim)`` goals for knots at ``t + k dt``; see :meth:`plan`."""
-        return self.plan(t, pose, H=H, dt=dt).goals
+        return goals, poses, ref_cols
 
 
 # --- simulation
