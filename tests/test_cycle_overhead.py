@@ -25,7 +25,7 @@ def test_parts_times_each_piece_of_a_slope_run_and_unwraps():
 
 
 def test_realtime_splits_the_late_cycles_from_those_on_time():
-    # every cycle made late on purpose (9 ms of sleep in the prediction, which a
+    # every cycle made late on purpose (11 ms of sleep in the prediction, which a
     # time budget does not count as rollouts), then a run with no sleep
     import time
 
@@ -46,9 +46,11 @@ def test_realtime_splits_the_late_cycles_from_those_on_time():
     assert sum(g["cycles"] for g in split.values()) == row["cycles"]
     late = split["late"]
     # the first cycle predicts nothing (no plan yet): every other one is late,
-    # by the sleep outside MPPI
-    assert late["cycles"] >= row["cycles"] - 1
-    assert late["outside_ms"] >= 11.0 > late["rollout_ms"]
+    # by the sleep outside MPPI; on a busy machine the first can be late too,
+    # without the sleep, so the late cycles' mean holds the sleep in all but one
+    n = late["cycles"]
+    assert n >= row["cycles"] - 1
+    assert late["outside_ms"] >= 11.0 * (n - 1) / n > late["rollout_ms"]
     assert late["cycle_ms"] >= late["outside_ms"] + late["rollout_ms"]
     assert 1 <= late["rollouts"] <= 4
     # the delay-ms form splits nothing

@@ -293,6 +293,34 @@ def test_cli_train_and_refused_resume(tmp_path, capsys):
     assert "refusing to resume" in capsys.readouterr().err
 
 
+def test_a_stop_while_the_curve_is_drawn_waits_until_the_save_is_done(
+    tmp_path, monkeypatch
+):
+    """A Ctrl-C that lands in the learning curve's drawing (where the plotting
+    library's first use imports extension modules, and an import cut short fails
+    as an ImportError) waits until the episode's files are written, then stops."""
+    import os
+    import signal
+
+    import gcmpc.rundir as rundir
+
+    drawn = []
+    curve = rundir.plot_learning_curve
+
+    def stopped_midway(log, path, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # the stop lands here
+        drawn.append(len(log))
+        curve(log, path, **kwargs)
+
+    monkeypatch.setattr(rundir, "plot_learning_curve", stopped_midway)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(episodes=3).make_task(), tiny(episodes=3), tmp_path)
+    assert drawn == [1]  # the first episode's save, drawn to its end
+    assert (tmp_path / "learning_curve.png").is_file()
+    for name in ("train_log.jsonl", "value.npz", STATE_FILE):
+        assert (tmp_path / name).is_file(), name
+
+
 @pytest.mark.slow
 def test_sigterm_stops_like_ctrl_c_and_resume_goes_on(tmp_path):
     import json

@@ -111,7 +111,8 @@ def defer_sigint() -> Iterator[None]:
 def save_run(trainer: Trainer, out: Path) -> None:
     """Training state, value checkpoint, logs and the learning curve, each atomic.
 
-    The training state is written first and is the source of truth on resume.
+    The training state is written first and is the source of truth on resume; a
+    Ctrl-C or SIGTERM meanwhile waits until all of them are written.
     """
     with defer_sigint():
         save_training_state(out / STATE_FILE, trainer.state_dict())
@@ -124,7 +125,10 @@ def save_run(trainer: Trainer, out: Path) -> None:
                 out / EVAL_LOG_FILE,
                 "".join(json.dumps(r) + "\n" for r in trainer.eval_log),
             )
-    plot_learning_curve(trainer.log, out / CURVE_FILE, eval_log=trainer.eval_log)
+        # the curve too: a stop that lands in the plotting library's first use
+        # (an extension module's import, e.g. the Agg renderer's) fails as an
+        # ImportError, not as the stop
+        plot_learning_curve(trainer.log, out / CURVE_FILE, eval_log=trainer.eval_log)
 
 
 def rolling_mean(x: np.ndarray, window: int) -> np.ndarray:

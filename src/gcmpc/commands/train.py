@@ -214,14 +214,6 @@ def run(args: argparse.Namespace) -> int:
     # rollout pool; one thread also keeps the updates reproducible across machines
     torch.set_num_threads(1)
 
-    # the learning curve's plotting library, loaded before a stop can land in its
-    # first import at the first save (an extension module's import cut short fails
-    # as an ImportError, not as the stop)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot  # noqa: F401
-
     def _terminate(signum, frame):
         raise KeyboardInterrupt
 
