@@ -201,6 +201,34 @@ def test_an_interrupted_run_resumes_with_only_the_missing_episodes(tmp_path, val
     assert third.ran == 4
 
 
+def test_a_stop_while_the_report_is_drawn_waits_until_it_is_written(
+    tmp_path, values, monkeypatch
+):
+    """A Ctrl-C that lands in a report figure's drawing (where a first import cut
+    short fails as an ImportError) waits until the report is written, then stops."""
+    import os
+    import signal
+
+    from gcmpc.experiments import e3
+
+    drawn = []
+    draw = e3.draw
+
+    def stopped_midway(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # the stop lands here
+        drawn.append(True)
+        return draw(*args, **kwargs)
+
+    monkeypatch.setattr(e3, "draw", stopped_midway)
+    out = tmp_path / "rep"
+    with pytest.raises(KeyboardInterrupt):
+        rp.reproduce(out, budget=TINY, values=values, sections=("e3",))
+    assert drawn == [True]
+    assert (out / "e3.png").is_file()
+    assert "e3" in json.loads((out / "report.json").read_text())["sections"]
+    assert (out / "report.md").is_file()
+
+
 def test_cache_keys_ignore_options_left_at_their_defaults():
     """An option added with a default that keeps the old behaviour must not
     invalidate the episodes already kept; setting it must."""

@@ -50,6 +50,7 @@ from gcmpc.experiments.cache import EpisodeCache
 from gcmpc.experiments.e3 import MODEL_DT as E3_MODEL_DT
 from gcmpc.machine import cpu_name
 from gcmpc.machine import describe as describe_machine
+from gcmpc.rundir import defer_sigint
 from gcmpc.value import read_checkpoint, value_digest
 
 SECTIONS: tuple[str, ...] = ("e1", "e2", "e3", "e4", "e5")
@@ -970,29 +971,33 @@ def reproduce(
             executor.close()
     timing = _timing_pass(timing_jobs, cache, tick, retime=retime)
 
-    report: dict[str, Any] = {
-        "config": to_dict(cfg),
-        "machine": describe_machine(),
-        "sections": {},
-        "episodes_reused": len(items) - len(todo),
-        "timing_pass": timing_provenance(timing),
-    }
-    if earlier is not None:
-        report["earlier"] = _earlier_part(earlier, str(compare))
-    k = 0
-    for name, sec in secs.items():
-        rs = results[k : k + len(sec.items)]
-        k += len(sec.items)
-        doc: dict[str, Any] = {"missing": sec.missing, "notes": sec.notes}
-        sec.context["timing"] = timing.get(name, [])
-        doc.update(SECTION_KINDS[name].finish(sec, rs, ctx))
-        doc["episodes"] = len(rs)
-        report["sections"][name] = doc
-    report["wall_s"] = time.perf_counter() - t0
-    import json
+    # the report (figures, report.json, report.md) as one piece: a stop that lands
+    # meanwhile, e.g. in a figure's first import (which fails as an ImportError,
+    # not as the stop), waits until it is written
+    with defer_sigint():
+        report: dict[str, Any] = {
+            "config": to_dict(cfg),
+            "machine": describe_machine(),
+            "sections": {},
+            "episodes_reused": len(items) - len(todo),
+            "timing_pass": timing_provenance(timing),
+        }
+        if earlier is not None:
+            report["earlier"] = _earlier_part(earlier, str(compare))
+        k = 0
+        for name, sec in secs.items():
+            rs = results[k : k + len(sec.items)]
+            k += len(sec.items)
+            doc: dict[str, Any] = {"missing": sec.missing, "notes": sec.notes}
+            sec.context["timing"] = timing.get(name, [])
+            doc.update(SECTION_KINDS[name].finish(sec, rs, ctx))
+            doc["episodes"] = len(rs)
+            report["sections"][name] = doc
+        report["wall_s"] = time.perf_counter() - t0
+        import json
 
-    atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
-    atomic_write_text(out / "report.md", markdown(report))
+        atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
+        atomic_write_text(out / "report.md", markdown(report))
     report["files"] = {
         "report": str(out / "report.md"),
         "json": str(out / "report.json"),
