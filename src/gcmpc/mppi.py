@@ -553,7 +553,7 @@ class MPPI:
         self._u_nominal = None
         if cfg.u_nominal is not None:
             self._u_nominal = _control_vector(cfg.u_nominal, nu, "u_nominal")
-            np.clip(self._u_nominal, self.u_min, self.u_max, out=self._u_nominal)
+            self._bound(self._u_nominal)
 
         self.discount = cfg.gamma ** np.arange(H, dtype=float)
         self.terminal_discount = float(cfg.gamma**H)
@@ -662,7 +662,7 @@ class MPPI:
             self._U[...] = fill
         else:
             self._U[...] = self._check_sequence(U, "U")
-        np.clip(self._U, self.u_min, self.u_max, out=self._U)
+        self._bound(self._U)
         self._n_elite = 0
         if seed is not None:
             self.rng = np.random.default_rng(seed)
@@ -748,7 +748,7 @@ class MPPI:
         self.batch.goals = self._check_goals(goals)
         if nominal is not None:
             self._U[...] = self._check_sequence(nominal, "nominal")
-            np.clip(self._U, self.u_min, self.u_max, out=self._U)
+            self._bound(self._U)
         if self._pool is None:
             raise RuntimeError("MPPI.step called after close()")
 
@@ -776,9 +776,7 @@ class MPPI:
         if self.config.include_nominal:
             noise[0] = 0.0
         np.add(U, noise, out=controls)
-        if self._bounded:
-            np.minimum(controls, self.u_max, out=controls)
-            np.maximum(controls, self.u_min, out=controls)
+        if self._bound(controls):
             np.subtract(controls, U, out=noise)
         n_e = self._n_elite
         if n_e:  # the last cycle's best, shifted, sampled again
@@ -852,9 +850,7 @@ class MPPI:
             # U <- sum_k w_k (U + eps_k) = sum_k w_k u_k: a convex combination, so
             # it stays inside the bounds up to rounding.
             np.matmul(w, controls.reshape(K, -1), out=U.reshape(-1))
-            if self._bounded:  # np.clip's numbers, for less than its call costs
-                np.minimum(U, self.u_max, out=U)
-                np.maximum(U, self.u_min, out=U)
+            self._bound(U)
         else:  # every rollout diverged: keep U, report the failure as inf
             w[...] = 1.0 / K
             cost = math.inf
@@ -912,6 +908,16 @@ class MPPI:
         return time.perf_counter() - t0
 
     # ----------------------------------------------------------------- helpers
+    def _bound(self, a: np.ndarray) -> bool:
+        """Clip controls ``a`` (..., nu) into the actuators' bounds, in place
+        (``np.clip``'s numbers for less than its call costs on a cycle's few
+        hundred); False, and nothing done, where no actuator is bounded."""
+        if not self._bounded:
+            return False
+        np.minimum(a, self.u_max, out=a)
+        np.maximum(a, self.u_min, out=a)
+        return True
+
     def _rollout(self, a: int = 0, e: int | None = None) -> None:
         """Roll rows ``a:e`` of the control buffer (all K by default) out from
         ``_x0`` into the output buffers."""

@@ -124,9 +124,7 @@ class SensorLayout:
                 start, size = self.slots[name]
                 cols += range(start, start + size) if i is None else [start + i]
             idx = self._rows[spec] = np.array(cols)
-        nd = sensordata.ndim
-        if nd == 1:
-            return sensordata[idx]
+        nd = sensordata.ndim  # the sensors' axis first, then index it
         return sensordata.transpose((nd - 1, *range(nd - 1)))[idx]
 
     def get(self, sensordata: np.ndarray, name: str) -> np.ndarray:
@@ -168,13 +166,10 @@ def _rpy_of(qw, qx, qy, qz, out: np.ndarray) -> None:
     )
 
 
-def _yaw(quat: np.ndarray) -> np.ndarray:
-    return _yaw_of(quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3])
-
-
 def heading(layout: SensorLayout, sd: np.ndarray) -> np.ndarray:
     """The base's yaw in the world (rad), shape ``sd.shape[:-1]``."""
-    return _yaw(layout.get(sd, "base_quat"))
+    q = layout.get(sd, "base_quat")
+    return _yaw_of(q[..., 0], q[..., 1], q[..., 2], q[..., 3])
 
 
 def _height_of(z_base, z_left, z_right) -> np.ndarray:
