@@ -362,8 +362,10 @@ def test_missing_and_corrupt_checkpoints(tmp_path):
         load_checkpoint(missing)
     garbage = tmp_path / "garbage.npz"
     garbage.write_bytes(b"this is not a checkpoint at all")
-    with pytest.raises(ValueError, match="garbage.npz is corrupt"):
+    with pytest.raises(ValueError, match="garbage.npz is corrupt") as e:
         load_checkpoint(garbage)
+    # what it is, not NumPy's advice to unpickle it
+    assert "not an .npz archive" in str(e.value) and "pickle" not in str(e.value)
     good = save_checkpoint(tmp_path / "good.npz", realistic_net(), meta())
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])

@@ -298,6 +298,11 @@ def read_checkpoint(
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"value checkpoint {path} does not exist")
+    if not zipfile.is_zipfile(path):  # np.load would suggest unpickling it
+        raise ValueError(
+            f"value checkpoint {path} is corrupt or not a gcmpc value checkpoint "
+            "(not an .npz archive; gcmpc train writes value.npz)"
+        )
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
