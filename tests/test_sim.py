@@ -332,6 +332,8 @@ def _labelled_run(
     controller_cls=Labelled,
     planner=None,
     goals_from: str = "measured",
+    early_goals: bool = False,
+    planner_ms: float = 0.0,
 ):
     now = [0.0]
     plant = LabelledPlant()
@@ -342,16 +344,27 @@ def _labelled_run(
         latency=latency,
         delay_ms=delay_ms,
         goals_from=goals_from,
+        early_goals=early_goals,
     )
+    inner = Clocked() if planner is None else planner
+    calls = []  # the controller calls made before each call of the upper layer
+
+    class Timed:  # the upper layer, at planner_ms a call on the loop's clock
+        def goals(self, t, pose, *, H, dt):
+            calls.append(controller.n)
+            now[0] += planner_ms * 1e-3
+            return inner.goals(t, pose, H=H, dt=dt)
+
     ep = run_episode(
         plant,
         controller,
-        Clocked() if planner is None else planner,
+        Timed(),
         task=ControllerConfig().task("flat"),
         sim=sim,
         clock=lambda: now[0],
     )
     ep.extra["controller"] = controller
+    ep.extra["planner_calls"] = calls
     return plant.log, ep
 
 
@@ -462,6 +475,67 @@ def test_a_plan_from_a_predicted_state_gets_the_goals_from_there(latency):
         np.testing.assert_allclose(ep.goals[:, 1], x0, atol=1e-3)
     with pytest.raises(ValueError, match="sim.goals_from"):
         SimConfig(goals_from="now")
+
+
+def test_early_goals_are_made_in_the_slack_from_where_the_last_plan_starts():
+    x0 = DiabloPlant(None).pose()[0]
+    runs = {
+        early: _labelled_run("next", 4.0, controller_cls=Ahead, planner=Posed(),
+                             early_goals=early)[1]
+        for early in (False, True)
+    }  # fmt: skip
+    for early, ep in runs.items():
+        c = ep.extra["controller"]
+        assert len(c.goals) == 6 and ep.metrics.deadline_misses == 0
+        for k, goals in enumerate(c.goals):
+            # a period from now either way; from the pose the last plan started
+            # from (the prediction moved it 1 m) or from the pose measured at
+            # the cycle's start (the first two cycles: the first plans from the
+            # state now, without a prediction of the second's start)
+            np.testing.assert_allclose(goals[:, 0], ep.t[k] + 0.01 * np.arange(1, 7))
+            moved = 1.0 if early and k > 1 else 0.0
+            np.testing.assert_allclose(goals[:, 1], x0 + moved, atol=1e-3)
+        np.testing.assert_allclose(ep.goals[:, 0], ep.t)  # the log: the goal now
+    # the controller calls before each call of the upper layer: once a cycle
+    # before its plan, or, early, after the second cycle's plan for the third
+    # cycle and so on (the last for a cycle the episode does not reach)
+    assert runs[False].extra["planner_calls"] == list(range(6))
+    assert runs[True].extra["planner_calls"] == list(range(7))
+    # a late command: the next cycle makes its own goals at its start
+    late = _labelled_run("next", 13.0, controller_cls=Ahead, planner=Posed(),
+                         early_goals=True)[1]  # fmt: skip
+    assert late.metrics.deadline_misses == 5
+    for goals in late.extra["controller"].goals:
+        np.testing.assert_allclose(goals[:, 1], x0, atol=1e-3)
+    # elsewhere it does nothing: "hold" plans from the state now, with its goals
+    hold = [_labelled_run("hold", 4.0, early_goals=e)[1] for e in (False, True)]
+    np.testing.assert_array_equal(hold[0].goals, hold[1].goals)
+    with pytest.raises(ValueError, match="sim.early_goals"):
+        SimConfig(early_goals=True, goals_from="predicted")
+
+
+def test_slack_work_past_the_period_counts_as_the_next_cycles():
+    # the controller takes 6 ms and the upper layer 3: a cycle that makes its
+    # own goals takes 9 ms (the first two); early, the goals end 2 ms into the
+    # next period, which that cycle pays for (2 + 6 ms), and 1 ms into the one
+    # after
+    ep = _labelled_run(
+        "next", 6.0, controller_cls=Ahead, planner_ms=3.0, early_goals=True
+    )[1]
+    np.testing.assert_allclose(ep.compute_ms, [9.0, 9.0, 8.0, 7.0, 6.0, 6.0])
+    assert ep.metrics.deadline_misses == 0
+    ep = _labelled_run("next", 6.0, planner_ms=3.0)[1]
+    np.testing.assert_allclose(ep.compute_ms, 9.0)
+    # with a fixed delay the command is out at that time: 8 + 3 ms, 1 ms past
+    ep = _labelled_run(
+        "next",
+        6.0,
+        delay_ms=8.0,
+        controller_cls=Ahead,
+        planner_ms=3.0,
+        early_goals=True,
+    )[1]
+    np.testing.assert_allclose(ep.compute_ms, [9.0, 9.0, 7.0, 7.0, 7.0, 7.0])
 
 
 def test_a_fixed_delay_replaces_the_measured_compute_time():

@@ -132,6 +132,15 @@ class SimConfig:
     #: 48 seeds (RMS 0.996x per seed, cumulative cost 1.06x for "predicted"), so
     #: the default stays (``docs/realtime.md``, "Goals from the predicted pose")
     goals_from: Literal["measured", "predicted"] = "measured"
+    #: with ``realtime`` and latency "next": once a cycle's command is out and on
+    #: time, the upper layer makes the next cycle's goals in what is left of the
+    #: period, from the pose of the state this cycle planned from (its prediction
+    #: of the next cycle's start), instead of at the next cycle's start from the
+    #: pose measured then: the goals leave the cycle's critical path. Work past
+    #: the period counts as the next cycle's (its compute time and time budget
+    #: include it); a cycle after a late one makes its own goals. Elsewhere it
+    #: does nothing (``docs/realtime.md``, "The goals in the slack")
+    early_goals: bool = False
     #: with ``realtime``: every controller call takes this many milliseconds
     #: instead of its measured compute time, so that a real-time run does not
     #: depend on the machine's speed or load (a robot whose cycle always takes
@@ -158,6 +167,11 @@ class SimConfig:
             )
         one_of("sim.latency", self.latency, LATENCY_MODES)
         one_of("sim.goals_from", self.goals_from, GOALS_FROM)
+        if self.early_goals and self.goals_from != "measured":
+            raise ValueError(
+                "sim.early_goals makes the goals from the pose the last cycle "
+                "predicted, with sim.goals_from = 'measured'; set one of them"
+            )
         if self.delay_ms is not None:
             if not (math.isfinite(self.delay_ms) and self.delay_ms >= 0):
                 raise ValueError(
@@ -513,14 +527,21 @@ def run_episode(
 
     from_predicted = sim.goals_from == "predicted"
 
-    def plan_cycle(t: float, pose: Any, prev_plan: np.ndarray | None):
+    def plan_cycle(
+        t: float,
+        pose: Any,
+        prev_plan: np.ndarray | None,
+        early: np.ndarray | None = None,
+    ):
         """What a cycle plans from: the plant's state now, the state the plan
         starts from (with latency "next" or "predict", where the controller can,
         the one it predicts under the command the plant runs until then; else the
-        state now), the goals (``goals_from``), the goal now for the log (None
-        where the goals start later: the caller asks the upper layer for it
-        outside the timed work), and the clock at the start: the compute time
-        counts the whole framework (state conversion, upper layer, controller)."""
+        state now), the goals (``goals_from``; ``early``: the goals g_0..g_(H+1)
+        the last cycle made for this one, ``sim.early_goals``), the goal now for
+        the log (None where the goals start later: the caller asks the upper
+        layer for it outside the timed work), and the clock at the start: the
+        compute time counts the whole framework (state conversion, upper layer,
+        controller)."""
         tic = clock()
         state = plant.mpc_state()
         lead = 0.0  # s from now to the plan's start
@@ -538,7 +559,9 @@ def run_episode(
             goals = planner.goals(t + lead, plant.pose(start), H=H, dt=dt)
             return state, start, goals, None, tic
         if ahead:  # the plan starts a period from now: g_1..g_(H+1), g_0 first
-            goals = planner.goals(t, pose, H=H + 1, dt=dt)
+            goals = (
+                early if early is not None else planner.goals(t, pose, H=H + 1, dt=dt)
+            )
             return state, start, goals[1:], goals[0], tic
         goals = planner.goals(t, pose, H=H, dt=dt)
         return state, start, goals, goals[0], tic
@@ -638,6 +661,9 @@ def run_episode(
         prev_plan: np.ndarray | None = None  # the last plan (H, nu)
         # the last cycles' delays, in plant steps
         delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
+        early_goals = ahead and sim.early_goals
+        early: np.ndarray | None = None  # this cycle's goals, made in the last one's
+        carry = 0.0  # s of the last cycle's slack work past this cycle's start
         for k in range(n_cycles):
             if steps >= total:  # late cycles took the episode's time
                 k -= 1
@@ -650,7 +676,8 @@ def run_episode(
             pose = plant.pose()
             # "next": plan from where the plant will be at the next cycle's
             # start; "predict": from where it will be when the command arrives
-            state, plan_from, goals, g_now, tic = plan_cycle(t, pose, prev_plan)
+            state, plan_from, goals, g_now, tic = plan_cycle(t, pose, prev_plan, early)
+            tic -= carry  # the last cycle's work past its period is this one's
             upper = clock()
             sd = plant.sensors(state)  # metrics and the fall test, not timed
             if g_now is None:  # the goal now, for the log
@@ -664,6 +691,14 @@ def run_episode(
                 # due at the next cycle's start; a later one delays the next
                 # cycle, the plant following the previous plan until it arrives
                 delay = delay_of(delay_ms())
+                early, carry = None, 0.0
+                if early_goals and delay <= sub and plan_from is not state:
+                    # the command is out in time: the next cycle's goals now, from
+                    # the pose this plan starts from (the next cycle's start)
+                    slack = clock()
+                    early = planner.goals(t + dt, plant.pose(plan_from), H=H + 1, dt=dt)
+                    done_ms = delay_ms() + (clock() - slack) * 1e3
+                    carry = max(0.0, done_ms * 1e-3 - dt)
                 plant.step(sub)  # on the command planned for this period
                 late.append(delay > sub)
                 if delay > sub:

@@ -135,6 +135,15 @@ def register(subparsers) -> None:
         "sim.goals_from) or from the predicted state's pose ('predicted')",
     )
     p.add_argument(
+        "--early-goals",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="with --latency next: make the next cycle's goals once the command "
+        "is out, in what is left of the period, from the pose the plan starts "
+        "from, rather than at the next cycle's start (sim.early_goals; work past "
+        "the period counts as the next cycle's)",
+    )
+    p.add_argument(
         "--delay-ms",
         type=float,
         default=None,
@@ -394,6 +403,8 @@ def resolve(args: argparse.Namespace):
         sim["latency"] = args.latency
     if args.goals_from is not None:
         sim["goals_from"] = args.goals_from
+    if args.early_goals is not None:
+        sim["early_goals"] = args.early_goals
     if args.delay_ms is not None:
         sim["delay_ms"] = nonnegative("--delay-ms", args.delay_ms)
         sim["realtime"] = True
