@@ -139,6 +139,7 @@ def test_the_tail_at_the_machines_median_speed_leaves_out_what_the_machine_did()
     # a machine of constant speed changes nothing
     same = _speed_adjusted(step, np.full(500, 13.0))
     assert abs(same["speed_adjusted_p99_over_p50"] - raw) < 1e-12
+    assert same["fixed_work_corr"] is None  # no correlation with a constant
     assert _speed_adjusted(step, None) == {
         "speed_adjusted_p99_over_p50": None,
         "fixed_work_corr": None,

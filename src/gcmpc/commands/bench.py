@@ -588,7 +588,8 @@ def _speed_adjusted(
     the correlation of the two per cycle (near 1: the cycles slow down when the
     machine does). ``again``, the same batch run once more right after: so
     adjusted, its p99 / p50 (``fixed_work_adjusted_p99_over_p50``) is the
-    jitter alone, work that never changes. None without the batch."""
+    jitter alone, work that never changes. None without the batch (the
+    correlation also where either time is constant)."""
     if fixed is None:
         return {
             "speed_adjusted_p99_over_p50": None,
@@ -600,7 +601,9 @@ def _speed_adjusted(
         adjusted = x * (np.median(fixed) / fixed)
         return float(np.percentile(adjusted, 99) / np.median(adjusted))
 
-    corr = float(np.corrcoef(step, fixed)[0, 1]) if len(step) > 1 else None
+    corr = None  # undefined where either does not vary (no NaN in the report)
+    if len(step) > 1 and np.ptp(step) > 0 and np.ptp(fixed) > 0:
+        corr = float(np.corrcoef(step, fixed)[0, 1])
     return {
         "speed_adjusted_p99_over_p50": tail(step),
         "fixed_work_corr": corr,
