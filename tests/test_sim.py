@@ -510,8 +510,15 @@ def test_early_goals_are_made_in_the_slack_from_where_the_last_plan_starts():
     # elsewhere it does nothing: "hold" plans from the state now, with its goals
     hold = [_labelled_run("hold", 4.0, early_goals=e)[1] for e in (False, True)]
     np.testing.assert_array_equal(hold[0].goals, hold[1].goals)
-    with pytest.raises(ValueError, match="sim.early_goals"):
-        SimConfig(early_goals=True, goals_from="predicted")
+    # nor with goals from the predicted pose, which a cycle makes itself
+    predicted = [
+        _labelled_run("next", 4.0, controller_cls=Ahead, planner=Posed(),
+                      goals_from="predicted", early_goals=e)[1]
+        for e in (False, True)
+    ]  # fmt: skip
+    for a, b in zip(*(r.extra["controller"].goals for r in predicted), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert SimConfig().early_goals  # the default
 
 
 def test_slack_work_past_the_period_counts_as_the_next_cycles():

@@ -132,15 +132,20 @@ class SimConfig:
     #: 48 seeds (RMS 0.996x per seed, cumulative cost 1.06x for "predicted"), so
     #: the default stays (``docs/realtime.md``, "Goals from the predicted pose")
     goals_from: Literal["measured", "predicted"] = "measured"
-    #: with ``realtime`` and latency "next": once a cycle's command is out and on
-    #: time, the upper layer makes the next cycle's goals in what is left of the
-    #: period, from the pose of the state this cycle planned from (its prediction
-    #: of the next cycle's start), instead of at the next cycle's start from the
-    #: pose measured then: the goals leave the cycle's critical path. Work past
-    #: the period counts as the next cycle's (its compute time and time budget
+    #: with ``realtime``, latency "next" and goals from the measured pose
+    #: (``goals_from``): once a cycle's command is out and on time, the upper
+    #: layer makes the next cycle's goals in what is left of the period, from the
+    #: pose of the state this cycle planned from (its prediction of the next
+    #: cycle's start), instead of at the next cycle's start from the pose
+    #: measured then: the goals leave the cycle's critical path. Work past the
+    #: period counts as the next cycle's (its compute time and time budget
     #: include it); a cycle after a late one makes its own goals. Elsewhere it
-    #: does nothing (``docs/realtime.md``, "The goals in the slack")
-    early_goals: bool = False
+    #: does nothing. The default: on a slow 2-core host, over 16 seeds of each
+    #: task by turns with the goals at the cycle's start (False, the paper's
+    #: form), fewer late commands in 29 of 46 pairs and over 1 % in 21 of 48
+    #: runs against 29, the same tracking (``docs/realtime.md``, "The goals in
+    #: the slack")
+    early_goals: bool = True
     #: with ``realtime``: every controller call takes this many milliseconds
     #: instead of its measured compute time, so that a real-time run does not
     #: depend on the machine's speed or load (a robot whose cycle always takes
@@ -167,11 +172,6 @@ class SimConfig:
             )
         one_of("sim.latency", self.latency, LATENCY_MODES)
         one_of("sim.goals_from", self.goals_from, GOALS_FROM)
-        if self.early_goals and self.goals_from != "measured":
-            raise ValueError(
-                "sim.early_goals makes the goals from the pose the last cycle "
-                "predicted, with sim.goals_from = 'measured'; set one of them"
-            )
         if self.delay_ms is not None:
             if not (math.isfinite(self.delay_ms) and self.delay_ms >= 0):
                 raise ValueError(
@@ -661,7 +661,7 @@ def run_episode(
         prev_plan: np.ndarray | None = None  # the last plan (H, nu)
         # the last cycles' delays, in plant steps
         delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
-        early_goals = ahead and sim.early_goals
+        early_goals = ahead and sim.early_goals and not from_predicted
         early: np.ndarray | None = None  # this cycle's goals, made in the last one's
         carry = 0.0  # s of the last cycle's slack work past this cycle's start
         for k in range(n_cycles):

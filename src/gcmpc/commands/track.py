@@ -140,8 +140,9 @@ def register(subparsers) -> None:
         default=None,
         help="with --latency next: make the next cycle's goals once the command "
         "is out, in what is left of the period, from the pose the plan starts "
-        "from, rather than at the next cycle's start (sim.early_goals; work past "
-        "the period counts as the next cycle's)",
+        "from (default, sim.early_goals; work past the period counts as the next "
+        "cycle's), or at the next cycle's start from the pose measured then "
+        "(--no-early-goals, the paper's form)",
     )
     p.add_argument(
         "--delay-ms",
