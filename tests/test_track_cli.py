@@ -97,6 +97,9 @@ def test_defaults_and_precedence(tmp_path):
     assert cfg.controller.horizon == 25 and cfg.controller.num_samples == 30
     cfg, _ = resolve(_args("--budget-batches", "4", "--latency", "async"))
     assert cfg.controller.budget_batches == 4 and cfg.sim.latency == "async"
+    # the goals in the slack: on unless turned off
+    assert resolve(_args("--realtime"))[0].sim.early_goals
+    assert not resolve(_args("--realtime", "--no-early-goals"))[0].sim.early_goals
     cfg, _ = resolve(_args("--budget-miss-rate", "0.005"))
     assert cfg.controller.budget_miss_rate == 0.005
     cfg, _ = resolve(_args("--budget-miss-rate", "0"))
