@@ -219,6 +219,35 @@ def test_a_prediction_on_the_sloped_field_stands_on_the_mpcs_scene():
     np.testing.assert_array_equal(b.sample_costs, d.sample_costs)
 
 
+def test_a_cycle_readied_in_the_last_ones_slack_keeps_the_scene_posed_there():
+    # ready(state) poses the planes under the wheels of that state; the next
+    # act plans on them as posed, as an MPC posed from that state plans, and
+    # the act after it poses them again from its own state
+    from gcmpc.diablo.terrain import SlopedField
+
+    terrain = SlopedField()
+    cfg = ControllerConfig(horizon=6, num_samples=6, nthread=0, seed=1)
+    plant = DiabloPlant(terrain)
+    plant.reset((1.0, -1.0, 0.5))  # on the slope
+    before = plant.mpc_state().copy()
+    plant.step(50)  # another pose under the wheels
+    state = plant.mpc_state().copy()
+    goals = np.tile([0.4, 0.0], (cfg.horizon + 1, 1))
+    with DiabloMPC(cfg, terrain=terrain) as mpc, DiabloMPC(cfg, terrain=terrain) as ref:
+        plane = mpc.model.body("terrain_local_left_wheel").id
+        ref.prepare(before)
+        posed = ref.model.body_pos[plane].copy()
+        mpc.ready(before)
+        np.testing.assert_array_equal(mpc.model.body_pos[plane], posed)
+        u, a = mpc.act(state, goals)
+        np.testing.assert_array_equal(mpc.model.body_pos[plane], posed)
+        r, b = ref.mppi.step(state, goals)  # on the planes posed from before
+        np.testing.assert_array_equal(u, r)
+        np.testing.assert_array_equal(a.sample_costs, b.sample_costs)
+        mpc.act(state, goals)  # not readied: posed from its own state
+        assert not np.array_equal(mpc.model.body_pos[plane], posed)
+
+
 def test_the_loop_tells_the_controller_when_its_cycle_began():
     import time
 
@@ -333,6 +362,7 @@ def _labelled_run(
     planner=None,
     goals_from: str = "measured",
     early_goals: bool = False,
+    early_scene: bool = False,
     planner_ms: float = 0.0,
 ):
     now = [0.0]
@@ -345,6 +375,7 @@ def _labelled_run(
         delay_ms=delay_ms,
         goals_from=goals_from,
         early_goals=early_goals,
+        early_scene=early_scene,
     )
     inner = Clocked() if planner is None else planner
     calls = []  # the controller calls made before each call of the upper layer
@@ -519,6 +550,34 @@ def test_early_goals_are_made_in_the_slack_from_where_the_last_plan_starts():
     for a, b in zip(*(r.extra["controller"].goals for r in predicted), strict=True):
         np.testing.assert_array_equal(a, b)
     assert SimConfig().early_goals  # the default
+
+
+def test_the_controller_is_readied_in_the_slack_for_the_cycle_after():
+    class Readied(Ahead):
+        def __init__(self, now, ms):
+            super().__init__(now, ms)
+            self.readied = []  # (controller calls before, x of the state)
+
+        def ready(self, state):
+            self.readied.append((self.n, float(state[1])))
+
+    x0 = DiabloPlant(None).mpc_state()[1]
+    runs = {
+        scene: _labelled_run("next", 4.0, controller_cls=Readied, early_goals=True,
+                             early_scene=scene)[1]
+        for scene in (False, True)
+    }  # fmt: skip
+    assert runs[False].extra["controller"].readied == []  # only when asked
+    # after each plan from the second on, from the state it starts from
+    readied = runs[True].extra["controller"].readied
+    assert [n for n, _ in readied] == [2, 3, 4, 5, 6]
+    np.testing.assert_allclose([x for _, x in readied], x0 + 1.0, atol=1e-3)
+    late = _labelled_run("next", 13.0, controller_cls=Readied, early_goals=True,
+                         early_scene=True)[1]  # fmt: skip
+    assert late.extra["controller"].readied == []  # no slack after a late one
+    alone = _labelled_run("next", 4.0, controller_cls=Readied, early_goals=False,
+                          early_scene=True)[1]  # fmt: skip
+    assert alone.extra["controller"].readied == []  # the goals' slack only
 
 
 def test_slack_work_past_the_period_counts_as_the_next_cycles():

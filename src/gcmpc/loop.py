@@ -146,6 +146,13 @@ class SimConfig:
     #: runs against 29, the same tracking (``docs/realtime.md``, "The goals in
     #: the slack")
     early_goals: bool = True
+    #: with ``early_goals`` at work: the controller readies the next cycle in
+    #: the same slack too, from the same state (its ``ready(state)``, where it
+    #: has one: the Diablo MPC poses its ground planes there, 10 ms of wheel
+    #: travel before the next plan's start), and that cycle's ``act`` skips it.
+    #: Off: on the slope over 16 seeds by turns, fewer late commands in 8 and
+    #: closer tracking in 8 (``docs/realtime.md``, "The scene in the slack too")
+    early_scene: bool = False
     #: with ``realtime``: every controller call takes this many milliseconds
     #: instead of its measured compute time, so that a real-time run does not
     #: depend on the machine's speed or load (a robot whose cycle always takes
@@ -662,6 +669,8 @@ def run_episode(
         # the last cycles' delays, in plant steps
         delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
         early_goals = ahead and sim.early_goals and not from_predicted
+        ready = getattr(controller, "ready", None)
+        ready = ready if early_goals and sim.early_scene else None
         early: np.ndarray | None = None  # this cycle's goals, made in the last one's
         carry = 0.0  # s of the last cycle's slack work past this cycle's start
         for k in range(n_cycles):
@@ -697,6 +706,8 @@ def run_episode(
                     # the pose this plan starts from (the next cycle's start)
                     slack = clock()
                     early = planner.goals(t + dt, plant.pose(plan_from), H=H + 1, dt=dt)
+                    if ready is not None:  # the controller's own: its scene
+                        ready(plan_from)
                     done_ms = delay_ms() + (clock() - slack) * 1e3
                     carry = max(0.0, done_ms * 1e-3 - dt)
                 plant.step(sub)  # on the command planned for this period

@@ -308,6 +308,7 @@ class ValueMPC:
         self.model = self.mppi.model
         self._refresh = task.scene_refresh(self.model, scene)
         self._posed = False  # whether prepare() has posed the scene yet
+        self._ready = False  # whether ready() has prepared the next act()
         self.reset()
 
     @property
@@ -375,6 +376,7 @@ class ValueMPC:
         Diablo: a steady 0.3 m/s lag behind a 0.95 m/s goal).
         """
         self.mppi.reset(np.tile(self._nominal, (self.config.horizon, 1)), seed=seed)
+        self._ready = False
 
     def act(
         self, state: np.ndarray, goals: np.ndarray, *, started: float | None = None
@@ -387,7 +389,10 @@ class ValueMPC:
         goals = check_goals(goals, self.goal_dim)
         if started is None:
             started = time.perf_counter()
-        self.prepare(state)
+        if self._ready:  # the scene posed already, in the last cycle's slack
+            self._ready = False
+        else:
+            self.prepare(state)
         u, info = self.mppi.step(state, goals, started=started)
         info.compute_ms = info.compute_time * 1e3
         return u, info
@@ -439,6 +444,14 @@ class ValueMPC:
             model.opt.timestep = model_dt
         mujoco.mj_getState(model, data, out, _FULLPHYSICS)
         return out
+
+    def ready(self, state: np.ndarray) -> None:
+        """Prepare the next :meth:`act` from about ``state`` (the state a period
+        before its plan's start) where a real-time cycle has time left after its
+        command (``SimConfig.early_scene``): the scene refresh, which that call
+        then skips."""
+        self.prepare(state)
+        self._ready = True
 
     def prepare(self, state: np.ndarray) -> None:
         """Refresh the model's local scene for a cycle from ``state``

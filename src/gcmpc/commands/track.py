@@ -145,6 +145,13 @@ def register(subparsers) -> None:
         "(--no-early-goals, the paper's form)",
     )
     p.add_argument(
+        "--early-scene",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="with the goals in the slack: the MPC poses its ground for the next "
+        "cycle there too (sim.early_scene)",
+    )
+    p.add_argument(
         "--delay-ms",
         type=float,
         default=None,
@@ -406,6 +413,8 @@ def resolve(args: argparse.Namespace):
         sim["goals_from"] = args.goals_from
     if args.early_goals is not None:
         sim["early_goals"] = args.early_goals
+    if args.early_scene is not None:
+        sim["early_scene"] = args.early_scene
     if args.delay_ms is not None:
         sim["delay_ms"] = nonnegative("--delay-ms", args.delay_ms)
         sim["realtime"] = True
