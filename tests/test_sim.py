@@ -186,18 +186,25 @@ def test_value_mpc_predicts_the_state_after_the_latency(ms):
         assert np.abs(ahead - after).max() < 0.5 * moved
 
 
-def test_a_prediction_on_the_sloped_field_stands_on_the_mpcs_scene():
-    # the MPC's planes under the wheels: a prediction before any cycle poses
-    # them from its state; one after a cycle steps on them as posed, and leaves
-    # the MPC planning what an MPC that never predicted plans
+def _on_the_field():
+    """The sloped field, a small MPC's settings, the plant standing on the slope
+    and a constant goal over that MPC's horizon."""
     from gcmpc.diablo.terrain import SlopedField
 
     terrain = SlopedField()
     cfg = ControllerConfig(horizon=6, num_samples=6, nthread=0, seed=1)
     plant = DiabloPlant(terrain)
     plant.reset((1.0, -1.0, 0.5))  # on the slope
-    state = plant.mpc_state().copy()
     goals = np.tile([0.4, 0.0], (cfg.horizon + 1, 1))
+    return terrain, cfg, plant, goals
+
+
+def test_a_prediction_on_the_sloped_field_stands_on_the_mpcs_scene():
+    # the MPC's planes under the wheels: a prediction before any cycle poses
+    # them from its state; one after a cycle steps on them as posed, and leaves
+    # the MPC planning what an MPC that never predicted plans
+    terrain, cfg, plant, goals = _on_the_field()
+    state = plant.mpc_state().copy()
     with DiabloMPC(cfg, terrain=terrain) as mpc, DiabloMPC(cfg, terrain=terrain) as ref:
         u = mpc.task.nominal_control(mpc.model)
         planes = [mpc.model.body(n).id for n in ("terrain_local_left_wheel",)]
@@ -223,16 +230,10 @@ def test_a_cycle_readied_in_the_last_ones_slack_keeps_the_scene_posed_there():
     # ready(state) poses the planes under the wheels of that state; the next
     # act plans on them as posed, as an MPC posed from that state plans, and
     # the act after it poses them again from its own state
-    from gcmpc.diablo.terrain import SlopedField
-
-    terrain = SlopedField()
-    cfg = ControllerConfig(horizon=6, num_samples=6, nthread=0, seed=1)
-    plant = DiabloPlant(terrain)
-    plant.reset((1.0, -1.0, 0.5))  # on the slope
+    terrain, cfg, plant, goals = _on_the_field()
     before = plant.mpc_state().copy()
     plant.step(50)  # another pose under the wheels
     state = plant.mpc_state().copy()
-    goals = np.tile([0.4, 0.0], (cfg.horizon + 1, 1))
     with DiabloMPC(cfg, terrain=terrain) as mpc, DiabloMPC(cfg, terrain=terrain) as ref:
         plane = mpc.model.body("terrain_local_left_wheel").id
         ref.prepare(before)

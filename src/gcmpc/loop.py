@@ -669,8 +669,8 @@ def run_episode(
         # the last cycles' delays, in plant steps
         delays: deque[int] = deque(maxlen=LATENCY_WINDOW)
         early_goals = ahead and sim.early_goals and not from_predicted
-        ready = getattr(controller, "ready", None)
-        ready = ready if early_goals and sim.early_scene else None
+        # the controller's own preparation in the same slack (sim.early_scene)
+        ready = getattr(controller, "ready", None) if sim.early_scene else None
         early: np.ndarray | None = None  # this cycle's goals, made in the last one's
         carry = 0.0  # s of the last cycle's slack work past this cycle's start
         for k in range(n_cycles):
@@ -706,7 +706,7 @@ def run_episode(
                     # the pose this plan starts from (the next cycle's start)
                     slack = clock()
                     early = planner.goals(t + dt, plant.pose(plan_from), H=H + 1, dt=dt)
-                    if ready is not None:  # the controller's own: its scene
+                    if ready is not None:
                         ready(plan_from)
                     done_ms = delay_ms() + (clock() - slack) * 1e3
                     carry = max(0.0, done_ms * 1e-3 - dt)

@@ -31,6 +31,7 @@ episodes it shares with an earlier one.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Callable
@@ -695,8 +696,6 @@ SECTION_KINDS: dict[str, _SectionKind] = {
 
 def load_earlier(path: str | os.PathLike) -> dict:
     """An earlier run's ``report.json`` (or the folder that holds it), checked."""
-    import json
-
     p = Path(path)
     if p.is_dir():
         p = p / "report.json"
@@ -994,8 +993,6 @@ def reproduce(
             doc["episodes"] = len(rs)
             report["sections"][name] = doc
         report["wall_s"] = time.perf_counter() - t0
-        import json
-
         atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
         atomic_write_text(out / "report.md", markdown(report))
     report["files"] = {
