@@ -361,6 +361,25 @@ def test_sigterm_stops_like_ctrl_c_and_resume_goes_on(tmp_path):
     assert [r["episode"] for r in rows] == list(range(done + 1))
 
 
+def test_sigterm_interrupts_inside_the_block_and_restores_the_handler_after():
+    import signal
+
+    from gcmpc.rundir import sigterm_interrupts
+
+    seen = []
+    before = signal.signal(signal.SIGTERM, lambda *_: seen.append("outer"))
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with sigterm_interrupts():
+                signal.raise_signal(signal.SIGTERM)
+                seen.append("not interrupted")
+        assert seen == []
+        signal.raise_signal(signal.SIGTERM)  # the handler of before, again
+        assert seen == ["outer"]
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
 def test_cli_flags_reach_the_train_config():
     from gcmpc.cli import build_parser
     from gcmpc.commands.train import resolve_config

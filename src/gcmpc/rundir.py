@@ -108,6 +108,25 @@ def defer_sigint() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """Inside the block, SIGTERM (``kill``) raises KeyboardInterrupt as Ctrl-C
+    does, so that a long job stops the same way either way; the handler before
+    it is restored on exit (main thread only; elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def save_run(trainer: Trainer, out: Path) -> None:
     """Training state, value checkpoint, logs and the learning curve, each atomic.
 

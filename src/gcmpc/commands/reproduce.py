@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from dataclasses import replace
@@ -189,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
     from gcmpc.commands.progress import EpisodeProgress
     from gcmpc.executor import make_executor
     from gcmpc.experiments.reproduce import FULL, QUICK, reproduce
+    from gcmpc.rundir import sigterm_interrupts
 
     budget = QUICK if args.quick else FULL
     if args.trials is not None:
@@ -216,11 +216,8 @@ def run(args: argparse.Namespace) -> int:
     # a bar on a terminal; under nohup or a batch queue, a line a minute
     bar = EpisodeProgress("reproduce", min_interval_s=60.0)
 
-    def _terminate(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _terminate)
-    with make_executor(ray=args.ray, workers=args.workers) as ex:
+    # `kill` (SIGTERM) stops like Ctrl-C: every finished episode is kept
+    with sigterm_interrupts(), make_executor(ray=args.ray, workers=args.workers) as ex:
         try:
             report = reproduce(
                 out,

@@ -29,7 +29,6 @@ episodes and the periodic evaluation.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 from dataclasses import replace
@@ -195,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from gcmpc.rundir import STATE_FILE, ConfigConflictError
+    from gcmpc.rundir import STATE_FILE, ConfigConflictError, sigterm_interrupts
     from gcmpc.train import time_report, train
     from gcmpc.value import load_training_state
 
@@ -214,12 +213,6 @@ def run(args: argparse.Namespace) -> int:
     # rollout pool; one thread also keeps the updates reproducible across machines
     torch.set_num_threads(1)
 
-    def _terminate(signum, frame):
-        raise KeyboardInterrupt
-
-    # `kill` (SIGTERM) stops like Ctrl-C: the state of the last finished episode
-    # stays on disk (saves are never cut in half) and --resume continues from it
-    signal.signal(signal.SIGTERM, _terminate)
     n_cyc = cfg.cycles_per_episode
     bar = tqdm(
         total=cfg.episodes * n_cyc,
@@ -256,14 +249,17 @@ def run(args: argparse.Namespace) -> int:
             state["episode"] = done
     try:
         t_start = time.perf_counter()
-        trainer = train(
-            cfg.make_task(),
-            cfg,
-            out,
-            resume=args.resume,
-            on_cycle=on_cycle,
-            on_episode=on_episode,
-        )
+        # `kill` (SIGTERM) stops like Ctrl-C: the state of the last finished
+        # episode stays on disk (saves are never cut in half) and --resume goes on
+        with sigterm_interrupts():
+            trainer = train(
+                cfg.make_task(),
+                cfg,
+                out,
+                resume=args.resume,
+                on_cycle=on_cycle,
+                on_episode=on_episode,
+            )
     except KeyboardInterrupt:
         bar.close()
         done = 0
