@@ -160,13 +160,15 @@ def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
     same task and seed where there is one (the median over seeds of the RMS
     ratio, in how many seeds it is lower and the sign test's two-sided p, the
     median ratio of the cumulative cost), the late share's median (range), the
-    runs over 1 % late, falls, spins and the mean rollouts."""
+    runs over 1 % late, falls, spins, the mean rollouts and the median of the
+    runs' rollout microseconds per step per thread (``rollout_step_us``: the
+    host's speed as the runs met it; "-" for runs that predate it)."""
     lock = {(r["task"], r["seed"]): r for r in rows if r["variant"] == baseline}
     lines = [
         f"| task | variant | runs | RMS (m): median (range) | RMS / {baseline}'s "
         "(median; lower in; sign test p) | cost / its (median) | late %: median "
-        "(range) | runs > 1 % late | falls | spins | mean rollouts |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "(range) | runs > 1 % late | falls | spins | mean rollouts | us a step |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task in dict.fromkeys(r["task"] for r in rows):
         for name in dict.fromkeys(r["variant"] for r in rows):
@@ -189,13 +191,15 @@ def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
                 against = "1"
             spins = sum(r["max_abs_yaw_rate"] > SPIN_YAW_RATE for r in rs)
             mean = [r["mean_samples"] for r in rs if "mean_samples" in r]
+            speed = [r["rollout_step_us"] for r in rs if "rollout_step_us" in r]
             lines.append(
                 f"| {task} | {name} | {len(rs)} | {np.median(rms):.3f} "
                 f"({rms.min():.3f}-{rms.max():.3f}) | "
                 f"{against} | {f'{np.median(cost):.3f}' if cost else '-'} | "
                 f"{np.median(late):.1f} ({late.min():.1f}-{late.max():.1f}) | "
                 f"{int(np.sum(late > 1.0))} | {sum(bool(r['fell']) for r in rs)} | "
-                f"{spins} | {f'{np.mean(mean):.1f}' if mean else '-'} |"
+                f"{spins} | {f'{np.mean(mean):.1f}' if mean else '-'} | "
+                f"{f'{np.median(speed):.1f}' if speed else '-'} |"
             )
     return "\n".join(lines)
 

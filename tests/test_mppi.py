@@ -155,6 +155,20 @@ def test_cost_falls_on_double_integrator():
         assert np.isclose(info.cost, info.weights @ info.sample_costs)
 
 
+def test_step_seconds_counts_the_pools_rounds_and_the_steps():
+    m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
+    cfg = MPPIConfig(
+        num_samples=6, horizon=4, control_period=0.05, noise_sigma=0.5, nthread=2
+    )
+    with MPPI(m, _position_cost(m, 1.0, 0.01), config=cfg) as mppi:
+        steps = mppi.nstep
+        assert steps == 4 * mppi.hold + 1
+        # 5 rows on 2 threads take 3 rounds, 6 rows 3, 1 row 1
+        got = mppi.step_seconds(np.array([0.3, 0.3, 0.1]), np.array([5, 6, 1]))
+        np.testing.assert_allclose(got, [0.1 / steps, 0.1 / steps, 0.1 / steps])
+        assert float(mppi.step_seconds(0.2, 2)) == 0.2 / steps
+
+
 def test_bounds_hold():
     m = mujoco.MjModel.from_xml_string(DOUBLE_INTEGRATOR)
     d = mujoco.MjData(m)

@@ -257,6 +257,23 @@ def test_the_summary_says_when_the_hypervisor_took_the_cpu(
     assert ("hypervisor took 20.0 % of the CPU" in printed) == (stolen > 0)
 
 
+def test_the_run_logs_its_rollouts_time_and_the_speed_per_step(tmp_path):
+    out = tmp_path / "r"
+    assert (
+        main(["track", *TINY, "--value", "none", "--no-video", "--out", str(out)]) == 0
+    )
+    metrics = json.loads((out / "metrics.json").read_text())
+    ep = np.load(out / "episode.npz")
+    assert ep["rollout_ms"].shape == ep["compute_ms"].shape == (metrics["plans"],)
+    assert (ep["rollout_ms"] > 0).all() and (ep["rollout_ms"] < ep["compute_ms"]).all()
+    # 8 rollouts of 10 knots at the 10 ms period on the 5 ms step: 21 steps
+    # each, 4 rounds of the pool on 2 threads
+    nthread = os.cpu_count() or 1
+    rounds = -(-8 // nthread)
+    want = np.median(1e3 * ep["rollout_ms"] / (rounds * 21))
+    assert metrics["rollout_step_us"] == pytest.approx(want, rel=1e-12)
+
+
 def test_the_summary_says_when_the_budget_left_only_its_least_rollouts(
     tmp_path, capsys
 ):

@@ -405,6 +405,9 @@ class Episode:
     #: rollouts each cycle's update used (``info.samples``; a time budget can
     #: cut them), empty when the controller does not say
     samples: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    #: (N,) per controller call, ms of it in the rollout calls
+    #: (``info.rollout_time``), empty when the controller does not say
+    rollout_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     extra: dict = field(default_factory=dict)
 
     def traces(self) -> dict[str, np.ndarray]:
@@ -420,6 +423,7 @@ class Episode:
             "compute_ms": self.compute_ms,
             "late": self.late,
             "samples": self.samples,
+            "rollout_ms": self.rollout_ms,
         }
 
 
@@ -510,6 +514,7 @@ def run_episode(
     stage = np.zeros(n_cycles)
     comp: list[float] = []  # per controller call (ms)
     used: list[int] = []
+    rolled: list[float | None] = []  # per controller call (s in the rollouts)
     #: per controller call: its command missed the deadline (in real time: it
     #: arrived after the period it was due in; in lock-step: it took longer
     #: than a period)
@@ -580,6 +585,7 @@ def run_episode(
             u, info = controller.act(state, goals)
         comp.append((clock() - tic) * 1e3)
         used.append(int(getattr(info, "samples", 0)))
+        rolled.append(getattr(info, "rollout_time", None))
         return u, info
 
     def delay_ms() -> float:
@@ -781,4 +787,9 @@ def run_episode(
         compute_ms=cm,
         late=missed,
         samples=n_used if len(n_used) and n_used.all() else np.zeros(0, dtype=int),
+        rollout_ms=(
+            1e3 * np.asarray(rolled, dtype=float)
+            if rolled and None not in rolled
+            else np.zeros(0)
+        ),
     )

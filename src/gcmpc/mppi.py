@@ -1054,11 +1054,26 @@ class MPPI:
             done = end
         return done
 
+    def _rounds(self, rows):
+        """The pool's rounds (a rollout per thread each) for ``rows`` rows (an
+        int or an int array)."""
+        return -(-rows // max(1, self.nthread))
+
+    def step_seconds(self, seconds, rows) -> np.ndarray:
+        """Seconds per physics step per thread of rollout calls of ``rows`` rows
+        that took ``seconds`` (numbers or arrays alike, e.g. an episode's
+        ``rollout_ms / 1e3`` and ``samples``): the speed the cycle met, its
+        calls' own overhead included (above what ``benchmarks/step_cost.py``'s
+        batch repeated from one state gives). A cycle of several calls counts
+        its rows as one call's (their rounds are at least that many)."""
+        rows = np.asarray(rows)
+        return np.asarray(seconds, dtype=float) / (self._rounds(rows) * self.nstep)
+
     def _note_rounds(self, seconds: float, rows: int) -> float:
         """The seconds per rollout per thread of a rollout call of ``rows`` rows
         that took ``seconds``; recorded for a "sized", "refined" or "filled"
         budget."""
-        per_round = seconds / -(-rows // max(1, self.nthread))
+        per_round = seconds / self._rounds(rows)
         if self.config.budget_mode in ("sized", "refined", "filled"):
             self._per_round.append(per_round)
         return per_round

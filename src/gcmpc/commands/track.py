@@ -578,6 +578,7 @@ def run_track(
         **m.to_dict(),
         "max_abs_yaw_rate": max_abs_yaw_rate(ep),
         **_sample_counts(ep, cfg.controller),
+        **_step_speed(ep, controller),
         "machine": {**describe_machine(), "cpu_steal_share": steal},
     }
     buf = io.BytesIO()
@@ -614,6 +615,17 @@ def _sample_counts(ep, controller: ControllerConfig) -> dict:
                 "p99": float(np.percentile(ms, 99)),
             }
     return out
+
+
+def _step_speed(ep, controller) -> dict:
+    """``rollout_step_us``: the run's rollouts' microseconds per physics step per
+    thread, the median over the controller calls (the host's speed as this run
+    met it, to read its late commands by); nothing when the controller does not
+    say."""
+    if ep.rollout_ms.size == 0 or ep.rollout_ms.shape != ep.samples.shape:
+        return {}
+    us = 1e6 * controller.mppi.step_seconds(ep.rollout_ms / 1e3, ep.samples)
+    return {"rollout_step_us": float(np.median(us))}
 
 
 def _recorder(cfg: TrackConfig, plant, path: Path, ref_path: np.ndarray):
