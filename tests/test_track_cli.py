@@ -282,6 +282,10 @@ def test_the_summary_says_when_the_budget_left_only_its_least_rollouts(
     assert main([*base, "--time-budget-ms", "0.001", "--out", str(tmp_path / "a")]) == 0
     printed = capsys.readouterr().out
     metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    us = metrics["rollout_step_us"]
+    assert (
+        f"3.0 rollouts per cycle on average, at {us:.1f} us a physics step" in printed
+    )
     assert metrics["floor_samples"] == 3
     assert metrics["floor_cycles"] == metrics["cycles"] > 0
     assert metrics["mean_samples"] == 3.0
