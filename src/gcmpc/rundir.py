@@ -90,41 +90,41 @@ def config_conflicts(
 
 
 @contextlib.contextmanager
-def defer_sigint() -> Iterator[None]:
-    """Hold Ctrl-C (and SIGTERM) back while the block runs (main thread only), then
-    raise KeyboardInterrupt."""
+def _handling(handler, *sigs: signal.Signals) -> Iterator[None]:
+    """``handler`` for the signals ``sigs`` while the block runs, the handlers
+    before it restored after (main thread only: Python takes signal handlers
+    there alone; elsewhere nothing changes)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    hit: list[bool] = []
-    sigs = (signal.SIGINT, signal.SIGTERM)
-    old = {s: signal.signal(s, lambda *_: hit.append(True)) for s in sigs}
+    old = {s: signal.signal(s, handler) for s in sigs}
     try:
         yield
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def defer_sigint() -> Iterator[None]:
+    """Hold Ctrl-C (and SIGTERM) back while the block runs (main thread only), then
+    raise KeyboardInterrupt."""
+    hit: list[bool] = []
+    with _handling(lambda *_: hit.append(True), signal.SIGINT, signal.SIGTERM):
+        yield
     if hit:
         raise KeyboardInterrupt
 
 
-@contextlib.contextmanager
-def sigterm_interrupts() -> Iterator[None]:
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def sigterm_interrupts() -> contextlib.AbstractContextManager[None]:
     """Inside the block, SIGTERM (``kill``) raises KeyboardInterrupt as Ctrl-C
     does, so that a long job stops the same way either way; the handler before
     it is restored on exit (main thread only; elsewhere nothing changes)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def _interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
+    return _handling(_interrupt, signal.SIGTERM)
 
 
 def save_run(trainer: Trainer, out: Path) -> None:

@@ -713,15 +713,13 @@ def run(args: argparse.Namespace) -> int:
         )
     calls = "cycles" if age is None else "plans"
     if cfg.controller.time_budget is not None and "cut_cycles" in metrics:
+        us = metrics.get("rollout_step_us")
+        speed = "" if us is None else f", at {us:.1f} us a physics step per thread"
         print(
             f"time budget {cfg.controller.time_budget * 1e3:.1f} ms: "
             f"{metrics['cut_cycles']} {calls} stopped early, "
             f"{metrics['mean_samples']:.1f} rollouts per {calls[:-1]} on average"
-            + (
-                f", at {metrics['rollout_step_us']:.1f} us a physics step per thread"
-                if "rollout_step_us" in metrics
-                else ""
-            )
+            f"{speed}"
         )
         floor = metrics.get("floor_cycles", 0)
         if floor and floor >= FLOOR_NOTICE * metrics[calls]:
