@@ -36,8 +36,52 @@ def test_flat_episode_balances_and_repeats_bit_for_bit_across_threads():
     for name in ("pose", "goals", "actual", "stage_cost"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), name)
     assert a.metrics.cumulative_cost == b.metrics.cumulative_cost
+    # the cost by term: per cycle they sum to the stage cost, over the episode to
+    # the cumulative cost
+    assert (
+        set(a.cost_terms) == set(a.metrics.cost_terms) == {"speed", "yaw_rate", "tip"}
+    )
+    np.testing.assert_allclose(sum(a.cost_terms.values()), a.stage_cost, rtol=1e-12)
+    assert sum(a.metrics.cost_terms.values()) == pytest.approx(
+        a.metrics.cumulative_cost, rel=1e-12
+    )
+    assert a.metrics.cost_terms["speed"] > 0 and a.metrics.cost_terms["tip"] == 0
     # it moves forward, roughly at the goal speed
     assert 0.2 < a.pose[-1, 0] < 0.9
+
+
+def test_a_fall_charges_the_cycles_left_as_a_cost_term_of_its_own():
+    class Still:  # wheels and legs held: the robot tips over
+        horizon = 5
+
+        def reset(self):
+            pass
+
+        def act(self, state, goals):
+            return np.zeros(6), None
+
+    task = ControllerConfig().task("flat")
+    ep = run_episode(
+        DiabloPlant(None),
+        Still(),
+        ConstantGoal([0.3, 0.0]),
+        task=task,
+        sim=SimConfig(duration_s=2.0),
+    )
+    m = ep.metrics
+    assert m.fell and 0 < m.cycles < 200
+    lived = ep.stage_cost[: m.cycles]
+    assert m.cost_terms["fallen"] == pytest.approx(
+        (200 - m.cycles) * task.max_stage_cost
+    )
+    # the terms of the cycles lived are the per-cycle traces' sums; the tip cost
+    # fired on the way down
+    for name in ("speed", "yaw_rate", "tip"):
+        assert len(ep.cost_terms[name]) == m.cycles
+        assert m.cost_terms[name] == pytest.approx(np.sum(ep.cost_terms[name]))
+    assert m.cost_terms["tip"] > 0
+    np.testing.assert_allclose(sum(ep.cost_terms.values()), lived, rtol=1e-12)
+    assert sum(m.cost_terms.values()) == pytest.approx(m.cumulative_cost, rel=1e-12)
 
 
 def test_stop_ends_the_episode_with_partial_results():

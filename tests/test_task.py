@@ -17,6 +17,7 @@ from gcmpc.diablo.cost import (
     observation,
     quat_to_rpy,
     stage_cost,
+    stage_cost_terms,
     tilt,
     yaw_rate,
 )
@@ -258,6 +259,17 @@ def test_stage_cost_and_fall_test_are_their_terms_of_the_named_functions(shape):
     want += cfg.w_w * dist(yaw_rate(L, sd), goals[..., 1], cfg.beta_w)
     want += cfg.w_tip * (base_height_above_wheels(L, sd) < cfg.z_th)
     np.testing.assert_array_equal(stage_cost(L, sd, goals, cfg), want)
+    # its terms, one by one, as the episode metrics split it
+    speed, turn, tip = stage_cost_terms(L, sd, goals, cfg)
+    np.testing.assert_array_equal(
+        speed, cfg.w_v * dist(forward_speed(L, sd), goals[..., 0], cfg.beta_v)
+    )
+    np.testing.assert_array_equal(
+        turn, cfg.w_w * dist(yaw_rate(L, sd), goals[..., 1], cfg.beta_w)
+    )
+    np.testing.assert_array_equal(
+        tip, cfg.w_tip * (base_height_above_wheels(L, sd) < cfg.z_th)
+    )
     down = fallen(L, sd, cfg)
     np.testing.assert_array_equal(
         down, (base_height_above_wheels(L, sd) < cfg.z_fall) | (tilt(L, sd) > 1.0)

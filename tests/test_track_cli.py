@@ -44,6 +44,7 @@ def test_tiny_run_writes_config_metrics_plot(tmp_path, capsys):
         "deadline_misses",
         "interrupted",
         "max_abs_yaw_rate",
+        "cost_terms",
     ):
         assert key in metrics and key in printed, key
     assert 0.0 <= metrics["max_abs_yaw_rate"] < 4.0  # standing, 0.3 s
@@ -55,6 +56,12 @@ def test_tiny_run_writes_config_metrics_plot(tmp_path, capsys):
         assert tr["t"].shape == (30,) and tr["pose"].shape == (30, 3)
         assert tr["actual"].shape == (30, 2) and tr["compute_ms"].shape == (30,)
         assert metrics["max_abs_yaw_rate"] == np.abs(tr["actual"][:, 1]).max()
+        # the stage cost by term, per cycle and over the run
+        for name in ("speed", "yaw_rate", "tip"):
+            assert tr[f"cost_{name}"].shape == (30,), name
+            assert metrics["cost_terms"][name] == pytest.approx(
+                tr[f"cost_{name}"].sum()
+            )
     cfg = tomllib.loads((out / "config.toml").read_text())
     assert cfg["task"] == "flat" and cfg["value"] == "none"
     assert cfg["controller"]["horizon"] == 10

@@ -12,8 +12,9 @@ frames, progress bars).
 Metrics per episode (:class:`EpisodeMetrics`): fall and its time, tracking error to
 a reference when the caller gives one (RMS and max), the cumulative cost (the
 task's stage cost summed over control cycles; after a fall every remaining cycle of
-the episode is charged the maximum stage cost, so that falling early never pays),
-and per-cycle compute time against the control period.
+the episode is charged the maximum stage cost, so that falling early never pays;
+by term where the task splits it, the charge after a fall as ``"fallen"``), and
+per-cycle compute time against the control period.
 """
 
 from __future__ import annotations
@@ -371,6 +372,10 @@ class EpisodeMetrics:
     #: ``sim.latency = "async"``: the age of the plan the plant follows at each
     #: cycle's start (ms since the state it was planned from); None otherwise
     plan_age_ms: dict[str, float] | None = None
+    #: ``cumulative_cost`` by term (``Task.stage_cost_terms``; after a fall the
+    #: charge for the cycles left as ``"fallen"``); None where the task does not
+    #: split its cost
+    cost_terms: dict[str, float] | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -408,6 +413,9 @@ class Episode:
     #: (N,) per controller call, ms of it in the rollout calls
     #: (``info.rollout_time``), empty when the controller does not say
     rollout_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: (N,) per term of the stage cost (``Task.stage_cost_terms``), by name;
+    #: empty where the task does not split it
+    cost_terms: dict[str, np.ndarray] = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
     def traces(self) -> dict[str, np.ndarray]:
@@ -424,6 +432,7 @@ class Episode:
             "late": self.late,
             "samples": self.samples,
             "rollout_ms": self.rollout_ms,
+            **{f"cost_{name}": c for name, c in self.cost_terms.items()},
         }
 
 
@@ -512,6 +521,7 @@ def run_episode(
     goal_log = None
     actual = None
     stage = np.zeros(n_cycles)
+    terms: dict[str, np.ndarray] = {}  # per cycle, by term (Task.stage_cost_terms)
     comp: list[float] = []  # per controller call (ms)
     used: list[int] = []
     rolled: list[float | None] = []  # per controller call (s in the rollouts)
@@ -605,6 +615,8 @@ def run_episode(
         goal_log[k] = g0
         actual[k] = got
         stage[k] = task.stage_cost(sd, g0)
+        for name, c in task.stage_cost_terms(sd, g0).items():
+            terms.setdefault(name, np.zeros(n_cycles))[k] = c
         if task.fallen(sd):
             fell, fall_time = True, t
             stage[k:] = c_max
@@ -762,6 +774,10 @@ def run_episode(
     n_used = np.asarray(used, dtype=int)
     if not fell:  # late cycles can leave the last entries unused
         stage = stage[:n_done]
+    terms = {name: c[:n_done] for name, c in terms.items()}
+    cost_terms = {name: float(np.sum(c)) for name, c in terms.items()} or None
+    if cost_terms is not None and fell:
+        cost_terms["fallen"] = float(np.sum(stage[n_done:]))
     metrics = EpisodeMetrics(
         fell=fell,
         fall_time_s=fall_time,
@@ -775,6 +791,7 @@ def run_episode(
         interrupted=interrupted,
         plans=len(comp),
         plan_age_ms=_percentiles(np.asarray(ages)) if asynchronous else None,
+        cost_terms=cost_terms,
     )
     return Episode(
         metrics=metrics,
@@ -792,4 +809,5 @@ def run_episode(
             if rolled and None not in rolled
             else np.zeros(0)
         ),
+        cost_terms=terms,
     )

@@ -171,6 +171,13 @@ class Task(abc.ABC):
     def max_stage_cost(self) -> float:
         """The largest value :meth:`stage_cost` can take."""
 
+    def stage_cost_terms(
+        self, sensordata: np.ndarray, goals: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """:meth:`stage_cost` split into its named terms, which sum to it (the
+        episode metrics' ``cost_terms``); default: no split (``{}``)."""
+        return {}
+
     def running_cost(self, batch: RolloutBatch) -> np.ndarray:
         """MPPI's running cost ``(K, H)``: the stage cost of x_0..x_{H-1} (override to
         add a control term)."""

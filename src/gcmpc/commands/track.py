@@ -686,6 +686,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if metrics["interrupted"]:
         status += f" (interrupted after {metrics['cycles']} cycles)"
+    terms = metrics.get("cost_terms") or {}
+    split = ", ".join(f"{n.replace('_', ' ')} {c:.1f}" for n, c in terms.items())
     horizon = f"H={cfg.controller.horizon}"
     if trained is not None and trained.controller.horizon != cfg.controller.horizon:
         # --horizon, or the real-time horizon
@@ -695,7 +697,7 @@ def run(args: argparse.Namespace) -> int:
         f"{horizon}, K={cfg.controller.num_samples}): {status}; "
         f"tracking error RMS {metrics['rms_error_m']:.3f} m, max "
         f"{metrics['max_error_m']:.3f} m; cumulative cost "
-        f"{metrics['cumulative_cost']:.1f}"
+        f"{metrics['cumulative_cost']:.1f}" + (f" ({split})" if split else "")
     )
     age = metrics.get("plan_age_ms")
     if age is None:

@@ -327,16 +327,33 @@ class CostConfig:
             raise ValueError("cost.max_tilt must be in (0, pi) rad")
 
 
-def stage_cost(
+#: the terms of :func:`stage_cost`, in the order :func:`stage_cost_terms` gives them
+STAGE_COST_TERMS = ("speed", "yaw_rate", "tip")
+
+
+def stage_cost_terms(
     layout: SensorLayout, sd: np.ndarray, goals: np.ndarray, cfg: CostConfig
-) -> np.ndarray:
-    """The state part of the running cost: ``sd (..., nsd)``, ``goals (..., >= 2)``."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The terms of :func:`stage_cost` (:data:`STAGE_COST_TERMS`): the forward
+    speed's and the yaw rate's distance from the goal's, weighted, and the tip cost."""
     qw, qx, qy, qz, vx, vy, gx, gy, gz, zb, zl, zr = layout.rows(sd, _COST_ROWS)
     v = _forward_of(qw, qx, qy, qz, vx, vy)
     w = _yaw_rate_of(qw, qx, qy, qz, gx, gy, gz)
-    c = cfg.w_v * dist(v, goals[..., 0], cfg.beta_v)
-    c += cfg.w_w * dist(w, goals[..., 1], cfg.beta_w)
-    c += cfg.w_tip * (_height_of(zb, zl, zr) < cfg.z_th)
+    return (
+        cfg.w_v * dist(v, goals[..., 0], cfg.beta_v),
+        cfg.w_w * dist(w, goals[..., 1], cfg.beta_w),
+        cfg.w_tip * (_height_of(zb, zl, zr) < cfg.z_th),
+    )
+
+
+def stage_cost(
+    layout: SensorLayout, sd: np.ndarray, goals: np.ndarray, cfg: CostConfig
+) -> np.ndarray:
+    """The state part of the running cost: ``sd (..., nsd)``, ``goals (..., >= 2)``;
+    the sum of :func:`stage_cost_terms`."""
+    c, cw, ctip = stage_cost_terms(layout, sd, goals, cfg)
+    c += cw
+    c += ctip
     return c
 
 

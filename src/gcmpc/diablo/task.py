@@ -23,6 +23,7 @@ from gcmpc.checks import one_of, share
 from gcmpc.diablo.cost import (
     OBS_NAMES,
     OBS_NAMES_NO_YAW,
+    STAGE_COST_TERMS,
     CostConfig,
     SensorLayout,
     fallen,
@@ -31,6 +32,7 @@ from gcmpc.diablo.cost import (
     max_stage_cost,
     observation,
     stage_cost,
+    stage_cost_terms,
     yaw_rate,
 )
 from gcmpc.diablo.ground import (
@@ -291,6 +293,12 @@ class DiabloTask(Task):
     # -------------------------------------------------------------------- cost
     def stage_cost(self, sensordata: np.ndarray, goals: np.ndarray) -> np.ndarray:
         return stage_cost(self.layout, sensordata, goals, self.cost)
+
+    def stage_cost_terms(
+        self, sensordata: np.ndarray, goals: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        terms = stage_cost_terms(self.layout, sensordata, goals, self.cost)
+        return dict(zip(STAGE_COST_TERMS, terms, strict=True))
 
     @property
     def max_stage_cost(self) -> float:
