@@ -159,16 +159,19 @@ def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
     the runs, RMS median (range), against the run of variant ``baseline`` of the
     same task and seed where there is one (the median over seeds of the RMS
     ratio, in how many seeds it is lower and the sign test's two-sided p, the
-    median ratio of the cumulative cost), the late share's median (range), the
+    median ratio of the cumulative cost, and of its forward-speed and yaw-rate
+    terms where both runs split it, ``cost_terms``), the late share's median
+    (range), the
     runs over 1 % late, falls, spins, the mean rollouts and the median of the
     runs' rollout microseconds per step per thread (``rollout_step_us``: the
     host's speed as the runs met it; "-" for runs that predate it)."""
     lock = {(r["task"], r["seed"]): r for r in rows if r["variant"] == baseline}
     lines = [
         f"| task | variant | runs | RMS (m): median (range) | RMS / {baseline}'s "
-        "(median; lower in; sign test p) | cost / its (median) | late %: median "
-        "(range) | runs > 1 % late | falls | spins | mean rollouts | us a step |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "(median; lower in; sign test p) | cost / its (median) | its terms: speed, "
+        "yaw rate / its | late %: median (range) | runs > 1 % late | falls | spins "
+        "| mean rollouts | us a step |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task in dict.fromkeys(r["task"] for r in rows):
         for name in dict.fromkeys(r["variant"] for r in rows):
@@ -182,6 +185,12 @@ def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
             ]
             ratio = [r["rms_error_m"] / b["rms_error_m"] for r, b in pairs]
             cost = [r["cumulative_cost"] / b["cumulative_cost"] for r, b in pairs]
+            split = [
+                [r["cost_terms"][t] / b["cost_terms"][t] for r, b in pairs
+                 if r.get("cost_terms") and b.get("cost_terms")]
+                for t in ("speed", "yaw_rate")
+            ]  # fmt: skip
+            terms = ", ".join(f"{np.median(x):.2f}" for x in split) if split[0] else "-"
             against = "-"
             if ratio and name != baseline:
                 lower = sum(x < 1.0 for x in ratio)
@@ -196,6 +205,7 @@ def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
                 f"| {task} | {name} | {len(rs)} | {np.median(rms):.3f} "
                 f"({rms.min():.3f}-{rms.max():.3f}) | "
                 f"{against} | {f'{np.median(cost):.3f}' if cost else '-'} | "
+                f"{terms} | "
                 f"{np.median(late):.1f} ({late.min():.1f}-{late.max():.1f}) | "
                 f"{int(np.sum(late > 1.0))} | {sum(bool(r['fell']) for r in rs)} | "
                 f"{spins} | {f'{np.mean(mean):.1f}' if mean else '-'} | "

@@ -6,7 +6,7 @@ from conftest import load_benchmark
 bench = load_benchmark("realtime_runs")
 
 
-def _row(variant, seed, rms, cost, late, speed=None):
+def _row(variant, seed, rms, cost, late, speed=None, terms=None):
     r = {
         "task": "flat",
         "variant": variant,
@@ -21,6 +21,8 @@ def _row(variant, seed, rms, cost, late, speed=None):
     }
     if speed is not None:
         r["rollout_step_us"] = speed
+    if terms is not None:
+        r["cost_terms"] = dict(zip(("speed", "yaw_rate", "tip"), terms, strict=True))
     return r
 
 
@@ -31,12 +33,12 @@ def _cells(table, variant):
 
 def test_pooled_compares_per_seed_and_gives_the_median_speed_per_step():
     rows = [
-        _row("lock", 1, 0.02, 100.0, 100),
-        _row("lock", 2, 0.04, 100.0, 100),
+        _row("lock", 1, 0.02, 100.0, 100, terms=(40.0, 60.0, 0.0)),
+        _row("lock", 2, 0.04, 100.0, 100, terms=(50.0, 50.0, 0.0)),
         _row("lock", 3, 0.03, 100.0, 100),
-        _row("rt", 1, 0.01, 150.0, 0, speed=12.0),
-        _row("rt", 2, 0.05, 50.0, 2, speed=20.0),
-        _row("rt", 3, 0.015, 100.0, 1, speed=14.0),
+        _row("rt", 1, 0.01, 150.0, 0, speed=12.0, terms=(80.0, 70.0, 0.0)),
+        _row("rt", 2, 0.05, 50.0, 2, speed=20.0, terms=(25.0, 25.0, 0.0)),
+        _row("rt", 3, 0.015, 100.0, 1, speed=14.0, terms=(50.0, 50.0, 0.0)),
     ]
     table = bench.pooled(rows, baseline="lock")
     header = [c.strip() for c in table.splitlines()[0].strip("|").split("|")]
@@ -46,6 +48,9 @@ def test_pooled_compares_per_seed_and_gives_the_median_speed_per_step():
         "0.500; 2 of 3"
     )
     assert rt["cost / its (median)"] == "1.000"
+    # by term over the seeds where both runs split the cost (1 and 2; seed 3's
+    # lock-step run predates the split): speed 2.0, 0.5; yaw rate 70/60, 0.5
+    assert rt["its terms: speed, yaw rate / its"] == "1.25, 0.83"
     assert rt["late %: median (range)"] == "1.0 (0.0-2.0)"
     assert rt["runs > 1 % late"] == "1"
     assert rt["us a step"] == "14.0"
