@@ -11,7 +11,13 @@ import pytest
 
 from gcmpc.diablo.kinematics import nominal_surrogate_ctrl
 from gcmpc.diablo.model import load_surrogate
-from gcmpc.machine import mujoco_timers, numpy_simd
+from gcmpc.machine import (
+    check_fifo_priority,
+    fifo_scheduling,
+    mujoco_timers,
+    numpy_simd,
+    scheduling,
+)
 from gcmpc.mppi import MPPI, MPPIConfig
 
 
@@ -107,3 +113,59 @@ def test_a_clock_of_the_users_own_is_kept(timers_back_on):
         assert data.timer[int(mujoco.mjtTimer.mjTIMER_STEP)].duration > 0
     finally:
         mujoco.set_mjcb_time(None)  # the bindings' own clock again
+
+
+class _Kernel:
+    """The calling thread's scheduling class as the OS keeps it, for os's
+    sched_* functions (no real class changes in the tests)."""
+
+    def __init__(self, allowed: bool = True):
+        self.policy, self.priority, self.allowed = os.SCHED_OTHER, 0, allowed
+        self.calls = []
+
+    def install(self, monkeypatch):
+        monkeypatch.setattr(os, "sched_getscheduler", lambda pid: self.policy)
+        monkeypatch.setattr(
+            os, "sched_getparam", lambda pid: os.sched_param(self.priority)
+        )
+        monkeypatch.setattr(os, "sched_setscheduler", self.set)
+        return self
+
+    def set(self, pid, policy, param):
+        self.calls.append((pid, policy, param.sched_priority))
+        if not self.allowed:
+            raise PermissionError(1, "Operation not permitted")
+        self.policy, self.priority = policy, param.sched_priority
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux only")
+def test_fifo_scheduling_sets_the_class_and_puts_the_one_before_back(monkeypatch):
+    kernel = _Kernel().install(monkeypatch)
+    assert scheduling() == "other"
+    with fifo_scheduling(None):  # unset: nothing changes
+        assert scheduling() == "other"
+    assert kernel.calls == []
+    with pytest.raises(RuntimeError, match="inside"):
+        with fifo_scheduling(50):
+            assert scheduling() == "fifo 50"
+            raise RuntimeError("inside")
+    assert scheduling() == "other"  # restored after an error too
+    assert kernel.calls == [(0, os.SCHED_FIFO, 50), (0, os.SCHED_OTHER, 0)]
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux only")
+def test_fifo_scheduling_without_the_permission_says_how_to_get_it(monkeypatch):
+    _Kernel(allowed=False).install(monkeypatch)
+    with pytest.raises(PermissionError, match="CAP_SYS_NICE") as err:
+        with fifo_scheduling(20):
+            pytest.fail("the block must not run")
+    assert "ulimit -r 20" in str(err.value) and "leave" in str(err.value)
+    assert scheduling() == "other"
+
+
+@pytest.mark.parametrize("bad", [0, 100, -1, True, 1.5, "5"])
+def test_a_fifo_priority_is_a_whole_number_from_1_to_99(bad):
+    with pytest.raises(ValueError, match=r"whole number in \[1, 99\]"):
+        check_fifo_priority("sched_priority", bad)
+    assert check_fifo_priority("x", None) is None
+    assert check_fifo_priority("x", 1) == 1 and check_fifo_priority("x", 99) == 99

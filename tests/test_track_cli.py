@@ -168,6 +168,7 @@ def test_a_scenario_starts_its_reference_as_its_config_says(task):
         (["--elites", "30"], "elites must be 0 or an integer below 29"),
         (["--warmup-cycles", "-1"], "sim.warmup_cycles must be a whole number >= 0"),
         (["--start-time", "-1"], "reference.start_s must be >= 0"),
+        (["--sched-fifo", "0"], "sched_priority must be a whole number in [1, 99]"),
     ],
 )
 def test_bad_values_give_one_line_errors(tmp_path, capsys, argv, needle):
@@ -342,3 +343,39 @@ def test_the_summary_says_when_the_horizon_is_not_the_values_own(
     argv = [*base, "--horizon", "6", "--no-video", "--out", str(tmp_path / "b")]
     assert main(argv) == 0
     assert "(value, H=6 of 12 trained, K=8)" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux only")
+def test_sched_fifo_runs_the_episode_in_that_class_and_says_so(
+    tmp_path, monkeypatch, capsys
+):
+    """--sched-fifo: the episode runs in SCHED_FIFO (here a stand-in for the OS's
+    class, no real change), metrics.json says which class it ran in, and the
+    class before is back after; without the permission, one line says how."""
+    state = {"policy": os.SCHED_OTHER, "priority": 0, "allowed": True, "seen": []}
+
+    def setscheduler(pid, policy, param):
+        if not state["allowed"]:
+            raise PermissionError(1, "Operation not permitted")
+        state.update(policy=policy, priority=param.sched_priority)
+
+    monkeypatch.setattr(os, "sched_getscheduler", lambda pid: state["policy"])
+    monkeypatch.setattr(
+        os, "sched_getparam", lambda pid: os.sched_param(state["priority"])
+    )
+    monkeypatch.setattr(os, "sched_setscheduler", setscheduler)
+    out = tmp_path / "run"
+    argv = ["track", *TINY, "--value", "none", "--no-video", "--sched-fifo", "30"]
+    assert main([*argv, "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["machine"]["scheduling"] == "fifo 30"
+    assert tomllib.loads((out / "config.toml").read_text())["sched_priority"] == 30
+    assert state["policy"] == os.SCHED_OTHER and state["priority"] == 0
+    state["allowed"] = False
+    capsys.readouterr()
+    assert main([*argv, "--out", str(tmp_path / "denied")]) == 2
+    err = capsys.readouterr().err
+    assert (
+        err.startswith("gcmpc track: error: sched_priority = 30")
+        and "CAP_SYS_NICE" in err
+    )

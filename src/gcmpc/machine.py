@@ -11,22 +11,28 @@ of MPPI can amplify that into another trajectory within a second
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import os
 import platform
+from collections.abc import Iterator
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
 __all__ = [
+    "FIFO_PRIORITIES",
     "STOLEN_NOTICE",
     "CpuClock",
+    "check_fifo_priority",
     "cpu_name",
     "describe",
+    "fifo_scheduling",
     "mujoco_timers",
     "numpy_simd",
+    "scheduling",
 ]
 
 
@@ -115,7 +121,8 @@ def mujoco_timers(enabled: bool | None = None) -> bool | None:
 def describe() -> dict:
     """The machine and the numerical stack a result was computed with
     (``mujoco_timers``: whether MuJoCo's stage timers are on in this process at
-    the time, :func:`mujoco_timers`)."""
+    the time, :func:`mujoco_timers`; ``scheduling``: the calling thread's
+    scheduling class then, :func:`scheduling`)."""
     return {
         "cpu": cpu_name(),
         "cores": os.cpu_count(),
@@ -125,12 +132,87 @@ def describe() -> dict:
         "numpy_simd": numpy_simd(),
         "mujoco": mujoco.__version__,
         "mujoco_timers": mujoco_timers(),
+        "scheduling": scheduling(),
         "env": {
             k: os.environ[k]
             for k in ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")
             if k in os.environ
         },
     }
+
+
+#: the priorities Linux's SCHED_FIFO takes (``sched_get_priority_min/max``)
+FIFO_PRIORITIES = (1, 99)
+
+
+def check_fifo_priority(name: str, value: object) -> int | None:
+    """``value`` if it is None (the default scheduling class) or a whole number in
+    :data:`FIFO_PRIORITIES`."""
+    lo, hi = FIFO_PRIORITIES
+    if value is not None and (
+        isinstance(value, bool)
+        or not isinstance(value, (int, np.integer))
+        or not lo <= value <= hi
+    ):
+        raise ValueError(
+            f"{name} must be a whole number in [{lo}, {hi}] (a SCHED_FIFO "
+            f"priority) or unset (the default class), got {value!r}."
+        )
+    return None if value is None else int(value)
+
+
+_POLICIES = {
+    getattr(os, k): k[6:].lower()
+    for k in ("SCHED_OTHER", "SCHED_BATCH", "SCHED_IDLE", "SCHED_FIFO", "SCHED_RR")
+    if hasattr(os, k)
+}
+
+
+def scheduling() -> str:
+    """The calling thread's scheduling class: "other" (Linux's default), "fifo 50"
+    (a real-time class with its priority), ...; "" where the OS does not say."""
+    if not hasattr(os, "sched_getscheduler"):
+        return ""
+    policy = os.sched_getscheduler(0)
+    name = _POLICIES.get(policy, str(policy))
+    if name in ("fifo", "rr"):
+        name += f" {os.sched_getparam(0).sched_priority}"
+    return name
+
+
+@contextlib.contextmanager
+def fifo_scheduling(priority: int | None) -> Iterator[None]:
+    """Run the block with the calling thread in Linux's real-time class SCHED_FIFO
+    at ``priority`` (:data:`FIFO_PRIORITIES`), and put its class before back
+    after. Threads started inside the block inherit the class (MuJoCo's rollout
+    pool, made with the controller); None changes nothing.
+
+    Measured on a 2-core virtual machine (``docs/realtime.md``, "The real-time
+    class"): real-time runs got 26-50 % more rollouts a cycle under it. It needs
+    the permission to: root, ``CAP_SYS_NICE``, or a real-time priority limit
+    (``ulimit -r``) of at least ``priority``."""
+    priority = check_fifo_priority("sched_priority", priority)
+    if priority is None:
+        yield
+        return
+    if not hasattr(os, "sched_setscheduler"):
+        raise ValueError(
+            "sched_priority: SCHED_FIFO is Linux's; leave it unset on this system"
+        )
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise PermissionError(
+            f"sched_priority = {priority}: this process may not use the real-time "
+            f"class SCHED_FIFO; run it as root, give its Python CAP_SYS_NICE, or "
+            f"raise its real-time priority limit (ulimit -r {priority}); or leave "
+            f"sched_priority unset"
+        ) from None
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, *before)
 
 
 #: the stolen share of CPU time from which ``gcmpc track`` says that its timings

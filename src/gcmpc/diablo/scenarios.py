@@ -32,6 +32,7 @@ from gcmpc.diablo.values import (
     slope_goal_of,
 )
 from gcmpc.loop import SimConfig
+from gcmpc.machine import check_fifo_priority
 from gcmpc.value_mpc import ValueMPC
 
 TASKS = ("flat", "slope", "ramps")
@@ -90,6 +91,9 @@ class TrackConfig:
 
     ``value``: "auto" (a shipped checkpoint for the task, else plain MPC), "none",
     or a checkpoint path. ``out_dir`` "" means ``runs/track-<timestamp>``.
+    ``sched_priority``: the episode's threads in Linux's real-time class
+    SCHED_FIFO at this priority (:func:`gcmpc.machine.fifo_scheduling`; needs
+    root or ``CAP_SYS_NICE``); None: the default class.
     """
 
     task: Literal["flat", "slope", "ramps"] = "flat"
@@ -101,6 +105,7 @@ class TrackConfig:
     video_fps: int = 30
     video_size: tuple[int, ...] = (320, 240)
     out_dir: str = ""
+    sched_priority: int | None = None
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
@@ -115,6 +120,7 @@ class TrackConfig:
         if self.video_fps <= 0:
             raise ValueError("video_fps must be > 0")
         one_of("video_kind", self.video_kind, ("auto", "mujoco", "sketch"))
+        check_fifo_priority("sched_priority", self.sched_priority)
 
 
 #: A base yaw rate (rad/s) beyond which the robot spins on the spot: the references
