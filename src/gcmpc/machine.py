@@ -188,7 +188,7 @@ def fifo_scheduling(priority: int | None) -> Iterator[None]:
     pool, made with the controller); None changes nothing.
 
     Measured on a 2-core virtual machine (``docs/realtime.md``, "The real-time
-    class"): real-time runs got 26-50 % more rollouts a cycle under it. It needs
+    class"): real-time runs got 15-50 % more rollouts a cycle under it. It needs
     the permission to: root, ``CAP_SYS_NICE``, or a real-time priority limit
     (``ulimit -r``) of at least ``priority``."""
     priority = check_fifo_priority("sched_priority", priority)

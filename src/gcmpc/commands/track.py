@@ -115,7 +115,7 @@ def register(subparsers) -> None:
         default=None,
         metavar="PRIORITY",
         help="run the episode in Linux's real-time scheduling class SCHED_FIFO at "
-        "this priority, 1-99 (sched_priority; needs root or CAP_SYS_NICE): 26-50 %% "
+        "this priority, 1-99 (sched_priority; needs root or CAP_SYS_NICE): 15-50 %% "
         "more rollouts a real-time cycle on a 2-core virtual machine",
     )
     p.add_argument(
