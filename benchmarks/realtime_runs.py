@@ -161,10 +161,10 @@ def pooled(rows: list[dict], baseline: str = "lockstep") -> str:
     ratio, in how many seeds it is lower and the sign test's two-sided p, the
     median ratio of the cumulative cost, and of its forward-speed and yaw-rate
     terms where both runs split it, ``cost_terms``), the late share's median
-    (range), the
-    runs over 1 % late, falls, spins, the mean rollouts and the median of the
-    runs' rollout microseconds per step per thread (``rollout_step_us``: the
-    host's speed as the runs met it; "-" for runs that predate it)."""
+    (range), the runs over 1 % late, falls, spins, the mean rollouts and the
+    median of the runs' rollout microseconds per step per thread
+    (``rollout_step_us``: the host's speed as the runs met it; "-" for runs that
+    predate it)."""
     lock = {(r["task"], r["seed"]): r for r in rows if r["variant"] == baseline}
     lines = [
         f"| task | variant | runs | RMS (m): median (range) | RMS / {baseline}'s "

@@ -614,9 +614,10 @@ def run_episode(
         pose_log[k] = pose
         goal_log[k] = g0
         actual[k] = got
-        stage[k] = task.stage_cost(sd, g0)
-        for name, c in task.stage_cost_terms(sd, g0).items():
+        split = task.stage_cost_terms(sd, g0)  # its terms sum to the stage cost
+        for name, c in split.items():
             terms.setdefault(name, np.zeros(n_cycles))[k] = c
+        stage[k] = sum(split.values()) if split else task.stage_cost(sd, g0)
         if task.fallen(sd):
             fell, fall_time = True, t
             stage[k:] = c_max

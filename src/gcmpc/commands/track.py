@@ -64,7 +64,7 @@ from gcmpc.loop import (
     WARMUP_CYCLES,
     realtime_budget,
 )
-from gcmpc.machine import STOLEN_NOTICE, CpuClock, fifo_scheduling, scheduling
+from gcmpc.machine import STOLEN_NOTICE, CpuClock, fifo_scheduling
 from gcmpc.machine import describe as describe_machine
 from gcmpc.mppi import BUDGET_MODES, budget_batch_ends
 
@@ -521,7 +521,6 @@ def run_track(
     # the episode's threads in the class asked for: MuJoCo's rollout pool, made
     # with the controller, inherits it; the files after are written as usual
     with fifo_scheduling(cfg.sched_priority):
-        scheduled = scheduling()
         built = build(cfg, trained)
         task, terrain, reference, planner, controller = built
         plant = task.make_plant(terrain, plant_dt=cfg.sim.plant_dt)
@@ -536,21 +535,7 @@ def run_track(
         bar = tqdm(
             total=n, desc=f"track {cfg.task}", unit="cycle", leave=False, disable=None
         )
-
-        def on_cycle(k: int, p) -> None:
-            bar.update(1)
-            if recorder is not None:
-                recorder.maybe_capture(p.data)
-            if view is not None:
-                if not view.is_running():
-                    raise KeyboardInterrupt
-                with view.lock():
-                    view.user_scn.ngeom = 0
-                    rx, ry, *_ = reference.at(np.array([p.time]))
-                    marker = [rx[0], ry[0], terrain.height(rx, ry)[0] + 0.05]
-                    marks.draw(view.user_scn, marker=marker)
-                view.sync()
-
+        on_cycle = _per_cycle(bar, recorder, view, marks, reference, terrain)
         try:
             with _StopOnSigint() as stop:
                 if recorder is not None:
@@ -563,6 +548,7 @@ def run_track(
             controller.close()  # closing twice is harmless
             if view is not None:
                 view.close()
+        machine = describe_machine()  # as the episode ran: its scheduling class
 
     from gcmpc.plots import save_figure, track_figure
 
@@ -594,11 +580,7 @@ def run_track(
         "max_abs_yaw_rate": max_abs_yaw_rate(ep),
         **_sample_counts(ep, cfg.controller),
         **_step_speed(ep, controller),
-        "machine": {
-            **describe_machine(),
-            "cpu_steal_share": steal,
-            "scheduling": scheduled,
-        },
+        "machine": {**machine, "cpu_steal_share": steal},
     }
     buf = io.BytesIO()
     np.savez_compressed(buf, **ep.traces())
@@ -607,6 +589,28 @@ def run_track(
     files["metrics"] = str(out / "metrics.json")
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics, files
+
+
+def _per_cycle(bar, recorder, view, marks, reference, terrain):
+    """What ``gcmpc track`` does after each control cycle: the progress bar, the
+    video's frame, the viewer's scene with the reference marker (Ctrl-C when the
+    viewer is closed)."""
+
+    def on_cycle(k: int, p) -> None:
+        bar.update(1)
+        if recorder is not None:
+            recorder.maybe_capture(p.data)
+        if view is not None:
+            if not view.is_running():
+                raise KeyboardInterrupt
+            with view.lock():
+                view.user_scn.ngeom = 0
+                rx, ry, *_ = reference.at(np.array([p.time]))
+                marker = [rx[0], ry[0], terrain.height(rx, ry)[0] + 0.05]
+                marks.draw(view.user_scn, marker=marker)
+            view.sync()
+
+    return on_cycle
 
 
 def _sample_counts(ep, controller: ControllerConfig) -> dict:
