@@ -16,6 +16,8 @@ from gcmpc.machine import (
     fifo_scheduling,
     mujoco_timers,
     numpy_simd,
+    pin_plan,
+    rollout_pool,
     scheduling,
 )
 from gcmpc.mppi import MPPI, MPPIConfig
@@ -169,3 +171,93 @@ def test_a_fifo_priority_is_a_whole_number_from_1_to_99(bad):
         check_fifo_priority("sched_priority", bad)
     assert check_fifo_priority("x", None) is None
     assert check_fifo_priority("x", 1) == 1 and check_fifo_priority("x", 99) == 99
+
+
+@pytest.mark.parametrize(
+    ("nthread", "cpus", "plan"),
+    [
+        (2, {0, 1}, [0, 1]),  # a thread for each CPU: one to each
+        (3, {1, 0}, [0, 1, 0]),  # more threads than CPUs: in turn
+        (2, {3, 5}, [3, 5]),  # the CPUs the process may use, not 0..n-1
+        (1, {0, 1}, None),  # fewer threads than CPUs (episodes side by side)
+        (0, {0, 1}, None),  # no pool threads (the calling thread runs them)
+        (4, {2}, None),  # one CPU: nothing to choose
+    ],
+)
+def test_the_pool_is_pinned_only_where_it_has_a_thread_for_every_cpu(
+    nthread, cpus, plan
+):
+    assert pin_plan(nthread, cpus) == plan
+
+
+def _pool_rollouts(pool, model, n=4, nstep=30):
+    data = _stepped(model, n=5)
+    state = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    rng = np.random.default_rng(3)
+    ctrl = nominal_surrogate_ctrl() + rng.normal(0.0, 0.5, (n, nstep, model.nu))
+    datas = [mujoco.MjData(model) for _ in range(2)]
+    out = np.empty((n, nstep, state.size))
+    pool.rollout([model] * n, datas, np.tile(state, (n, 1)), ctrl, state=out)
+    return out
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
+def test_rollout_pool_pins_its_own_new_threads_one_to_each_cpu(monkeypatch):
+    """With a stand-in for the CPUs the process may use (two, whatever this
+    machine has) and for the OS's pinning call: each of the pool's two new
+    threads, and no thread there before, is pinned to a CPU of its own; the
+    rollouts are those of a pool left to the OS, bit for bit."""
+    model = load_surrogate(visual=False)
+    plain, none = rollout_pool(2, pin=False)
+    assert none == []
+    calls = []
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(os, "sched_setaffinity", lambda t, c: calls.append((t, c)))
+    before = {int(t) for t in os.listdir("/proc/self/task")}
+    pool, pinned = rollout_pool(2, pin=True)
+    after = {int(t) for t in os.listdir("/proc/self/task")}
+    assert pinned == [0, 1]
+    assert sorted(t for t, _ in calls) == sorted(after - before)
+    assert len(after - before) == 2 and [c for _, c in calls] == [{0}, {1}]
+    with plain, pool:
+        np.testing.assert_array_equal(
+            _pool_rollouts(pool, model), _pool_rollouts(plain, model)
+        )
+    calls.clear()
+    _, pinned = rollout_pool(1, pin=True)  # fewer threads than CPUs: left alone
+    assert pinned == [] and calls == []
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
+def test_a_pinned_pool_runs_each_thread_on_its_cpu_on_this_machine():
+    """The real OS: where this machine lets the process use two CPUs or more, a
+    pool of a thread for each is pinned and the OS says so for every thread;
+    with one CPU, nothing is pinned."""
+    cpus = sorted(os.sched_getaffinity(0))
+    before = {int(t) for t in os.listdir("/proc/self/task")}
+    pool, pinned = rollout_pool(len(cpus), pin=True)
+    with pool:
+        new = sorted({int(t) for t in os.listdir("/proc/self/task")} - before)
+        if len(cpus) < 2:
+            assert pinned == []
+        else:
+            assert pinned == cpus
+            assert [os.sched_getaffinity(t) for t in new] == [{c} for c in cpus]
+    assert os.sched_getaffinity(0) == set(cpus)  # the calling thread as it was
+
+
+def test_mppi_pinned_or_not_plans_the_same():
+    model = load_surrogate(visual=False)
+    data = _stepped(model, n=5)
+    state = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    plans = []
+    for pin in (True, False):
+        cfg = MPPIConfig(num_samples=6, horizon=4, nthread=2, pin_threads=pin)
+        with MPPI(model, lambda b: (b.controls**2).sum(-1), config=cfg) as m:
+            m.step(state)
+            plans.append(m.step(state)[1].plan)
+    np.testing.assert_array_equal(plans[0], plans[1])
+    with pytest.raises(ValueError, match="pin_threads must be true or false"):
+        MPPIConfig(pin_threads="yes").validate()

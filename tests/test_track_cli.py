@@ -282,6 +282,23 @@ def test_the_run_logs_its_rollouts_time_and_the_speed_per_step(tmp_path):
     assert metrics["rollout_step_us"] == pytest.approx(want, rel=1e-12)
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="Linux only")
+def test_the_pools_threads_are_pinned_unless_asked_not_to_and_the_run_says_where(
+    tmp_path,
+):
+    from gcmpc.machine import pin_plan
+
+    base = ["track", *TINY, "--value", "none", "--no-video"]
+    want = pin_plan(os.cpu_count() or 1, os.sched_getaffinity(0)) or []
+    for flags, pin, cpus in (([], True, want), (["--no-pin-threads"], False, [])):
+        out = tmp_path / f"pin-{pin}"
+        assert main([*base, *flags, "--out", str(out)]) == 0
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["machine"]["rollout_threads_pinned"] == cpus
+        config = tomllib.loads((out / "config.toml").read_text())
+        assert config["controller"]["pin_threads"] is pin
+
+
 def test_the_summary_says_when_the_budget_left_only_its_least_rollouts(
     tmp_path, capsys
 ):

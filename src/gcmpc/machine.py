@@ -21,6 +21,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from mujoco import rollout as mj_rollout
 
 __all__ = [
     "FIFO_PRIORITIES",
@@ -32,6 +33,8 @@ __all__ = [
     "fifo_scheduling",
     "mujoco_timers",
     "numpy_simd",
+    "pin_plan",
+    "rollout_pool",
     "scheduling",
 ]
 
@@ -213,6 +216,51 @@ def fifo_scheduling(priority: int | None) -> Iterator[None]:
         yield
     finally:
         os.sched_setscheduler(0, *before)
+
+
+def pin_plan(nthread: int, cpus: set[int] | frozenset[int]) -> list[int] | None:
+    """The CPU each of a rollout pool's ``nthread`` threads is pinned to, in
+    order, where the process may run on ``cpus``: one thread to each CPU in turn
+    where the pool has a thread for every one of them (the controller has the
+    machine to itself, as ``nthread=None``, all cores, says); None (leave the
+    threads to the OS) where it has fewer, as in episodes run side by side on one
+    thread each, which would all land on the same CPU, or where there is one CPU."""
+    order = sorted(cpus)
+    if len(order) < 2 or nthread < len(order):
+        return None
+    return [order[i % len(order)] for i in range(nthread)]
+
+
+def _threads() -> set[int]:
+    """The thread ids of this process (Linux's ``/proc/self/task``)."""
+    return {int(t) for t in os.listdir("/proc/self/task")}
+
+
+def rollout_pool(
+    nthread: int, *, pin: bool = False
+) -> tuple[mj_rollout.Rollout, list[int]]:
+    """MuJoCo's rollout thread pool of ``nthread`` threads; with ``pin``, each of
+    its threads pinned to a CPU of its own as :func:`pin_plan` says (Linux; where
+    the OS cannot pin threads, or the plan is None, the pool as it comes), and
+    the CPUs its threads were pinned to, in order (empty: none).
+
+    Measured on a 2-core virtual machine (``docs/realtime.md``, "The pool's
+    threads, one to each core"): real-time runs got more rollouts a cycle and
+    fewer late commands with the threads pinned, like the real-time class of
+    :func:`fifo_scheduling` but without its permission."""
+    plan = None
+    if pin and hasattr(os, "sched_setaffinity") and os.path.isdir("/proc/self/task"):
+        plan = pin_plan(nthread, os.sched_getaffinity(0))
+    if plan is None:
+        return mj_rollout.Rollout(nthread=nthread), []
+    before = _threads()
+    pool = mj_rollout.Rollout(nthread=nthread)
+    new = sorted(_threads() - before)
+    if len(new) != nthread:  # another thread started meanwhile: leave them all
+        return pool, []
+    for tid, cpu in zip(new, plan, strict=True):
+        os.sched_setaffinity(tid, {cpu})
+    return pool, plan
 
 
 #: the stolen share of CPU time from which ``gcmpc track`` says that its timings

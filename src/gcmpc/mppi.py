@@ -44,10 +44,9 @@ from typing import Literal
 
 import mujoco
 import numpy as np
-from mujoco import rollout as mj_rollout
 
 from gcmpc.checks import is_positive, one_of
-from gcmpc.machine import mujoco_timers
+from gcmpc.machine import mujoco_timers, rollout_pool
 
 #: Noise covariance of the paper's Diablo MPPI (wheel speeds, then leg commands).
 DIABLO_SIGMA: tuple[float, ...] = (16.0, 16.0, 1e-5, 1e-5, 1e-5, 1e-5)
@@ -225,6 +224,13 @@ class MPPIConfig:
         seed: seed of the controller's own numpy Generator.
         nthread: worker threads of the rollout pool; None means ``os.cpu_count()``,
             0 runs the rollouts on the calling thread.
+        pin_threads: True: where the pool has a thread for every CPU the process
+            may run on, each thread is pinned to one of them
+            (:func:`gcmpc.machine.rollout_pool`; elsewhere, as for episodes side
+            by side on one thread each, the OS places them); the rollouts are
+            the same either way. Measured in real-time runs on a 2-core machine
+            (``docs/realtime.md``, "The pool's threads, one to each core"): more
+            rollouts a cycle, fewer late commands. False: the OS places them.
         chunk_size: rollouts per thread-pool task; None means
             ``max(1, K // (8 * nthread))``: many small tasks per thread, so that
             rollouts that cost more, or a thread the OS delays, do not hold the
@@ -339,6 +345,7 @@ class MPPIConfig:
     gamma: float = DEFAULT_GAMMA
     seed: int = 0
     nthread: int | None = None
+    pin_threads: bool = True
     chunk_size: int | None = None
     u_min: tuple[float, ...] | None = None
     u_max: tuple[float, ...] | None = None
@@ -395,6 +402,11 @@ class MPPIConfig:
             raise ValueError(
                 f"MPPIConfig.nthread must be an integer >= 0 or None "
                 f"(os.cpu_count()), got {self.nthread!r}"
+            )
+        if not isinstance(self.pin_threads, bool):
+            raise ValueError(
+                f"MPPIConfig.pin_threads must be true or false, got "
+                f"{self.pin_threads!r}"
             )
         if self.chunk_size is not None and (
             isinstance(self.chunk_size, bool)
@@ -567,7 +579,8 @@ class MPPI:
         else:
             nthread = int(cfg.nthread)
         self.nthread = nthread
-        self._pool = mj_rollout.Rollout(nthread=nthread)
+        #: the CPUs the pool's threads are pinned to (empty: the OS places them)
+        self._pool, self.pinned_cpus = rollout_pool(nthread, pin=cfg.pin_threads)
         self._datas = [mujoco.MjData(self.model) for _ in range(max(1, nthread))]
         self._models = [self.model] * K
         self.chunk_size = (

@@ -59,6 +59,9 @@ class ValueMPCConfig:
     sigma: tuple[float, ...] = (1.0,)
     seed: int = 0
     nthread: int | None = None
+    #: the rollout pool's threads one to each CPU where it has one for every CPU
+    #: (:attr:`gcmpc.mppi.MPPIConfig.pin_threads`)
+    pin_threads: bool = MPPIConfig.pin_threads
     #: add the unperturbed nominal as sample 0 (its cost is reported every cycle)
     include_nominal: bool = MPPIConfig.include_nominal
     #: None: the paper's white noise per knot; n: n interpolated noise knots
@@ -180,6 +183,7 @@ class ValueMPCConfig:
             gamma=self.gamma,
             seed=self.seed,
             nthread=self.nthread,
+            pin_threads=self.pin_threads,
             include_nominal=self.include_nominal,
             noise_knots=self.noise_knots,
             antithetic=self.antithetic,
@@ -195,10 +199,10 @@ class ValueMPCConfig:
 def inert_settings(a: dict[str, Any], b: dict[str, Any]) -> frozenset[str]:
     """The settings of two value MPC configs (as dicts, e.g. ``asdict``) whose
     values do not change what the MPC computes: the rollout threads (the rollouts
-    are the same bit for bit on any count) and, where neither has a time budget,
-    the budget's form. A resumed training run and an ensemble's members may differ
-    in these."""
-    out = {"nthread"}
+    are the same bit for bit on any count, pinned or not) and, where neither has a
+    time budget, the budget's form. A resumed training run and an ensemble's
+    members may differ in these."""
+    out = {"nthread", "pin_threads"}
     if a.get("time_budget") is None and b.get("time_budget") is None:
         out |= {"budget_mode", "budget_batches", "budget_least", "budget_miss_rate"}
     return frozenset(out)

@@ -63,7 +63,7 @@ import numpy as np
 
 from gcmpc.config import atomic_write_bytes, atomic_write_text
 from gcmpc.loop import REALTIME_MISS_RATE, realtime_budget
-from gcmpc.machine import CpuClock
+from gcmpc.machine import CpuClock, rollout_pool
 from gcmpc.machine import describe as describe_machine
 
 #: The bench's targets, by setting: an upper bound per reported figure. SH-5ms:
@@ -192,6 +192,13 @@ def register(subparsers) -> None:
         help="rollout threads (default os.cpu_count())",
     )
     p.add_argument(
+        "--pin-threads",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="pin the rollout pool's threads one to each CPU where it has one for "
+        "every CPU (default: MPPIConfig's, on)",
+    )
+    p.add_argument(
         "--chunk-size",
         type=int,
         default=None,
@@ -252,10 +259,10 @@ def bench_mppi(setting: BenchSetting, *, per_cycle: bool = False, **kw) -> dict:
     """Time ``cycles`` MPPI cycles of one setting against bare physics.
 
     ``kw``: :class:`_SettingRun`'s: ``cycles`` (1000), ``warmup`` (20),
-    ``nthread``, ``chunk_size``, ``seed``, ``progress``, ``model_opt`` and
-    ``fixed_work``. ``model_opt`` sets attributes of the MPC model's ``opt``
-    (e.g. ``iterations``, ``tolerance``) to time a cheaper surrogate; the
-    controlled copy keeps its own.
+    ``nthread``, ``pin_threads``, ``chunk_size``, ``seed``, ``progress``,
+    ``model_opt`` and ``fixed_work``. ``model_opt`` sets attributes of the MPC
+    model's ``opt`` (e.g. ``iterations``, ``tolerance``) to time a cheaper
+    surrogate; the controlled copy keeps its own.
     ``fixed_work`` also times, every timed cycle, a batch that never changes
     (:class:`_FixedWork`). ``per_cycle`` adds ``"per_cycle"``: the timed cycles'
     own figures as arrays (``step_ms``, ``physics_ms``, ``rollout_ms``,
@@ -333,6 +340,7 @@ class _SettingRun:
         cycles: int = 1000,
         warmup: int = 20,
         nthread: int | None = None,
+        pin_threads: bool | None = None,
         chunk_size: int | None = None,
         seed: int = 0,
         progress: bool = True,
@@ -362,6 +370,7 @@ class _SettingRun:
             noise_sigma=DIABLO_SIGMA,
             seed=seed,
             nthread=nthread,
+            pin_threads=MPPIConfig.pin_threads if pin_threads is None else pin_threads,
             chunk_size=chunk_size,
             # the paper's SH MPPI (white noise, no nominal sample), as every
             # earlier run of this bench timed it
@@ -518,6 +527,7 @@ class _SettingRun:
             "hold": self.mppi.hold,
             "mj_steps_per_cycle": setting.num_samples * self.mppi.nstep,
             "nthread": self.mppi.nthread,
+            "rollout_threads_pinned": list(self.mppi.pinned_cpus),
             "chunk_size": self.mppi.chunk_size,
             "cycles": cycles,
             "p50_ms": p50,
@@ -617,12 +627,11 @@ class _FixedWork:
     plus noise of the MPC's sigma, held per knot), on ``model`` (the MPC's, with
     its ``model_opt``; not the copy ``mppi`` rolls out) with its ground posed once
     for ``state``, through a thread pool of its own with ``mppi``'s threads and
-    chunking. :meth:`time` runs it once and returns the seconds;
-    :attr:`same` says whether every run gave the first run's rollouts."""
+    chunking (pinned where its threads are). :meth:`time` runs it once and
+    returns the seconds; :attr:`same` says whether every run gave the first
+    run's rollouts."""
 
     def __init__(self, task, model, terrain, state, stand_ctrl, mppi, *, seed):
-        from mujoco import rollout as mj_rollout
-
         from gcmpc.mppi import DIABLO_SIGMA, held_controls
 
         self.model = model
@@ -638,7 +647,8 @@ class _FixedWork:
         self.ctrl = held_controls(knots, hold)
         self.x0 = np.tile(state, (K, 1))
         self.models = [self.model] * K
-        self.pool = mj_rollout.Rollout(nthread=mppi.nthread)
+        # the cycle's own pool's threads as the controller's: pinned or not
+        self.pool, _ = rollout_pool(mppi.nthread, pin=bool(mppi.pinned_cpus))
         self.datas = [mujoco.MjData(self.model) for _ in range(max(1, mppi.nthread))]
         nstate = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         self.out = np.empty((K, self.nstep, nstate))
@@ -744,6 +754,7 @@ def run_mppi(args: argparse.Namespace) -> int:
         cycles=args.cycles,
         warmup=args.warmup,
         nthread=args.nthread,
+        pin_threads=args.pin_threads,
         chunk_size=args.chunk_size,
         seed=args.seed,
         fixed_work=args.fixed_work,
@@ -781,6 +792,7 @@ def run_mppi(args: argparse.Namespace) -> int:
                 "loadavg_end": list(os.getloadavg()),
             },
             nthread=results[0]["nthread"],
+            rollout_threads_pinned=results[0]["rollout_threads_pinned"],
             cores=os.cpu_count(),
             results=results,
             targets=check_targets(results),
@@ -822,11 +834,13 @@ def run_mppi(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2))
         return 0
     m = report["machine"]
+    pinned = report.get("rollout_threads_pinned")
+    where = f" pinned to CPUs {', '.join(map(str, pinned))}" if pinned else ""
     print(
         f"MPPI on the Diablo surrogate, {args.cycles} cycles per setting"
         + (f" by turns of {args.interleave}" if by_turns else "")
         + "; "
-        f"{m['cpu']}, {m['cores']} cores, nthread {report['nthread']}, "
+        f"{m['cpu']}, {m['cores']} cores, nthread {report['nthread']}{where}, "
         f"load average {m['loadavg_start'][0]:.2f} -> {m['loadavg_end'][0]:.2f}"
     )
     cols = (

@@ -110,6 +110,13 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=None, help="controller seed (0)")
     p.add_argument("--nthread", type=int, default=None, help="rollout threads")
     p.add_argument(
+        "--pin-threads",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="pin the rollout pool's threads one to each CPU where it has one for "
+        "every CPU (controller.pin_threads, on: more rollouts a cycle in real time)",
+    )
+    p.add_argument(
         "--sched-fifo",
         type=int,
         default=None,
@@ -384,6 +391,7 @@ def resolve(args: argparse.Namespace):
         ("temperature", "temperature"),
         ("seed", "seed"),
         ("nthread", "nthread"),
+        ("pin_threads", "pin_threads"),
         ("mpc_ground", "mpc_ground"),
         ("mpc_solver", "mpc_solver"),
         ("mpc_warmstart", "mpc_warmstart"),
@@ -548,7 +556,11 @@ def run_track(
             controller.close()  # closing twice is harmless
             if view is not None:
                 view.close()
-        machine = describe_machine()  # as the episode ran: its scheduling class
+        # as the episode ran: its scheduling class, the CPUs of the pool's threads
+        machine = describe_machine()
+        pinned = getattr(getattr(controller, "mppi", None), "pinned_cpus", None)
+        if pinned is not None:
+            machine["rollout_threads_pinned"] = list(pinned)
 
     from gcmpc.plots import save_figure, track_figure
 
