@@ -558,9 +558,7 @@ def run_track(
                 view.close()
         # as the episode ran: its scheduling class, the CPUs of the pool's threads
         machine = describe_machine()
-        pinned = getattr(getattr(controller, "mppi", None), "pinned_cpus", None)
-        if pinned is not None:
-            machine["rollout_threads_pinned"] = list(pinned)
+        machine["rollout_threads_pinned"] = list(controller.mppi.pinned_cpus)
 
     from gcmpc.plots import save_figure, track_figure
 
