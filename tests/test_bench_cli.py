@@ -209,11 +209,30 @@ def test_the_tail_target_says_whether_the_machine_alone_misses_it():
         rows[same] = row = check_targets([r])["SH-5ms"]["p99_over_p50"]
         assert row["machine"] == same and row["met"] is False
         assert row["machine_within"] is (same <= bound)
-    assert "the machine allows it" in _machine_text(rows[bound - 0.1])
-    assert "jitter alone is over it" in _machine_text(rows[bound + 0.1])
-    # the other targets have no machine figure
+    key = "p99_over_p50"
+    assert "the machine allows it" in _machine_text(key, rows[bound - 0.1])
+    assert "jitter alone is over it" in _machine_text(key, rows[bound + 0.1])
+    # a run without the bare physics' median has no machine figure for the median
     assert "machine" not in check_targets([r])["SH-5ms"]["p50_ms"]
-    assert _machine_text(check_targets([r])["SH-5ms"]["p50_ms"]) == ""
+    assert _machine_text("p50_ms", check_targets([r])["SH-5ms"]["p50_ms"]) == ""
+    # the overhead's target has none
+    assert "machine" not in check_targets([r])["SH-5ms"]["overhead_ratio"]
+
+
+def test_the_median_target_says_whether_the_per_step_work_alone_misses_it():
+    from gcmpc.commands.bench import TARGETS, _machine_text, check_targets
+
+    bound = TARGETS["SH-5ms"]["p50_ms"]
+    base = {"setting": "SH-5ms", "terrain": "flat", "p50_ms": bound + 0.2}
+    base |= {"p99_ms": 12.0, "p99_over_p50": 1.4, "overhead_ratio": 1.07}
+    for physics, within in ((bound - 0.4, True), (bound + 0.1, False)):
+        row = check_targets([base | {"physics_ms": physics}])["SH-5ms"]["p50_ms"]
+        assert row["met"] is False and row["machine"] == physics
+        assert row["machine_within"] is within
+        text = _machine_text("p50_ms", row)
+        assert f"the bare physics alone {physics:.2f} ms" in text
+        assert ("the per-step work allows it" in text) is within
+        assert ("the per-step work alone is over it" in text) is not within
 
 
 def test_out_writes_the_report_every_cycle_and_the_figure(tmp_path, capsys):

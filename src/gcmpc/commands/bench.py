@@ -81,10 +81,39 @@ TARGETS: dict[str, dict[str, float]] = {
     },
     "SH-5ms-field": {"p50_over_flat": 1.25},
 }
-#: per target figure, the figure of ``--fixed-work`` that is the machine's own for
-#: it: the same work repeated beside the cycles, over the same bound, means the
-#: machine's jitter alone misses the target, whatever the cycle does
-MACHINE_FIGURES: dict[str, str] = {"p99_over_p50": "fixed_work_p99_over_p50"}
+
+
+@dataclass(frozen=True)
+class MachineFigure:
+    """The figure of a run that is the machine's own for a target: over the same
+    bound, the machine alone misses the target, whatever the rest of the cycle
+    does. ``label`` names it in the verdict (a format for its value), ``within``
+    and ``over`` say what it means either side of the bound."""
+
+    key: str
+    label: str
+    within: str
+    over: str
+
+
+#: per target figure, the machine's own figure for it: the tail of the same work
+#: repeated beside the cycles (with ``--fixed-work``), and for the median the
+#: bare physics' median, the per-step work alone (the goal's "if the per-step
+#: work allows")
+MACHINE_FIGURES: dict[str, MachineFigure] = {
+    "p99_over_p50": MachineFigure(
+        "fixed_work_p99_over_p50",
+        "the same work repeated {:.2f}",
+        "the machine allows it",
+        "the machine's jitter alone is over it; judge on a quieter hour",
+    ),
+    "p50_ms": MachineFigure(
+        "physics_ms",
+        "the bare physics alone {:.2f} ms",
+        "the per-step work allows it",
+        "the per-step work alone is over it",
+    ),
+}
 #: cycles a setting runs in its turn when the settings take turns (``--interleave``):
 #: over three runs so the field's ratio to flat ground held at 1.09-1.10 where one
 #: setting after another gave 1.02-1.44 on the same machine, its speed drifting
@@ -692,9 +721,10 @@ def check_targets(results: list[dict]) -> dict[str, dict]:
     ``value``, its ``target`` (an upper bound) and whether it is ``met``, and
     ``met`` for them all; a figure the run did not give (``p50_over_flat``
     without :data:`FLAT_SETTING`) is left out. Where the run measured the
-    machine's own figure for it (:data:`MACHINE_FIGURES`, with ``--fixed-work``),
-    also that as ``machine`` and whether it is within the bound
-    (``machine_within``: if not, the machine alone misses the target)."""
+    machine's own figure for it (:data:`MACHINE_FIGURES`: the tail's with
+    ``--fixed-work``, the median's always), also that as ``machine`` and whether
+    it is within the bound (``machine_within``: if not, the machine alone misses
+    the target)."""
     checks = {}
     for r in results:
         rows = {}
@@ -702,7 +732,8 @@ def check_targets(results: list[dict]) -> dict[str, dict]:
             if r.get(key) is None:
                 continue
             row = rows[key] = {"value": r[key], "target": bound, "met": r[key] <= bound}
-            machine = r.get(MACHINE_FIGURES.get(key, ""))
+            figure = MACHINE_FIGURES.get(key)
+            machine = None if figure is None else r.get(figure.key)
             if machine is not None:
                 row |= {"machine": machine, "machine_within": machine <= bound}
         if rows:
@@ -710,14 +741,14 @@ def check_targets(results: list[dict]) -> dict[str, dict]:
     return checks
 
 
-def _machine_text(row: dict) -> str:
-    """A target row's note on the machine's own figure for it, if measured."""
+def _machine_text(key: str, row: dict) -> str:
+    """Target ``key``'s row's note on the machine's own figure for it, if
+    measured."""
     if "machine" not in row:
         return ""
-    same = f" (the same work repeated {row['machine']:.2f}"
-    if row["machine_within"]:
-        return same + ": the machine allows it)"
-    return same + ": the machine's jitter alone is over it; judge on a quieter hour)"
+    figure = MACHINE_FIGURES[key]
+    meaning = figure.within if row["machine_within"] else figure.over
+    return f" ({figure.label.format(row['machine'])}: {meaning})"
 
 
 def write_outputs(out: Path, report: dict, traces: dict[str, dict]) -> None:
@@ -892,9 +923,9 @@ def run_mppi(args: argparse.Namespace) -> int:
         print(
             f"{name} targets: "
             + "; ".join(
-                f"{key} {v['value']:.2f} <= {v['target']}: "
+                f"{key} {v['value']:.3f} <= {v['target']}: "
                 + ("met" if v["met"] else "NOT met")
-                + _machine_text(v)
+                + _machine_text(key, v)
                 for key, v in c.items()
                 if key != "met"
             )
